@@ -1,0 +1,241 @@
+// zorder — BVH construction (Karras 2012, section 4): Morton codes -> sort ->
+// binary radix tree -> boxes bottom-up. Each stage is one data-parallel pass of
+// an element function from include/zorder/detail/ through the primitives of
+// include/zorder/exec/; nothing walks the tree one level at a time.
+//
+//   auto tree = zorder::build_bvh(zorder::cpu{}, zorder::triangle_source<float>{v, f, nf, nv});
+//
+// Node numbering (the layout contract, docs/layout.md): internal nodes 0..n-2
+// in the paper's Figure 3 layout (root 0), leaves n-1..2n-2, leaf n-1+i holds
+// the i-th primitive in Morton order and order[i] is its input index. For
+// n = 1 the single leaf is node 0 and there is no internal node.
+#pragma once
+
+#include <chrono>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <stdexcept>
+#include <string>
+
+#include "zorder/buffer.hpp"
+#include "zorder/config.hpp"
+#include "zorder/detail/boxes.hpp"
+#include "zorder/detail/morton.hpp"
+#include "zorder/detail/primitives.hpp"
+#include "zorder/detail/radix_tree.hpp"
+#include "zorder/exec.hpp"
+#include "zorder/exec/cpu.hpp"
+#include "zorder/types.hpp"
+
+namespace zorder {
+
+struct bvh_options {
+  int morton_bits = 63;  // 30 (uint32 codes) or 63 (uint64 codes)
+  lmax_search search{};  // range-search tuning of Figure 4 (lines 5-8)
+};
+
+// Milliseconds per stage: the paper's Table 1 breakdown, plus the domain
+// reduction (which also validates the input) as `bounds`.
+struct bvh_timings {
+  double bounds = 0, morton = 0, sort = 0, build = 0, boxes = 0, total = 0;
+};
+
+template <class T>
+struct bvh {
+  std::int64_t n = 0;                 // primitives
+  int morton_bits = 63;
+  buffer<index_t> children;           // (n-1, 2): left, right node numbers
+  buffer<index_t> parent;             // (2n-1,): -1 for the root
+  buffer<T> lower, upper;             // (2n-1, 3): box of every node
+  buffer<index_t> order;              // (n,): input index of leaf n-1+i
+  buffer<std::uint32_t> morton30;     // (n,) sorted codes when morton_bits == 30
+  buffer<std::uint64_t> morton63;     // (n,) sorted codes when morton_bits == 63
+  morton_domain<T> domain{};          // cube: [lo, lo + side]^3
+  bvh_timings timings;
+
+  std::int64_t size() const { return n; }
+  std::int64_t num_nodes() const { return 2 * n - 1; }
+  std::int64_t num_internal() const { return n - 1; }
+};
+
+namespace detail {
+
+enum : std::uint32_t { bad_coordinate = 1u, bad_order = 2u, bad_index = 4u };
+
+// Per-primitive input check, fused into the domain reduction so valid input
+// pays nothing extra. Returns the flags above.
+template <class T>
+ZORDER_HD bool finite3(const vec3<T>& v) {
+  return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
+}
+template <class T>
+ZORDER_HD std::uint32_t check_box(const aabb<T>& b) {
+  if (!finite3(b.lo) || !finite3(b.hi)) return bad_coordinate;
+  if (b.lo.x > b.hi.x || b.lo.y > b.hi.y || b.lo.z > b.hi.z) return bad_order;
+  return 0;
+}
+template <class Source>
+ZORDER_HD std::uint32_t check_indices(const Source&, std::int64_t) { return 0; }
+template <class T>
+ZORDER_HD std::uint32_t check_indices(const triangle_source<T>& s, std::int64_t i) {
+  const index_t* f = s.faces + 3 * i;
+  for (int k = 0; k < 3; ++k)
+    if (f[k] < 0 || f[k] >= s.num_vertices) return bad_index;
+  return 0;
+}
+
+// Messages for the (rare) error path, naming the argument.
+template <class T>
+std::string describe(const box_source<T>& s, std::int64_t i, std::uint32_t flag) {
+  const aabb<T> b = s.box(i);
+  if (flag == bad_coordinate)
+    return std::string(finite3(b.lo) ? "upper" : "lower") + ": box " + std::to_string(i) +
+           " has a NaN or infinite coordinate";
+  return "lower/upper: box " + std::to_string(i) + " has lower > upper";
+}
+template <class T>
+std::string describe(const triangle_source<T>& s, std::int64_t i, std::uint32_t flag) {
+  if (flag == bad_index) {
+    const index_t* f = s.faces + 3 * i;
+    for (int k = 0; k < 3; ++k)
+      if (f[k] < 0 || f[k] >= s.num_vertices)
+        return "faces: face " + std::to_string(i) + " has vertex index " + std::to_string(f[k]) +
+               " outside [0, " + std::to_string(s.num_vertices) + ")";
+  }
+  return "vertices: triangle " + std::to_string(i) + " has a vertex with a NaN or infinite coordinate";
+}
+template <class T>
+std::string describe(const point_source<T>&, std::int64_t i, std::uint32_t) {
+  return "points: point " + std::to_string(i) + " has a NaN or infinite coordinate";
+}
+
+template <class T>
+struct bounds_acc {
+  aabb<T> keys;
+  std::uint32_t flags;
+};
+
+inline double ms_since(std::chrono::steady_clock::time_point& t0) {
+  const auto t1 = std::chrono::steady_clock::now();
+  const double ms = std::chrono::duration<double, std::milli>(t1 - t0).count();
+  t0 = t1;
+  return ms;
+}
+
+inline void check_options(const cpu& exec, int morton_bits) {
+  if (morton_bits != 30 && morton_bits != 63)
+    throw std::invalid_argument("morton_bits: must be 30 or 63, got " + std::to_string(morton_bits));
+  if (exec.threads < 0)
+    throw std::invalid_argument("threads: must be >= 1, got " + std::to_string(exec.threads));
+}
+
+// Stage "bounds": validate every primitive and reduce the key points (box
+// centres) to the Morton domain.
+template <class T, class Source>
+morton_domain<T> reduce_domain(const cpu& exec, const Source& prims) {
+  const T inf = T(INFINITY);
+  const bounds_acc<T> init{{{inf, inf, inf}, {-inf, -inf, -inf}}, 0u};
+  const bounds_acc<T> acc = exec::reduce(
+      exec, prims.size(), init,
+      [&](std::int64_t i) {
+        bounds_acc<T> a = init;
+        if ((a.flags = check_indices(prims, i)) != 0) return a;
+        const aabb<T> b = prims.box(i);
+        if ((a.flags = check_box(b)) != 0) return a;
+        const vec3<T> c = centre(b);
+        a.keys = {c, c};
+        return a;
+      },
+      [](const bounds_acc<T>& a, const bounds_acc<T>& b) {
+        return bounds_acc<T>{merge(a.keys, b.keys), a.flags | b.flags};
+      });
+  if (acc.flags) {  // error path: find the first bad primitive for the message
+    for (std::int64_t i = 0; i < prims.size(); ++i) {
+      std::uint32_t f = check_indices(prims, i);
+      if (!f) f = check_box(prims.box(i));
+      if (f) throw std::invalid_argument(describe(prims, i, f));
+    }
+  }
+  return make_domain(acc.keys);
+}
+
+template <int Bits, class T, class Source>
+void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt, bvh<T>& t,
+                    std::chrono::steady_clock::time_point& clock) {
+  using code_t = morton_code_t<Bits>;
+  const std::int64_t n = t.n;
+  const morton_domain<T> dom = t.domain;
+
+  // Stage "morton": one code per primitive, from the centre of its box.
+  buffer<code_t> codes(static_cast<std::size_t>(n));
+  code_t* c = codes.data();
+  exec::for_each(exec, n, [=](std::int64_t i) { c[i] = morton_encode<Bits>(centre(prims.box(i)), dom); });
+  t.timings.morton = ms_since(clock);
+
+  // Stage "sort": (code, index) ascending, ties by index.
+  buffer<code_t>& sorted = [&]() -> buffer<code_t>& {
+    if constexpr (Bits == 30) return t.morton30; else return t.morton63;
+  }();
+  sorted = buffer<code_t>(static_cast<std::size_t>(n));
+  t.order = buffer<index_t>(static_cast<std::size_t>(n));
+  exec::sort_codes(exec, c, n, Bits, sorted.data(), t.order.data());
+  codes = buffer<code_t>();
+  t.timings.sort = ms_since(clock);
+
+  // Stage "build": the radix tree, one task per internal node (Figure 4).
+  t.children = buffer<index_t>(static_cast<std::size_t>(2 * (n - 1)));
+  t.parent = buffer<index_t>(static_cast<std::size_t>(2 * n - 1));
+  const code_t* k = sorted.data();
+  index_t* ch = t.children.data();
+  index_t* par = t.parent.data();
+  const lmax_search search = opt.search;
+  par[0] = -1;  // the root: internal node 0, or the single leaf when n == 1
+  exec::for_each(exec, n - 1, [=](std::int64_t i) { build_radix_node<Bits>(i, k, n, ch, par, search); });
+  t.timings.build = ms_since(clock);
+
+  // Stage "boxes": bottom-up, one task per leaf, atomic visit counters.
+  t.lower = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
+  t.upper = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
+  buffer<std::uint32_t> visits(static_cast<std::size_t>(n - 1));
+  std::uint32_t* vis = visits.data();
+  exec::for_each(exec, n - 1, [=](std::int64_t i) { vis[i] = 0; });
+  T* lo = t.lower.data();
+  T* hi = t.upper.data();
+  const index_t* ord = t.order.data();
+  exec::for_each(exec, n, [=](std::int64_t i) { propagate_boxes<T>(i, prims, n, ord, ch, par, vis, lo, hi); });
+  t.timings.boxes = ms_since(clock);
+}
+
+}  // namespace detail
+
+// Build a BVH over any primitive source (box_source, triangle_source,
+// point_source). Throws std::invalid_argument naming the bad argument for
+// empty or oversized input, NaN/inf coordinates, lower > upper, face indices
+// out of range, morton_bits other than 30/63 and negative thread counts.
+template <class T, template <class> class Source>
+bvh<T> build_bvh(const cpu& exec, const Source<T>& prims, const bvh_options& opt = {}) {
+  static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
+  detail::check_options(exec, opt.morton_bits);
+  const std::int64_t n = prims.size();
+  if (n <= 0) throw std::invalid_argument("primitives: need at least one primitive, got " + std::to_string(n));
+  if (n >= max_primitives)
+    throw std::invalid_argument("primitives: " + std::to_string(n) + " primitives exceed the limit of 2^30 - 1 " +
+                                "(node numbers are int32)");
+
+  bvh<T> t;
+  t.n = n;
+  t.morton_bits = opt.morton_bits;
+  const auto start = std::chrono::steady_clock::now();
+  auto clock = start;
+  t.domain = detail::reduce_domain<T>(exec, prims);
+  t.timings.bounds = detail::ms_since(clock);
+  if (opt.morton_bits == 30)
+    detail::build_bvh_bits<30>(exec, prims, opt, t, clock);
+  else
+    detail::build_bvh_bits<63>(exec, prims, opt, t, clock);
+  t.timings.total = std::chrono::duration<double, std::milli>(clock - start).count();
+  return t;
+}
+
+}  // namespace zorder

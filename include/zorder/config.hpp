@@ -1,0 +1,27 @@
+// zorder — configuration shared by every layer.
+//
+// ZORDER_HD marks an element function so that nvcc compiles it for both host
+// and device; a plain C++ compiler sees nothing. Every per-index function of
+// the pipeline (include/zorder/detail/) carries it, so the CPU backend and the
+// CUDA backend run one copy of each algorithm.
+#pragma once
+
+#include <cstdint>
+
+#if defined(__CUDACC__)
+#define ZORDER_HD __host__ __device__ __forceinline__
+#define ZORDER_DEVICE_CODE 1
+#else
+#define ZORDER_HD inline
+#define ZORDER_DEVICE_CODE 0
+#endif
+
+namespace zorder {
+
+// Node and primitive indices are int32 (as in the Python contract). A tree of
+// n primitives has 2n-1 nodes, so n must stay below 2^30 to keep every node
+// number representable; builders check this before allocating anything.
+using index_t = std::int32_t;
+inline constexpr std::int64_t max_primitives = (std::int64_t{1} << 30);
+
+}  // namespace zorder

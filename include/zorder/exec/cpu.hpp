@@ -1,0 +1,255 @@
+// zorder — the CPU primitives layer: for_each, reduce, exclusive_scan and
+// sort_codes over index ranges, with OpenMP. Element functions never see
+// threads; they are called here once per index.
+//
+// Determinism: every primitive partitions [0, n) into one contiguous chunk per
+// thread and combines per-chunk results in chunk order, and the sort is
+// stable, so results do not depend on the thread count.
+#pragma once
+
+#include <algorithm>
+#include <cstdint>
+#include <cstring>
+#include <memory>
+#include <vector>
+
+#if defined(_OPENMP)
+#include <omp.h>
+#endif
+
+#include "zorder/buffer.hpp"
+#include "zorder/config.hpp"
+#include "zorder/exec.hpp"
+
+namespace zorder::exec {
+
+inline int thread_count(const cpu& c) {
+#if defined(_OPENMP)
+  return c.threads > 0 ? c.threads : omp_get_max_threads();
+#else
+  (void)c;
+  return 1;
+#endif
+}
+
+inline int thread_id() {
+#if defined(_OPENMP)
+  return omp_get_thread_num();
+#else
+  return 0;
+#endif
+}
+
+// Chunk [begin, end) of thread t out of p over [0, n).
+inline void chunk(std::int64_t n, int p, int t, std::int64_t& begin, std::int64_t& end) {
+  const std::int64_t q = n / p, r = n % p;
+  begin = t * q + std::min<std::int64_t>(t, r);
+  end = begin + q + (t < r ? 1 : 0);
+}
+
+// f(i) for every i in [0, n).
+template <class F>
+void for_each(const cpu& c, std::int64_t n, F f) {
+  const int p = thread_count(c);
+  if (p == 1 || n < 2048) {  // too small to pay for a parallel region
+    for (std::int64_t i = 0; i < n; ++i) f(i);
+    return;
+  }
+#pragma omp parallel for num_threads(p) schedule(static)
+  for (std::int64_t i = 0; i < n; ++i) f(i);
+}
+
+// combine(... combine(combine(init, map(0)), map(1)) ...) with per-thread
+// partials combined in thread order: deterministic for any associative combine.
+template <class V, class Map, class Combine>
+V reduce(const cpu& c, std::int64_t n, V init, Map map, Combine combine) {
+  const int p = n < 4096 ? 1 : thread_count(c);
+  std::vector<V> part(static_cast<std::size_t>(p), init);
+  auto body = [&](int t) {
+    std::int64_t b, e;
+    chunk(n, p, t, b, e);
+    V acc = init;
+    for (std::int64_t i = b; i < e; ++i) acc = combine(acc, map(i));
+    part[static_cast<std::size_t>(t)] = acc;
+  };
+  if (p == 1) {
+    body(0);
+  } else {
+#pragma omp parallel num_threads(p)
+    body(thread_id());
+  }
+  V acc = init;
+  for (const V& v : part) acc = combine(acc, v);
+  return acc;
+}
+
+// out[i] = in[0] + ... + in[i-1]; returns the total. out may alias in.
+template <class V>
+V exclusive_scan(const cpu& c, const V* in, V* out, std::int64_t n) {
+  const int p = n < 16384 ? 1 : thread_count(c);
+  std::vector<V> part(static_cast<std::size_t>(p) + 1, V(0));
+  auto sum_chunk = [&](int t) {
+    std::int64_t b, e;
+    chunk(n, p, t, b, e);
+    V s = 0;
+    for (std::int64_t i = b; i < e; ++i) s += in[i];
+    part[static_cast<std::size_t>(t) + 1] = s;
+  };
+  auto scan_chunk = [&](int t) {
+    std::int64_t b, e;
+    chunk(n, p, t, b, e);
+    V s = part[static_cast<std::size_t>(t)];
+    for (std::int64_t i = b; i < e; ++i) {
+      const V v = in[i];
+      out[i] = s;
+      s += v;
+    }
+  };
+  if (p == 1) {
+    sum_chunk(0);
+    scan_chunk(0);
+  } else {
+#pragma omp parallel num_threads(p)
+    {
+      sum_chunk(thread_id());
+#pragma omp barrier
+#pragma omp single
+      for (int t = 0; t < p; ++t) part[static_cast<std::size_t>(t) + 1] += part[static_cast<std::size_t>(t)];
+      scan_chunk(thread_id());
+    }
+  }
+  return part[static_cast<std::size_t>(p)];
+}
+
+namespace detail {
+
+// One LSD radix pass: stable counting sort of [0, n) by the digit
+// (key(i) >> shift) & mask. load(i) -> (key, value); store(pos, key, value).
+// Each thread histograms its own chunk, offsets are laid out digit-major,
+// thread-minor, and each thread scatters its chunk in order: stable, hence
+// independent of the thread count.
+template <int DigitBits, class Load, class Store>
+void radix_pass(int p, std::int64_t n, int shift, Load load, Store store, std::uint32_t* hist) {
+  constexpr int R = 1 << DigitBits;
+  constexpr std::uint64_t mask = R - 1;
+  auto count = [&](int t) {
+    std::int64_t b, e;
+    chunk(n, p, t, b, e);
+    std::uint32_t* h = hist + std::size_t(t) * R;
+    std::memset(h, 0, sizeof(std::uint32_t) * R);
+    for (std::int64_t i = b; i < e; ++i) ++h[(std::uint64_t(load(i).first) >> shift) & mask];
+  };
+  auto offsets = [&] {
+    std::uint32_t run = 0;
+    for (int d = 0; d < R; ++d)
+      for (int t = 0; t < p; ++t) {
+        std::uint32_t& h = hist[std::size_t(t) * R + d];
+        const std::uint32_t c = h;
+        h = run;
+        run += c;
+      }
+  };
+  auto scatter = [&](int t) {
+    std::int64_t b, e;
+    chunk(n, p, t, b, e);
+    std::uint32_t* h = hist + std::size_t(t) * R;
+    for (std::int64_t i = b; i < e; ++i) {
+      const auto kv = load(i);
+      store(h[(std::uint64_t(kv.first) >> shift) & mask]++, kv.first, kv.second);
+    }
+  };
+  if (p == 1) {
+    count(0);
+    offsets();
+    scatter(0);
+    return;
+  }
+#pragma omp parallel num_threads(p)
+  {
+    const int t = thread_id();
+    count(t);
+#pragma omp barrier
+#pragma omp single
+    offsets();
+    scatter(t);
+  }
+}
+
+template <class K>
+struct kv {
+  K first;
+  std::uint32_t second;
+};
+
+}  // namespace detail
+
+// Sort the codes ascending with their input index as payload, ties by index:
+//   sorted[k] = codes[order[k]], (sorted[k], order[k]) lexicographically increasing.
+// Only the low `key_bits` bits of each code may be set. LSD radix sort with
+// 11-bit digits (bench/bench_sort.cpp compares it with vqsort, oneTBB and
+// Boost.Sort; docs/benchmarks.md has the numbers):
+//  * 32-bit codes travel packed with their index in one 64-bit word
+//    (code << 32 | index), so a pass moves 8 bytes per element and 30-bit keys
+//    need 3 passes;
+//  * 64-bit codes travel as separate key and index arrays (12 bytes).
+// The first pass reads the codes with the implicit index, the last writes the
+// outputs, so there is no separate pack or unpack pass.
+template <class Code>
+void sort_codes(const cpu& c, const Code* codes, std::int64_t n, int key_bits, Code* sorted,
+                index_t* order) {
+  constexpr int D = 11;
+  const int p = n < 65536 ? 1 : thread_count(c);
+  const int passes = std::max(1, (key_bits + D - 1) / D);
+  buffer<std::uint32_t> hist{std::size_t(p) << D};
+  using detail::kv;
+
+  auto first_load = [&](std::int64_t i) { return kv<Code>{codes[i], std::uint32_t(i)}; };
+  auto final_store = [&](std::uint32_t pos, Code k, std::uint32_t v) {
+    sorted[pos] = k;
+    order[pos] = index_t(v);
+  };
+  if (passes == 1) {
+    detail::radix_pass<D>(p, n, 0, first_load, final_store, hist.data());
+    return;
+  }
+
+  if constexpr (sizeof(Code) == 4) {
+    buffer<std::uint64_t> a{std::size_t(n)}, b{std::size_t(n)};
+    auto pack = [](std::uint64_t* dst) {
+      return [dst](std::uint32_t pos, Code k, std::uint32_t v) { dst[pos] = (std::uint64_t(k) << 32) | v; };
+    };
+    auto unpack = [](const std::uint64_t* src) {
+      return [src](std::int64_t i) { return kv<Code>{Code(src[i] >> 32), std::uint32_t(src[i])}; };
+    };
+    detail::radix_pass<D>(p, n, 0, first_load, pack(a.data()), hist.data());
+    std::uint64_t *src = a.data(), *dst = b.data();
+    for (int k = 1; k < passes - 1; ++k) {
+      detail::radix_pass<D>(p, n, k * D, unpack(src), pack(dst), hist.data());
+      std::swap(src, dst);
+    }
+    detail::radix_pass<D>(p, n, (passes - 1) * D, unpack(src), final_store, hist.data());
+  } else {
+    buffer<Code> ka{std::size_t(n)}, kb{std::size_t(n)};
+    buffer<std::uint32_t> va{std::size_t(n)}, vb{std::size_t(n)};
+    auto put = [](Code* ks, std::uint32_t* vs) {
+      return [ks, vs](std::uint32_t pos, Code k, std::uint32_t v) {
+        ks[pos] = k;
+        vs[pos] = v;
+      };
+    };
+    auto get = [](const Code* ks, const std::uint32_t* vs) {
+      return [ks, vs](std::int64_t i) { return kv<Code>{ks[i], vs[i]}; };
+    };
+    detail::radix_pass<D>(p, n, 0, first_load, put(ka.data(), va.data()), hist.data());
+    Code *ks = ka.data(), *kd = kb.data();
+    std::uint32_t *vs = va.data(), *vd = vb.data();
+    for (int k = 1; k < passes - 1; ++k) {
+      detail::radix_pass<D>(p, n, k * D, get(ks, vs), put(kd, vd), hist.data());
+      std::swap(ks, kd);
+      std::swap(vs, vd);
+    }
+    detail::radix_pass<D>(p, n, (passes - 1) * D, get(ks, vs), final_store, hist.data());
+  }
+}
+
+}  // namespace zorder::exec

@@ -1,0 +1,5 @@
+// zorder — everything public in one include.
+#pragma once
+
+#include "zorder/bvh.hpp"
+#include "zorder/exec.hpp"

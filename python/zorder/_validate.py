@@ -1,0 +1,80 @@
+"""Argument checks for the public API: every message names the argument.
+
+Types and shapes are checked here, in Python, where the messages are easy to
+make precise; values that need a pass over the data (NaN/inf, lower > upper,
+face indices) are checked by the native core inside its first parallel pass,
+so valid input pays nothing extra.
+"""
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+# Node numbers are int32 and a tree has 2n - 1 nodes.
+MAX_PRIMITIVES = 2**30 - 1
+FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+
+
+def coords(name: str, a, dtype=None) -> np.ndarray:
+    """An (n, 3) float32/float64 array, C-contiguous (copied only if needed)."""
+    if not isinstance(a, np.ndarray):
+        try:
+            a = np.asarray(a, dtype=np.float64 if dtype is None else dtype)
+        except (TypeError, ValueError) as e:
+            raise TypeError(f"{name}: expected an (n, 3) float array, got {type(a).__name__}") from e
+    if a.dtype not in FLOAT_DTYPES:
+        raise TypeError(f"{name}: expected a float32 or float64 array, got dtype {a.dtype}")
+    if dtype is not None and a.dtype != dtype:
+        raise TypeError(f"{name}: dtype {a.dtype} differs from the other coordinate array's {np.dtype(dtype)}")
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (n, 3), got {a.shape}")
+    count(name, a.shape[0])
+    return np.ascontiguousarray(a)
+
+
+def count(name: str, n: int) -> None:
+    if n == 0:
+        raise ValueError(f"{name}: need at least one primitive, got an empty array")
+    if n > MAX_PRIMITIVES:
+        raise ValueError(
+            f"{name}: {n} primitives exceed the limit of 2^30 - 1 (node numbers are int32, a tree has 2n - 1 nodes)"
+        )
+
+
+def faces(name: str, f, num_vertices: int) -> np.ndarray:
+    """An (F, 3) int32 array of vertex indices in [0, num_vertices)."""
+    if not isinstance(f, np.ndarray):
+        f = np.asarray(f)
+    if f.dtype == np.bool_ or not np.issubdtype(f.dtype, np.integer):
+        raise TypeError(f"{name}: expected an integer array of vertex indices, got dtype {f.dtype}")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (F, 3), got {f.shape}")
+    count(name, f.shape[0])
+    if f.dtype != np.int32:
+        # Range-check before narrowing so no index wraps into a valid one.
+        lo, hi = int(f.min()), int(f.max())
+        if lo < 0 or hi >= num_vertices:
+            bad = lo if lo < 0 else hi
+            raise ValueError(f"{name}: vertex index {bad} outside [0, {num_vertices})")
+        f = f.astype(np.int32)
+    return np.ascontiguousarray(f)
+
+
+def morton_bits(b) -> int:
+    if isinstance(b, bool) or not isinstance(b, numbers.Integral):
+        raise TypeError(f"morton_bits: expected 30 or 63, got {b!r}")
+    if b not in (30, 63):
+        raise ValueError(f"morton_bits: expected 30 or 63, got {b}")
+    return int(b)
+
+
+def threads(t) -> int:
+    """None (every core) -> 0 for the core; otherwise an int >= 1."""
+    if t is None:
+        return 0
+    if isinstance(t, bool) or not isinstance(t, numbers.Integral):
+        raise TypeError(f"threads: expected None or an int >= 1, got {t!r}")
+    if t < 1:
+        raise ValueError(f"threads: must be >= 1, got {t}")
+    return int(t)
