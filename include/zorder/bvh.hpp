@@ -75,13 +75,18 @@ ZORDER_HD std::uint32_t check_box(const aabb<T>& b) {
   if (b.lo.x > b.hi.x || b.lo.y > b.hi.y || b.lo.z > b.hi.z) return bad_order;
   return 0;
 }
+// Checks a source needs before box(i) can be trusted: for triangles the face
+// indices (before any vertex is read) and the vertices themselves, since the
+// min/max of box() would hide a NaN vertex.
 template <class Source>
-ZORDER_HD std::uint32_t check_indices(const Source&, std::int64_t) { return 0; }
+ZORDER_HD std::uint32_t check_source(const Source&, std::int64_t) { return 0; }
 template <class T>
-ZORDER_HD std::uint32_t check_indices(const triangle_source<T>& s, std::int64_t i) {
+ZORDER_HD std::uint32_t check_source(const triangle_source<T>& s, std::int64_t i) {
   const index_t* f = s.faces + 3 * i;
   for (int k = 0; k < 3; ++k)
     if (f[k] < 0 || f[k] >= s.num_vertices) return bad_index;
+  for (int k = 0; k < 3; ++k)
+    if (!finite3(s.vertex(f[k]))) return bad_coordinate;
   return 0;
 }
 
@@ -140,7 +145,7 @@ morton_domain<T> reduce_domain(const cpu& exec, const Source& prims) {
       exec, prims.size(), init,
       [&](std::int64_t i) {
         bounds_acc<T> a = init;
-        if ((a.flags = check_indices(prims, i)) != 0) return a;
+        if ((a.flags = check_source(prims, i)) != 0) return a;
         const aabb<T> b = prims.box(i);
         if ((a.flags = check_box(b)) != 0) return a;
         const vec3<T> c = centre(b);
@@ -152,7 +157,7 @@ morton_domain<T> reduce_domain(const cpu& exec, const Source& prims) {
       });
   if (acc.flags) {  // error path: find the first bad primitive for the message
     for (std::int64_t i = 0; i < prims.size(); ++i) {
-      std::uint32_t f = check_indices(prims, i);
+      std::uint32_t f = check_source(prims, i);
       if (!f) f = check_box(prims.box(i));
       if (f) throw std::invalid_argument(describe(prims, i, f));
     }

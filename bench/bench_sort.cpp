@@ -1,0 +1,545 @@
+// Our CPU sort (zorder::exec::sort_codes, LSD radix, 11-bit digits) against
+// well-kept libraries, on real Morton codes (a mesh) and uniform random keys,
+// 30-bit and 63-bit, at 1 and 2 threads. docs/sort.md has the numbers.
+//
+//   bench_sort [mesh-stem] [repeats]      (default /tmp/dragon, 7)
+//
+// Every candidate produces the same outputs as sort_codes: the sorted codes
+// and the permutation `order`, ascending by (code, input index). Times include
+// whatever packing/unpacking a library needs for that (pack into its element
+// type, sort, unpack into codes + order) and the allocation of its work
+// array; the output arrays are allocated once, outside the timing, for
+// everyone. Each candidate's output is compared with sort_codes' output and a
+// FAIL line is printed on any difference.
+//
+// Peers, each optional (bench/CMakeLists.txt defines the macros):
+//   ZORDER_BENCH_HWY   Google Highway vqsort (single-threaded)
+//   ZORDER_BENCH_TBB   oneTBB parallel_sort
+//   ZORDER_BENCH_BOOST Boost.Sort block_indirect_sort / sample_sort /
+//                      parallel_stable_sort / spreadsort (single-threaded)
+// "zorder D=.." rows are variants of our radix sort (the same radix_pass with
+// another digit width, or another 63-bit layout) to see whether cpu.hpp should
+// change.
+#include <algorithm>
+#include <chrono>
+#include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <functional>
+#include <random>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "mesh_io.hpp"
+#include "zorder/zorder.hpp"
+
+#if ZORDER_BENCH_HWY
+#include <hwy/contrib/sort/vqsort.h>
+#endif
+#if ZORDER_BENCH_TBB
+#include <tbb/global_control.h>
+#include <tbb/parallel_sort.h>
+#endif
+#if ZORDER_BENCH_BOOST
+#include <boost/sort/sort.hpp>
+#include <boost/sort/spreadsort/integer_sort.hpp>
+#endif
+
+using zorder::index_t;
+using clk = std::chrono::steady_clock;
+
+namespace {
+
+// ---------------------------------------------------------------- helpers
+
+// f(begin, end) over t contiguous chunks of [0, n) on std::threads (not
+// OpenMP, so that idle OpenMP workers never spin against the library's own
+// threads); used for the peers' pack and unpack loops.
+template <class F>
+void par_for(int t, std::int64_t n, F f) {
+  if (t <= 1 || n < 65536) {
+    f(std::int64_t(0), n);
+    return;
+  }
+  std::vector<std::thread> th;
+  for (int k = 1; k < t; ++k) {
+    std::int64_t b, e;
+    zorder::exec::chunk(n, t, k, b, e);
+    th.emplace_back([=] { f(b, e); });
+  }
+  std::int64_t b, e;
+  zorder::exec::chunk(n, t, 0, b, e);
+  f(b, e);
+  for (auto& x : th) x.join();
+}
+
+struct pair63 {  // 63-bit code with its index, for comparison sorts
+  std::uint64_t code;
+  std::uint32_t index;
+};
+inline bool operator<(const pair63& a, const pair63& b) {
+  return a.code < b.code || (a.code == b.code && a.index < b.index);
+}
+
+template <class Code>
+using sort_fn = std::function<void(const Code*, std::int64_t, Code*, index_t*)>;
+
+struct row {
+  std::string cas;
+  int threads;
+  std::string lib;
+  double best, median, mkeys, ratio;
+  bool ok;
+};
+
+std::vector<row> g_rows;
+
+template <class Code>
+struct runner {
+  std::string cas;
+  const Code* codes;
+  std::int64_t n;
+  int threads;
+  int repeats;
+  const Code* ref_sorted;
+  const index_t* ref_order;
+  Code* sorted;
+  index_t* order;
+  double zorder_best = 0;
+
+  void run(const std::string& lib, const sort_fn<Code>& f) {
+    std::memset(sorted, 0xff, sizeof(Code) * std::size_t(n));
+    std::memset(order, 0xff, sizeof(index_t) * std::size_t(n));
+    f(codes, n, sorted, order);  // warm-up
+    std::vector<double> ms;
+    for (int r = 0; r < repeats; ++r) {
+      const auto t0 = clk::now();
+      f(codes, n, sorted, order);
+      ms.push_back(std::chrono::duration<double, std::milli>(clk::now() - t0).count());
+    }
+    std::sort(ms.begin(), ms.end());
+    const double best = ms.front(), median = ms[ms.size() / 2];
+    const bool ok = std::memcmp(sorted, ref_sorted, sizeof(Code) * std::size_t(n)) == 0 &&
+                    std::memcmp(order, ref_order, sizeof(index_t) * std::size_t(n)) == 0;
+    if (!ok) {
+      std::int64_t k = 0;
+      while (k < n && sorted[k] == ref_sorted[k] && order[k] == ref_order[k]) ++k;
+      std::printf("FAIL %s threads=%d %s: output differs from zorder at k=%lld\n", cas.c_str(), threads,
+                  lib.c_str(), (long long)k);
+    }
+    if (lib == "zorder sort_codes") zorder_best = best;
+    const double ratio = zorder_best > 0 ? best / zorder_best : 0;
+    g_rows.push_back({cas, threads, lib, best, median, double(n) / best / 1e3, ratio, ok});
+    std::printf("%-14s %3d  %-36s %9.2f %9.2f %9.1f %7.2f%s\n", cas.c_str(), threads, lib.c_str(), best, median,
+                double(n) / best / 1e3, ratio, ok ? "" : "  FAIL");
+    std::fflush(stdout);
+  }
+};
+
+// ------------------------------------------- variants of our radix sort
+// The algorithm of zorder::exec::sort_codes with the digit width D as a
+// parameter (same radix_pass, same fused pack/unpack in first/last pass).
+// Aos63 = true moves 63-bit codes as one 16-byte {code, index} record per
+// element instead of separate key and index arrays.
+template <int D, bool Aos63 = false, class Code>
+void radix_variant(int threads, const Code* codes, std::int64_t n, int key_bits, Code* sorted, index_t* order) {
+  using zorder::buffer;
+  using zorder::exec::detail::kv;
+  using zorder::exec::detail::radix_pass;
+  const int p = n < 65536 ? 1 : threads;
+  const int passes = std::max(1, (key_bits + D - 1) / D);
+  buffer<std::uint32_t> hist{std::size_t(p) << D};
+  auto first_load = [&](std::int64_t i) { return kv<Code>{codes[i], std::uint32_t(i)}; };
+  auto final_store = [&](std::uint32_t pos, Code k, std::uint32_t v) {
+    sorted[pos] = k;
+    order[pos] = index_t(v);
+  };
+  if (passes == 1) {
+    radix_pass<D>(p, n, 0, first_load, final_store, hist.data());
+    return;
+  }
+  if constexpr (sizeof(Code) == 4) {
+    buffer<std::uint64_t> a{std::size_t(n)}, b{std::size_t(n)};
+    auto pack = [](std::uint64_t* dst) {
+      return [dst](std::uint32_t pos, Code k, std::uint32_t v) { dst[pos] = (std::uint64_t(k) << 32) | v; };
+    };
+    auto unpack = [](const std::uint64_t* src) {
+      return [src](std::int64_t i) { return kv<Code>{Code(src[i] >> 32), std::uint32_t(src[i])}; };
+    };
+    radix_pass<D>(p, n, 0, first_load, pack(a.data()), hist.data());
+    std::uint64_t *src = a.data(), *dst = b.data();
+    for (int k = 1; k < passes - 1; ++k) {
+      radix_pass<D>(p, n, k * D, unpack(src), pack(dst), hist.data());
+      std::swap(src, dst);
+    }
+    radix_pass<D>(p, n, (passes - 1) * D, unpack(src), final_store, hist.data());
+  } else if constexpr (Aos63) {
+    struct alignas(16) rec {
+      Code k;
+      std::uint64_t v;
+    };
+    buffer<rec> a{std::size_t(n)}, b{std::size_t(n)};
+    auto put = [](rec* d) { return [d](std::uint32_t pos, Code k, std::uint32_t v) { d[pos] = rec{k, v}; }; };
+    auto get = [](const rec* s) {
+      return [s](std::int64_t i) { return kv<Code>{s[i].k, std::uint32_t(s[i].v)}; };
+    };
+    radix_pass<D>(p, n, 0, first_load, put(a.data()), hist.data());
+    rec *src = a.data(), *dst = b.data();
+    for (int k = 1; k < passes - 1; ++k) {
+      radix_pass<D>(p, n, k * D, get(src), put(dst), hist.data());
+      std::swap(src, dst);
+    }
+    radix_pass<D>(p, n, (passes - 1) * D, get(src), final_store, hist.data());
+  } else {
+    buffer<Code> ka{std::size_t(n)}, kb{std::size_t(n)};
+    buffer<std::uint32_t> va{std::size_t(n)}, vb{std::size_t(n)};
+    auto put = [](Code* ks, std::uint32_t* vs) {
+      return [ks, vs](std::uint32_t pos, Code k, std::uint32_t v) {
+        ks[pos] = k;
+        vs[pos] = v;
+      };
+    };
+    auto get = [](const Code* ks, const std::uint32_t* vs) {
+      return [ks, vs](std::int64_t i) { return kv<Code>{ks[i], vs[i]}; };
+    };
+    radix_pass<D>(p, n, 0, first_load, put(ka.data(), va.data()), hist.data());
+    Code *ks = ka.data(), *kd = kb.data();
+    std::uint32_t *vs = va.data(), *vd = vb.data();
+    for (int k = 1; k < passes - 1; ++k) {
+      radix_pass<D>(p, n, k * D, get(ks, vs), put(kd, vd), hist.data());
+      std::swap(ks, kd);
+      std::swap(vs, vd);
+    }
+    radix_pass<D>(p, n, (passes - 1) * D, get(ks, vs), final_store, hist.data());
+  }
+}
+
+// ------------------------------------------------------- packed helpers
+// 30-bit: one uint64 word (code << 32 | index) sorts ascending exactly as
+// (code, index).
+inline void pack30(int t, const std::uint32_t* c, std::int64_t n, std::uint64_t* w) {
+  par_for(t, n, [=](std::int64_t b, std::int64_t e) {
+    for (std::int64_t i = b; i < e; ++i) w[i] = (std::uint64_t(c[i]) << 32) | std::uint64_t(i);
+  });
+}
+inline void unpack30(int t, const std::uint64_t* w, std::int64_t n, std::uint32_t* s, index_t* o) {
+  par_for(t, n, [=](std::int64_t b, std::int64_t e) {
+    for (std::int64_t i = b; i < e; ++i) {
+      s[i] = std::uint32_t(w[i] >> 32);
+      o[i] = index_t(std::uint32_t(w[i]));
+    }
+  });
+}
+inline void pack63(int t, const std::uint64_t* c, std::int64_t n, pair63* w) {
+  par_for(t, n, [=](std::int64_t b, std::int64_t e) {
+    for (std::int64_t i = b; i < e; ++i) w[i] = pair63{c[i], std::uint32_t(i)};
+  });
+}
+inline void unpack63(int t, const pair63* w, std::int64_t n, std::uint64_t* s, index_t* o) {
+  par_for(t, n, [=](std::int64_t b, std::int64_t e) {
+    for (std::int64_t i = b; i < e; ++i) {
+      s[i] = w[i].code;
+      o[i] = index_t(w[i].index);
+    }
+  });
+}
+
+// ------------------------------------------------------------ one case
+void bench30(const std::string& cas, const std::vector<std::uint32_t>& codes, int repeats) {
+  const std::int64_t n = std::int64_t(codes.size());
+  const std::uint32_t* c = codes.data();
+  zorder::buffer<std::uint32_t> ref_s(n), out_s(n);
+  zorder::buffer<index_t> ref_o(n), out_o(n);
+  zorder::exec::sort_codes(zorder::cpu{1}, c, n, 30, ref_s.data(), ref_o.data());
+  for (std::int64_t k = 1; k < n; ++k)  // the reference itself: (code, index) strictly increasing
+    if (!(ref_s[k - 1] < ref_s[k] || (ref_s[k - 1] == ref_s[k] && ref_o[k - 1] < ref_o[k])) ||
+        c[ref_o[k]] != ref_s[k])
+      std::printf("FAIL %s: zorder reference not sorted at %lld\n", cas.c_str(), (long long)k);
+  for (int t = 1; t <= 2; ++t) {
+    runner<std::uint32_t> R{cas, c, n, t, repeats, ref_s.data(), ref_o.data(), out_s.data(), out_o.data()};
+    R.run("zorder sort_codes", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
+      zorder::exec::sort_codes(zorder::cpu{t}, c, n, 30, s, o);
+    });
+    R.run("zorder D=8 (4 passes)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
+      radix_variant<8>(t, c, n, 30, s, o);
+    });
+    R.run("zorder D=10 (3 passes)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
+      radix_variant<10>(t, c, n, 30, s, o);
+    });
+    R.run("zorder D=15 (2 passes)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
+      radix_variant<15>(t, c, n, 30, s, o);
+    });
+    if (t == 1)
+      R.run("std::sort u64 +pack", [](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
+        zorder::buffer<std::uint64_t> w(n);
+        pack30(1, c, n, w.data());
+        std::sort(w.begin(), w.end());
+        unpack30(1, w.data(), n, s, o);
+      });
+#if ZORDER_BENCH_HWY
+    R.run("hwy vqsort u64 +pack (sort 1 thr)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
+                                                   index_t* o) {
+      static hwy::Sorter sorter;
+      zorder::buffer<std::uint64_t> w(n);
+      pack30(t, c, n, w.data());
+      sorter(w.data(), std::size_t(n), hwy::SortAscending());
+      unpack30(t, w.data(), n, s, o);
+    });
+#endif
+#if ZORDER_BENCH_TBB
+    {
+      tbb::global_control gc(tbb::global_control::max_allowed_parallelism, std::size_t(t));
+      R.run("tbb parallel_sort u64 +pack", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
+                                                index_t* o) {
+        zorder::buffer<std::uint64_t> w(n);
+        pack30(t, c, n, w.data());
+        tbb::parallel_sort(w.begin(), w.end());
+        unpack30(t, w.data(), n, s, o);
+      });
+    }
+#endif
+#if ZORDER_BENCH_BOOST
+    R.run("boost block_indirect_sort u64 +pack", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
+                                                     index_t* o) {
+      zorder::buffer<std::uint64_t> w(n);
+      pack30(t, c, n, w.data());
+      boost::sort::block_indirect_sort(w.begin(), w.end(), std::uint32_t(t));
+      unpack30(t, w.data(), n, s, o);
+    });
+    R.run("boost sample_sort u64 +pack", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
+                                             index_t* o) {
+      zorder::buffer<std::uint64_t> w(n);
+      pack30(t, c, n, w.data());
+      boost::sort::sample_sort(w.begin(), w.end(), std::uint32_t(t));
+      unpack30(t, w.data(), n, s, o);
+    });
+    R.run("boost parallel_stable_sort u64 +pack", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
+                                                      index_t* o) {
+      zorder::buffer<std::uint64_t> w(n);
+      pack30(t, c, n, w.data());
+      boost::sort::parallel_stable_sort(w.begin(), w.end(), std::uint32_t(t));
+      unpack30(t, w.data(), n, s, o);
+    });
+    R.run("boost spreadsort u64 +pack (sort 1 thr)", [t](const std::uint32_t* c, std::int64_t n,
+                                                         std::uint32_t* s, index_t* o) {
+      zorder::buffer<std::uint64_t> w(n);
+      pack30(t, c, n, w.data());
+      boost::sort::spreadsort::integer_sort(w.begin(), w.end());
+      unpack30(t, w.data(), n, s, o);
+    });
+#endif
+  }
+}
+
+void bench63(const std::string& cas, const std::vector<std::uint64_t>& codes, int repeats) {
+  const std::int64_t n = std::int64_t(codes.size());
+  const std::uint64_t* c = codes.data();
+  zorder::buffer<std::uint64_t> ref_s(n), out_s(n);
+  zorder::buffer<index_t> ref_o(n), out_o(n);
+  zorder::exec::sort_codes(zorder::cpu{1}, c, n, 63, ref_s.data(), ref_o.data());
+  for (std::int64_t k = 1; k < n; ++k)
+    if (!(ref_s[k - 1] < ref_s[k] || (ref_s[k - 1] == ref_s[k] && ref_o[k - 1] < ref_o[k])) ||
+        c[ref_o[k]] != ref_s[k])
+      std::printf("FAIL %s: zorder reference not sorted at %lld\n", cas.c_str(), (long long)k);
+  for (int t = 1; t <= 2; ++t) {
+    runner<std::uint64_t> R{cas, c, n, t, repeats, ref_s.data(), ref_o.data(), out_s.data(), out_o.data()};
+    R.run("zorder sort_codes", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
+      zorder::exec::sort_codes(zorder::cpu{t}, c, n, 63, s, o);
+    });
+    R.run("zorder D=8 (8 passes)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
+      radix_variant<8>(t, c, n, 63, s, o);
+    });
+    R.run("zorder D=13 (5 passes)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
+      radix_variant<13>(t, c, n, 63, s, o);
+    });
+    R.run("zorder D=16 (4 passes)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
+      radix_variant<16>(t, c, n, 63, s, o);
+    });
+    R.run("zorder D=11 16B records", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
+      radix_variant<11, true>(t, c, n, 63, s, o);
+    });
+    if (t == 1)
+      R.run("std::sort pair +pack", [](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
+        zorder::buffer<pair63> w(n);
+        pack63(1, c, n, w.data());
+        std::sort(w.begin(), w.end());
+        unpack63(1, w.data(), n, s, o);
+      });
+#if ZORDER_BENCH_HWY
+    // uint128_t compares (hi, lo): hi = code, lo = index gives (code, index).
+    R.run("hwy vqsort u128 +pack (sort 1 thr)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
+                                                    index_t* o) {
+      static hwy::Sorter sorter;
+      zorder::buffer<hwy::uint128_t> w(n);
+      hwy::uint128_t* wp = w.data();
+      par_for(t, n, [=](std::int64_t b, std::int64_t e) {
+        for (std::int64_t i = b; i < e; ++i) wp[i] = hwy::uint128_t{std::uint64_t(i), c[i]};
+      });
+      sorter(wp, std::size_t(n), hwy::SortAscending());
+      par_for(t, n, [=](std::int64_t b, std::int64_t e) {
+        for (std::int64_t i = b; i < e; ++i) {
+          s[i] = wp[i].hi;
+          o[i] = index_t(wp[i].lo);
+        }
+      });
+    });
+    // K64V64 compares the key only, so equal codes come out in any order; a
+    // fix-up pass sorts each run of equal codes by index.
+    R.run("hwy vqsort k64v64 +pack+tie fix (1 thr)", [t](const std::uint64_t* c, std::int64_t n,
+                                                          std::uint64_t* s, index_t* o) {
+      static hwy::Sorter sorter;
+      zorder::buffer<hwy::K64V64> w(n);
+      hwy::K64V64* wp = w.data();
+      par_for(t, n, [=](std::int64_t b, std::int64_t e) {
+        for (std::int64_t i = b; i < e; ++i) {
+          wp[i].value = std::uint64_t(i);
+          wp[i].key = c[i];
+        }
+      });
+      sorter(wp, std::size_t(n), hwy::SortAscending());
+      par_for(t, n, [=](std::int64_t b, std::int64_t e) {
+        for (std::int64_t i = b; i < e; ++i) {
+          s[i] = wp[i].key;
+          o[i] = index_t(wp[i].value);
+        }
+      });
+      for (std::int64_t i = 0; i + 1 < n;) {  // runs of equal codes (serial; runs are rare and short)
+        if (s[i + 1] != s[i]) {
+          ++i;
+          continue;
+        }
+        std::int64_t j = i + 1;
+        while (j + 1 < n && s[j + 1] == s[i]) ++j;
+        std::sort(o + i, o + j + 1);
+        i = j + 1;
+      }
+    });
+#endif
+#if ZORDER_BENCH_TBB
+    {
+      tbb::global_control gc(tbb::global_control::max_allowed_parallelism, std::size_t(t));
+      R.run("tbb parallel_sort pair +pack", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
+                                                 index_t* o) {
+        zorder::buffer<pair63> w(n);
+        pack63(t, c, n, w.data());
+        tbb::parallel_sort(w.begin(), w.end());
+        unpack63(t, w.data(), n, s, o);
+      });
+    }
+#endif
+#if ZORDER_BENCH_BOOST
+    R.run("boost block_indirect_sort pair +pack", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
+                                                      index_t* o) {
+      zorder::buffer<pair63> w(n);
+      pack63(t, c, n, w.data());
+      boost::sort::block_indirect_sort(w.begin(), w.end(), std::less<pair63>(), std::uint32_t(t));
+      unpack63(t, w.data(), n, s, o);
+    });
+    R.run("boost sample_sort pair +pack", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
+                                              index_t* o) {
+      zorder::buffer<pair63> w(n);
+      pack63(t, c, n, w.data());
+      boost::sort::sample_sort(w.begin(), w.end(), std::less<pair63>(), std::uint32_t(t));
+      unpack63(t, w.data(), n, s, o);
+    });
+    // Stable, so comparing the code alone keeps ties in index order.
+    R.run("boost parallel_stable_sort pair +pack", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
+                                                       index_t* o) {
+      zorder::buffer<pair63> w(n);
+      pack63(t, c, n, w.data());
+      boost::sort::parallel_stable_sort(
+          w.begin(), w.end(), [](const pair63& a, const pair63& b) { return a.code < b.code; }, std::uint32_t(t));
+      unpack63(t, w.data(), n, s, o);
+    });
+    R.run("boost spreadsort pair +pack (sort 1 thr)", [t](const std::uint64_t* c, std::int64_t n,
+                                                          std::uint64_t* s, index_t* o) {
+      zorder::buffer<pair63> w(n);
+      pack63(t, c, n, w.data());
+      boost::sort::spreadsort::integer_sort(
+          w.begin(), w.end(), [](const pair63& x, unsigned shift) { return x.code >> shift; },
+          std::less<pair63>());
+      unpack63(t, w.data(), n, s, o);
+    });
+#endif
+  }
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const std::string stem = argc > 1 ? argv[1] : "/tmp/dragon";
+  const int repeats = std::max(1, argc > 2 ? std::atoi(argv[2]) : 7);
+  std::printf("bench_sort: best and median of %d runs after 1 warm-up; times in ms and include any\n"
+              "pack/unpack and work-array allocation a library needs to output sorted codes + order.\n"
+              "ratio = best / best of zorder sort_codes at the same thread count (>1: slower than zorder).\n"
+              "vqsort and spreadsort sort on 1 thread; at threads=2 only their pack/unpack uses 2.\n"
+              "peers:%s%s%s\n\n",
+              repeats,
+#if ZORDER_BENCH_HWY
+              " hwy-vqsort",
+#else
+              "",
+#endif
+#if ZORDER_BENCH_TBB
+              " oneTBB",
+#else
+              "",
+#endif
+#if ZORDER_BENCH_BOOST
+              " Boost.Sort"
+#else
+              ""
+#endif
+  );
+  std::printf("%-14s %3s  %-36s %9s %9s %9s %7s\n", "case", "thr", "library", "best ms", "median", "Mkeys/s",
+              "ratio");
+
+  // (a) real Morton codes of the mesh, unsorted (input order), exactly as
+  // build_bvh computes them: the centre of each triangle's box in the domain.
+  try {
+    const bench::mesh m = bench::read_mesh(stem);
+    const zorder::triangle_source<float> src{m.vertices.data(), m.faces.data(), m.num_faces(), m.num_vertices()};
+    const std::int64_t n = src.size();
+    const std::string name = stem.substr(stem.find_last_of('/') + 1);
+    for (int bits : {30, 63}) {
+      zorder::bvh_options opt;
+      opt.morton_bits = bits;
+      const auto tree = zorder::build_bvh(zorder::cpu{}, src, opt);
+      if (bits == 30) {
+        std::vector<std::uint32_t> codes(n);
+        for (std::int64_t i = 0; i < n; ++i) codes[i] = zorder::morton_encode<30>(zorder::centre(src.box(i)), tree.domain);
+        std::vector<std::uint32_t> chk(codes);
+        std::sort(chk.begin(), chk.end());
+        if (!std::equal(chk.begin(), chk.end(), tree.morton30.begin())) std::printf("FAIL %s: codes != tree.morton30\n", name.c_str());
+        bench30(name + "30", codes, repeats);
+      } else {
+        std::vector<std::uint64_t> codes(n);
+        for (std::int64_t i = 0; i < n; ++i) codes[i] = zorder::morton_encode<63>(zorder::centre(src.box(i)), tree.domain);
+        std::vector<std::uint64_t> chk(codes);
+        std::sort(chk.begin(), chk.end());
+        if (!std::equal(chk.begin(), chk.end(), tree.morton63.begin())) std::printf("FAIL %s: codes != tree.morton63\n", name.c_str());
+        bench63(name + "63", codes, repeats);
+      }
+    }
+  } catch (const std::exception& e) {
+    std::printf("skipping mesh %s: %s\n", stem.c_str(), e.what());
+  }
+
+  // (b) uniform random keys, fixed seed.
+  for (std::int64_t n : {std::int64_t(1000000), std::int64_t(10000000)}) {
+    const std::string tag = n == 1000000 ? "1e6" : "1e7";
+    std::mt19937_64 rng(12345);
+    std::vector<std::uint32_t> c30(n);
+    for (auto& x : c30) x = std::uint32_t(rng() >> 34);  // 30 bits
+    bench30("rand30 " + tag, c30, repeats);
+    std::vector<std::uint64_t> c63(n);
+    for (auto& x : c63) x = rng() >> 1;  // 63 bits
+    bench63("rand63 " + tag, c63, repeats);
+  }
+  std::size_t fails = 0;
+  for (const row& r : g_rows) fails += !r.ok;
+  std::printf("\n%zu rows, %zu FAIL\n", g_rows.size(), fails);
+  return fails ? 1 : 0;
+}

@@ -1,0 +1,66 @@
+// The CPU primitives layer: sort_codes against std::stable_sort, scans and
+// reductions against serial loops, for several thread counts.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cstdint>
+#include <numeric>
+#include <random>
+#include <vector>
+
+#include "zorder/exec/cpu.hpp"
+
+using namespace zorder;
+
+template <class Code>
+void check_sort(std::int64_t n, int bits, int distinct, unsigned seed) {
+  std::mt19937_64 rng(seed);
+  const Code mask = bits == int(sizeof(Code) * 8) ? ~Code(0) : Code((Code(1) << bits) - 1);
+  std::vector<Code> pool(std::size_t(std::max(distinct, 1)));
+  for (auto& v : pool) v = Code(rng()) & mask;
+  std::vector<Code> codes(static_cast<std::size_t>(n));
+  for (auto& v : codes) v = distinct ? pool[rng() % pool.size()] : Code(Code(rng()) & mask);
+  std::vector<index_t> expect(static_cast<std::size_t>(n));
+  std::iota(expect.begin(), expect.end(), 0);
+  std::stable_sort(expect.begin(), expect.end(), [&](index_t a, index_t b) { return codes[a] < codes[b]; });
+  for (int threads : {1, 2, 3}) {
+    std::vector<Code> sorted(static_cast<std::size_t>(n));
+    std::vector<index_t> order(static_cast<std::size_t>(n));
+    exec::sort_codes(cpu{threads}, codes.data(), n, bits, sorted.data(), order.data());
+    ASSERT_EQ(order, expect) << "n=" << n << " bits=" << bits << " threads=" << threads;
+    for (std::int64_t i = 0; i < n; ++i) ASSERT_EQ(sorted[i], codes[order[i]]);
+  }
+}
+
+TEST(SortCodes, MatchesStableSort) {
+  for (std::int64_t n : {1, 2, 3, 100, 65535, 65536, 65537, 300001}) {
+    check_sort<std::uint32_t>(n, 30, 0, 1);
+    check_sort<std::uint32_t>(n, 30, 7, 2);
+    check_sort<std::uint32_t>(n, 10, 0, 3);  // one pass
+    check_sort<std::uint64_t>(n, 63, 0, 4);
+    check_sort<std::uint64_t>(n, 63, 5, 5);
+    check_sort<std::uint64_t>(n, 22, 0, 6);  // two passes
+  }
+}
+
+TEST(Primitives, ReduceAndScanMatchSerial) {
+  for (std::int64_t n : {0, 1, 5, 4096, 16384, 100003}) {
+    std::vector<std::int64_t> v(static_cast<std::size_t>(n));
+    std::mt19937 rng(static_cast<unsigned>(n));
+    for (auto& x : v) x = rng() % 100;
+    std::vector<std::int64_t> expect(static_cast<std::size_t>(n));
+    std::int64_t run = 0;
+    for (std::int64_t i = 0; i < n; ++i) expect[i] = run, run += v[i];
+    for (int threads : {1, 2, 3}) {
+      std::vector<std::int64_t> out(static_cast<std::size_t>(n));
+      EXPECT_EQ(exec::exclusive_scan(cpu{threads}, v.data(), out.data(), n), run);
+      EXPECT_EQ(out, expect);
+      EXPECT_EQ(exec::reduce(cpu{threads}, n, std::int64_t(0), [&](std::int64_t i) { return v[i]; },
+                             [](std::int64_t a, std::int64_t b) { return a + b; }),
+                run);
+      std::vector<int> hits(static_cast<std::size_t>(n), 0);
+      exec::for_each(cpu{threads}, n, [&](std::int64_t i) { hits[i] += 1; });
+      EXPECT_TRUE(std::all_of(hits.begin(), hits.end(), [](int h) { return h == 1; }));
+    }
+  }
+}

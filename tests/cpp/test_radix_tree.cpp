@@ -1,0 +1,112 @@
+// The radix tree: the paper's Figure 2/3 golden example, then the parallel
+// construction against the naive top-down reference on many inputs.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cstdint>
+#include <random>
+#include <vector>
+
+#include "reference.hpp"
+#include "zorder/detail/radix_tree.hpp"
+#include "zorder/exec/cpu.hpp"
+
+using namespace zorder;
+
+namespace {
+
+template <int Bits>
+ref::tree<morton_code_t<Bits>> build(const std::vector<morton_code_t<Bits>>& k, int threads,
+                                     lmax_search s = {}) {
+  const std::int64_t n = std::int64_t(k.size());
+  ref::tree<morton_code_t<Bits>> t;
+  t.children.assign(std::size_t(2 * (n - 1)), -2);
+  t.parent.assign(std::size_t(2 * n - 1), -2);
+  t.parent[0] = -1;
+  index_t* ch = t.children.data();
+  index_t* par = t.parent.data();
+  const auto* kp = k.data();
+  exec::for_each(cpu{threads}, n - 1, [=](std::int64_t i) { build_radix_node<Bits>(i, kp, n, ch, par, s); });
+  return t;
+}
+
+}  // namespace
+
+// Figure 2: eight 5-bit keys. Figure 3: the internal nodes' layout.
+TEST(RadixTree, PaperFigure3Golden) {
+  const std::uint32_t keys5[8] = {0b00001, 0b00010, 0b00100, 0b00101, 0b10011, 0b11000, 0b11001, 0b11110};
+  std::vector<std::uint32_t> k;
+  for (std::uint32_t v : keys5) k.push_back(v << 25);  // the 5 bits lead the 30-bit code
+  const auto t = build<30>(k, 1);
+  const int L = 7;  // leaf i is node n-1+i
+  const std::vector<std::int32_t> expect = {
+      3,     4,       // I0 = [0,7], split at gamma 3
+      L + 0, L + 1,   // I1 = [0,1]
+      L + 2, L + 3,   // I2 = [2,3]
+      1,     2,       // I3 = [0,3], split at gamma 1
+      L + 4, 5,       // I4 = [4,7], split at gamma 4
+      6,     L + 7,   // I5 = [5,7], split at gamma 6
+      L + 5, L + 6};  // I6 = [5,6]
+  EXPECT_EQ(t.children, expect);
+  EXPECT_EQ(t.parent[0], -1);
+  EXPECT_EQ(t.parent[3], 0);
+  EXPECT_EQ(t.parent[L + 7], 5);
+}
+
+TEST(RadixTree, AllDuplicatesUseTheIndexFallback) {
+  const std::vector<std::uint64_t> k(37, 12345);
+  const auto t = build<63>(k, 2);
+  const auto r = ref::radix_tree(k, 63);
+  EXPECT_EQ(t.children, r.children);
+  EXPECT_EQ(t.parent, r.parent);
+}
+
+template <class Code>
+std::vector<Code> random_sorted(std::int64_t n, int bits, unsigned seed, int distinct) {
+  std::mt19937_64 rng(seed);
+  std::vector<Code> pool(std::size_t(std::max(distinct, 1)));
+  for (auto& v : pool) v = Code(rng() & ((Code(1) << bits) - 1));
+  std::vector<Code> k(static_cast<std::size_t>(n));
+  for (auto& v : k) v = distinct > 0 ? pool[rng() % pool.size()] : Code(rng() & ((Code(1) << bits) - 1));
+  std::sort(k.begin(), k.end());
+  return k;
+}
+
+class RadixTreeOracle : public ::testing::TestWithParam<std::tuple<std::int64_t, int, unsigned>> {};
+
+TEST_P(RadixTreeOracle, MatchesNaiveReferenceForEveryThreadCount) {
+  const auto [n, distinct, seed] = GetParam();
+  SCOPED_TRACE("n=" + std::to_string(n) + " distinct=" + std::to_string(distinct) + " seed=" + std::to_string(seed));
+  {
+    const auto k = random_sorted<std::uint32_t>(n, 30, seed, distinct);
+    const auto r = ref::radix_tree(k, 30);
+    for (int threads : {1, 2, 3}) {
+      const auto t = build<30>(k, threads);
+      ASSERT_EQ(t.children, r.children) << "30-bit, threads " << threads;
+      ASSERT_EQ(t.parent, r.parent) << "30-bit, threads " << threads;
+    }
+    // The paper's original search (l_max from 2, doubling) gives the same tree.
+    const auto t2 = build<30>(k, 2, lmax_search{2, 1});
+    ASSERT_EQ(t2.children, r.children);
+  }
+  {
+    const auto k = random_sorted<std::uint64_t>(n, 63, seed + 1000, distinct);
+    const auto r = ref::radix_tree(k, 63);
+    for (int threads : {1, 2}) {
+      const auto t = build<63>(k, threads);
+      ASSERT_EQ(t.children, r.children) << "63-bit, threads " << threads;
+      ASSERT_EQ(t.parent, r.parent) << "63-bit, threads " << threads;
+    }
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    Sizes, RadixTreeOracle,
+    ::testing::Combine(::testing::Values<std::int64_t>(2, 3, 4, 5, 7, 8, 9, 15, 16, 17, 127, 128, 129, 255, 256, 257,
+                                                       1023, 1025, 4095, 4097, 9999, 70001),
+                       ::testing::Values(0 /* all distinct-ish */, 1 /* all equal */, 3, 50),
+                       ::testing::Values(7u)));
+
+INSTANTIATE_TEST_SUITE_P(RandomSizes, RadixTreeOracle,
+                         ::testing::Combine(::testing::Values<std::int64_t>(6, 33, 611, 2900, 31337),
+                                            ::testing::Values(0, 2, 1000), ::testing::Values(11u, 12u)));
