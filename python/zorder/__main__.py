@@ -1,0 +1,124 @@
+"""zorder's command line.
+
+    python -m zorder bench [FILE ...] [--threads 1,2] [--bits 30|63] [--repeats 7]
+
+builds a BVH over each mesh (the shipped Stanford Bunny by default) and prints
+the paper's Table 1 breakdown — milliseconds per stage, Mprims/s — beside the
+time of the sort alone on the same codes, for each thread count.
+"""
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+
+import numpy as np
+
+from . import BVH, _core, io, max_threads
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _parse_threads(s: str | None) -> list[int]:
+    if s is None:
+        top = max_threads()
+        return [1] if top == 1 else [1, top]
+    try:
+        out = [int(x) for x in s.split(",") if x.strip()]
+    except ValueError:
+        raise SystemExit(f"--threads: expected N or a list like 1,2; got {s!r}")
+    if not out or min(out) < 1:
+        raise SystemExit(f"--threads: thread counts must be >= 1; got {s!r}")
+    return out
+
+
+def _build(geom: io.Geometry, bits: int, threads: int) -> BVH:
+    if geom.faces is not None:
+        return BVH.from_triangles(geom.vertices, geom.faces, morton_bits=bits, threads=threads)
+    return BVH.from_points(geom.points, morton_bits=bits, threads=threads)
+
+
+def bench_geometry(geom: io.Geometry, bits: int, threads: list[int], repeats: int) -> list[dict]:
+    """Best-of-`repeats` stage times (by total) per thread count, after one warm-up."""
+    rows = []
+    for t in threads:
+        _build(geom, bits, t)  # warm-up: page in the input, start the thread pool
+        best = None
+        for _ in range(repeats):
+            b = _build(geom, bits, t)
+            if best is None or b.timings["total"] < best[1]["total"]:
+                best = (b, dict(b.timings))
+        tree, tm = best
+        # The sort alone, on the same codes in input order.
+        codes = np.empty_like(tree.morton)
+        codes[tree.order] = tree.morton
+        tm["sort_alone"] = _core.time_sort(codes, bits, t, repeats)
+        tm["threads"] = t
+        tm["n"] = len(tree)
+        rows.append(tm)
+    return rows
+
+
+STAGES = ("bounds", "morton", "sort", "build", "boxes", "total")
+
+
+def print_table(name: str, kind: str, bits: int, rows: list[dict], out=sys.stdout) -> None:
+    n = rows[0]["n"]
+    print(f"\n{name}: {n:,} {kind}, {bits}-bit Morton codes", file=out)
+    head = "threads " + "".join(f"{s:>9}" for s in STAGES) + f"{'Mprims/s':>10}{'sort alone':>12}{'(build+boxes)/sort':>20}"
+    print(head, file=out)
+    base = rows[0]
+    for r in rows:
+        line = f"{r['threads']:>7} " + "".join(f"{r[s]:>9.2f}" for s in STAGES)
+        line += f"{n / r['total'] / 1e3:>10.1f}{r['sort_alone']:>12.2f}"
+        line += f"{(r['build'] + r['boxes']) / r['sort_alone']:>20.2f}"
+        print(line, file=out)
+    if len(rows) > 1:
+        last = rows[-1]
+        par = ("bounds", "morton", "sort", "build", "boxes", "total")
+        sp = "  ".join(f"{s} {base[s] / last[s]:.2f}x" for s in par)
+        print(f"speed-up {base['threads']} -> {last['threads']} threads: {sp}", file=out)
+
+
+def cmd_bench(args) -> int:
+    files = args.files or [io.shipped_mesh_path()]
+    threads = _parse_threads(args.threads)
+    print(f"zorder bench — {_cpu_name()}, {max_threads()} threads available; "
+          f"milliseconds, best of {args.repeats} after a warm-up")
+    print("stages as in Karras 2012 Table 1: bounds (domain + validation), morton, sort, build (radix tree), boxes")
+    for path in files:
+        geom = io.load(path)
+        rows = bench_geometry(geom, args.bits, threads, args.repeats)
+        print_table(geom.name, geom.kind, args.bits, rows)
+    if not args.files:
+        print("\n(the Stanford Bunny, courtesy of the Stanford Computer Graphics Laboratory; "
+              "pass mesh files to benchmark your own)")
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m zorder", description="zorder: parallel BVH construction (Karras 2012)")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    b = sub.add_parser("bench", help="per-stage BVH build times (the paper's Table 1)")
+    b.add_argument("files", nargs="*", metavar="FILE", help=".npz (vertices+faces or points), .ply, .obj; default: the shipped bunny")
+    b.add_argument("--threads", default=None, help="thread count or list, e.g. 2 or 1,2 (default: 1 and all cores)")
+    b.add_argument("--bits", type=int, choices=(30, 63), default=63, help="Morton code width (default 63)")
+    b.add_argument("--repeats", type=int, default=7, help="builds per configuration; the best is reported (default 7)")
+    b.set_defaults(func=cmd_bench)
+    args = p.parse_args(argv)
+    if getattr(args, "repeats", 1) < 1:
+        p.error("--repeats: must be >= 1")
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
