@@ -27,6 +27,7 @@
 #include "zorder/exec.hpp"
 #include "zorder/exec/cpu.hpp"
 #include "zorder/types.hpp"
+#include "zorder/workspace.hpp"
 
 namespace zorder {
 
@@ -63,31 +64,46 @@ namespace detail {
 
 enum : std::uint32_t { bad_coordinate = 1u, bad_order = 2u, bad_index = 4u };
 
-// Per-primitive input check, fused into the domain reduction so valid input
-// pays nothing extra. Returns the flags above.
+// Input checks, fused into the domain reduction so valid input pays almost
+// nothing: branch-free, x * 0 is 0 for finite x and NaN for NaN or +-inf, so a
+// sum of such products is non-zero (NaN) exactly when a coordinate is bad.
+template <class T>
+ZORDER_HD T poison(const vec3<T>& v) {
+  return v.x * T(0) + v.y * T(0) + v.z * T(0);
+}
 template <class T>
 ZORDER_HD bool finite3(const vec3<T>& v) {
-  return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
+  return poison(v) == T(0);
 }
 template <class T>
 ZORDER_HD std::uint32_t check_box(const aabb<T>& b) {
-  if (!finite3(b.lo) || !finite3(b.hi)) return bad_coordinate;
-  if (b.lo.x > b.hi.x || b.lo.y > b.hi.y || b.lo.z > b.hi.z) return bad_order;
-  return 0;
+  const T p = poison(b.lo) + poison(b.hi);
+  const bool disordered = (b.lo.x > b.hi.x) | (b.lo.y > b.hi.y) | (b.lo.z > b.hi.z);
+  return (p != T(0) ? bad_coordinate : 0u) | (disordered ? bad_order : 0u);
 }
-// Checks a source needs before box(i) can be trusted: for triangles the face
-// indices (before any vertex is read) and the vertices themselves, since the
-// min/max of box() would hide a NaN vertex.
+
+// The box of primitive i and the flags above. For triangles the face indices
+// are checked before any vertex is read, and the vertices themselves, since
+// the min/max of box() would hide a NaN vertex.
 template <class Source>
-ZORDER_HD std::uint32_t check_source(const Source&, std::int64_t) { return 0; }
+ZORDER_HD auto checked_box(const Source& s, std::int64_t i, std::uint32_t& flags) {
+  const auto b = s.box(i);
+  flags = check_box(b);
+  return b;
+}
 template <class T>
-ZORDER_HD std::uint32_t check_source(const triangle_source<T>& s, std::int64_t i) {
+ZORDER_HD aabb<T> checked_box(const triangle_source<T>& s, std::int64_t i, std::uint32_t& flags) {
   const index_t* f = s.faces + 3 * i;
-  for (int k = 0; k < 3; ++k)
-    if (f[k] < 0 || f[k] >= s.num_vertices) return bad_index;
-  for (int k = 0; k < 3; ++k)
-    if (!finite3(s.vertex(f[k]))) return bad_coordinate;
-  return 0;
+  const bool in_range = (f[0] >= 0) & (f[0] < s.num_vertices) & (f[1] >= 0) & (f[1] < s.num_vertices) &
+                        (f[2] >= 0) & (f[2] < s.num_vertices);
+  if (!in_range) {
+    flags = bad_index;
+    return aabb<T>{};
+  }
+  const vec3<T> a = s.vertex(f[0]), b = s.vertex(f[1]), c = s.vertex(f[2]);
+  flags = poison(a) + poison(b) + poison(c) != T(0) ? bad_coordinate : 0u;
+  return {{min_(a.x, min_(b.x, c.x)), min_(a.y, min_(b.y, c.y)), min_(a.z, min_(b.z, c.z))},
+          {max_(a.x, max_(b.x, c.x)), max_(a.y, max_(b.y, c.y)), max_(a.z, max_(b.z, c.z))}};
 }
 
 // Messages for the (rare) error path, naming the argument.
@@ -144,11 +160,9 @@ morton_domain<T> reduce_domain(const cpu& exec, const Source& prims) {
   const bounds_acc<T> acc = exec::reduce(
       exec, prims.size(), init,
       [&](std::int64_t i) {
-        bounds_acc<T> a = init;
-        if ((a.flags = check_source(prims, i)) != 0) return a;
-        const aabb<T> b = prims.box(i);
-        if ((a.flags = check_box(b)) != 0) return a;
-        const vec3<T> c = centre(b);
+        // On bad input the keys are garbage, but then we throw below.
+        bounds_acc<T> a;
+        const vec3<T> c = centre(checked_box(prims, i, a.flags));
         a.keys = {c, c};
         return a;
       },
@@ -157,8 +171,8 @@ morton_domain<T> reduce_domain(const cpu& exec, const Source& prims) {
       });
   if (acc.flags) {  // error path: find the first bad primitive for the message
     for (std::int64_t i = 0; i < prims.size(); ++i) {
-      std::uint32_t f = check_source(prims, i);
-      if (!f) f = check_box(prims.box(i));
+      std::uint32_t f;
+      checked_box(prims, i, f);
       if (f) throw std::invalid_argument(describe(prims, i, f));
     }
   }
@@ -167,14 +181,13 @@ morton_domain<T> reduce_domain(const cpu& exec, const Source& prims) {
 
 template <int Bits, class T, class Source>
 void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt, bvh<T>& t,
-                    std::chrono::steady_clock::time_point& clock) {
+                    std::chrono::steady_clock::time_point& clock, workspace& ws) {
   using code_t = morton_code_t<Bits>;
   const std::int64_t n = t.n;
   const morton_domain<T> dom = t.domain;
 
   // Stage "morton": one code per primitive, from the centre of its box.
-  buffer<code_t> codes(static_cast<std::size_t>(n));
-  code_t* c = codes.data();
+  code_t* c = ws.get<code_t>(workspace::codes, static_cast<std::size_t>(n));
   exec::for_each(exec, n, [=](std::int64_t i) { c[i] = morton_encode<Bits>(centre(prims.box(i)), dom); });
   t.timings.morton = ms_since(clock);
 
@@ -184,8 +197,7 @@ void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt
   }();
   sorted = buffer<code_t>(static_cast<std::size_t>(n));
   t.order = buffer<index_t>(static_cast<std::size_t>(n));
-  exec::sort_codes(exec, c, n, Bits, sorted.data(), t.order.data());
-  codes = buffer<code_t>();
+  exec::sort_codes(exec, c, n, Bits, sorted.data(), t.order.data(), ws);
   t.timings.sort = ms_since(clock);
 
   // Stage "build": the radix tree, one task per internal node (Figure 4).
@@ -202,8 +214,7 @@ void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt
   // Stage "boxes": bottom-up, one task per leaf, atomic visit counters.
   t.lower = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
   t.upper = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
-  buffer<std::uint32_t> visits(static_cast<std::size_t>(n - 1));
-  std::uint32_t* vis = visits.data();
+  std::uint32_t* vis = ws.get<std::uint32_t>(workspace::visits, static_cast<std::size_t>(n - 1));
   exec::for_each(exec, n - 1, [=](std::int64_t i) { vis[i] = 0; });
   T* lo = t.lower.data();
   T* hi = t.upper.data();
@@ -218,8 +229,13 @@ void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt
 // point_source). Throws std::invalid_argument naming the bad argument for
 // empty or oversized input, NaN/inf coordinates, lower > upper, face indices
 // out of range, morton_bits other than 30/63 and negative thread counts.
+//
+// Temporaries come from `ws`; by default the calling thread's workspace, so
+// repeated builds (a physics loop) reuse scratch memory instead of faulting in
+// fresh pages every time.
 template <class T, template <class> class Source>
-bvh<T> build_bvh(const cpu& exec, const Source<T>& prims, const bvh_options& opt = {}) {
+bvh<T> build_bvh(const cpu& exec, const Source<T>& prims, const bvh_options& opt = {},
+                 workspace& ws = thread_workspace()) {
   static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
   detail::check_options(exec, opt.morton_bits);
   const std::int64_t n = prims.size();
@@ -236,9 +252,9 @@ bvh<T> build_bvh(const cpu& exec, const Source<T>& prims, const bvh_options& opt
   t.domain = detail::reduce_domain<T>(exec, prims);
   t.timings.bounds = detail::ms_since(clock);
   if (opt.morton_bits == 30)
-    detail::build_bvh_bits<30>(exec, prims, opt, t, clock);
+    detail::build_bvh_bits<30>(exec, prims, opt, t, clock, ws);
   else
-    detail::build_bvh_bits<63>(exec, prims, opt, t, clock);
+    detail::build_bvh_bits<63>(exec, prims, opt, t, clock, ws);
   t.timings.total = std::chrono::duration<double, std::milli>(clock - start).count();
   return t;
 }

@@ -6,3 +6,12 @@ if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
 endif()
 include(GoogleTest)
 gtest_discover_tests(zorder_tests DISCOVERY_TIMEOUT 60)
+
+# Device-code compile check of the element functions (no GPU needed).
+find_program(ZORDER_NVCC nvcc HINTS /usr/local/cuda/bin)
+if(ZORDER_NVCC)
+  add_test(NAME CudaElementFunctions.CompileForDevice
+           COMMAND ${ZORDER_NVCC} -std=c++17 -arch=sm_80 -I${PROJECT_SOURCE_DIR}/include
+                   -c ${PROJECT_SOURCE_DIR}/tests/cuda/element_functions.cu
+                   -o ${CMAKE_CURRENT_BINARY_DIR}/element_functions.o)
+endif()

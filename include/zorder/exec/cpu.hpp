@@ -20,6 +20,7 @@
 #include "zorder/buffer.hpp"
 #include "zorder/config.hpp"
 #include "zorder/exec.hpp"
+#include "zorder/workspace.hpp"
 
 namespace zorder::exec {
 
@@ -194,13 +195,15 @@ struct kv {
 //  * 64-bit codes travel as separate key and index arrays (12 bytes).
 // The first pass reads the codes with the implicit index, the last writes the
 // outputs, so there is no separate pack or unpack pass.
+// Temporaries come from `ws` (see workspace.hpp).
 template <class Code>
 void sort_codes(const cpu& c, const Code* codes, std::int64_t n, int key_bits, Code* sorted,
-                index_t* order) {
+                index_t* order, workspace& ws = thread_workspace()) {
   constexpr int D = 11;
   const int p = n < 65536 ? 1 : thread_count(c);
   const int passes = std::max(1, (key_bits + D - 1) / D);
-  buffer<std::uint32_t> hist{std::size_t(p) << D};
+  std::uint32_t* hist = ws.get<std::uint32_t>(workspace::histogram, std::size_t(p) << D);
+  const std::size_t un = static_cast<std::size_t>(n);
   using detail::kv;
 
   auto first_load = [&](std::int64_t i) { return kv<Code>{codes[i], std::uint32_t(i)}; };
@@ -209,28 +212,31 @@ void sort_codes(const cpu& c, const Code* codes, std::int64_t n, int key_bits, C
     order[pos] = index_t(v);
   };
   if (passes == 1) {
-    detail::radix_pass<D>(p, n, 0, first_load, final_store, hist.data());
+    detail::radix_pass<D>(p, n, 0, first_load, final_store, hist);
     return;
   }
 
   if constexpr (sizeof(Code) == 4) {
-    buffer<std::uint64_t> a{std::size_t(n)}, b{std::size_t(n)};
+    std::uint64_t* a = ws.get<std::uint64_t>(workspace::sort_a, un);
+    std::uint64_t* b = ws.get<std::uint64_t>(workspace::sort_b, un);
     auto pack = [](std::uint64_t* dst) {
       return [dst](std::uint32_t pos, Code k, std::uint32_t v) { dst[pos] = (std::uint64_t(k) << 32) | v; };
     };
     auto unpack = [](const std::uint64_t* src) {
       return [src](std::int64_t i) { return kv<Code>{Code(src[i] >> 32), std::uint32_t(src[i])}; };
     };
-    detail::radix_pass<D>(p, n, 0, first_load, pack(a.data()), hist.data());
-    std::uint64_t *src = a.data(), *dst = b.data();
+    detail::radix_pass<D>(p, n, 0, first_load, pack(a), hist);
+    std::uint64_t *src = a, *dst = b;
     for (int k = 1; k < passes - 1; ++k) {
-      detail::radix_pass<D>(p, n, k * D, unpack(src), pack(dst), hist.data());
+      detail::radix_pass<D>(p, n, k * D, unpack(src), pack(dst), hist);
       std::swap(src, dst);
     }
-    detail::radix_pass<D>(p, n, (passes - 1) * D, unpack(src), final_store, hist.data());
+    detail::radix_pass<D>(p, n, (passes - 1) * D, unpack(src), final_store, hist);
   } else {
-    buffer<Code> ka{std::size_t(n)}, kb{std::size_t(n)};
-    buffer<std::uint32_t> va{std::size_t(n)}, vb{std::size_t(n)};
+    Code* ka = ws.get<Code>(workspace::sort_a, un);
+    Code* kb = ws.get<Code>(workspace::sort_b, un);
+    std::uint32_t* va = ws.get<std::uint32_t>(workspace::sort_va, un);
+    std::uint32_t* vb = ws.get<std::uint32_t>(workspace::sort_vb, un);
     auto put = [](Code* ks, std::uint32_t* vs) {
       return [ks, vs](std::uint32_t pos, Code k, std::uint32_t v) {
         ks[pos] = k;
@@ -240,15 +246,15 @@ void sort_codes(const cpu& c, const Code* codes, std::int64_t n, int key_bits, C
     auto get = [](const Code* ks, const std::uint32_t* vs) {
       return [ks, vs](std::int64_t i) { return kv<Code>{ks[i], vs[i]}; };
     };
-    detail::radix_pass<D>(p, n, 0, first_load, put(ka.data(), va.data()), hist.data());
-    Code *ks = ka.data(), *kd = kb.data();
-    std::uint32_t *vs = va.data(), *vd = vb.data();
+    detail::radix_pass<D>(p, n, 0, first_load, put(ka, va), hist);
+    Code *ks = ka, *kd = kb;
+    std::uint32_t *vs = va, *vd = vb;
     for (int k = 1; k < passes - 1; ++k) {
-      detail::radix_pass<D>(p, n, k * D, get(ks, vs), put(kd, vd), hist.data());
+      detail::radix_pass<D>(p, n, k * D, get(ks, vs), put(kd, vd), hist);
       std::swap(ks, kd);
       std::swap(vs, vd);
     }
-    detail::radix_pass<D>(p, n, (passes - 1) * D, get(ks, vs), final_store, hist.data());
+    detail::radix_pass<D>(p, n, (passes - 1) * D, get(ks, vs), final_store, hist);
   }
 }
 
