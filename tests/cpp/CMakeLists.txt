@@ -15,3 +15,13 @@ if(ZORDER_NVCC)
                    -c ${PROJECT_SOURCE_DIR}/tests/cuda/element_functions.cu
                    -o ${CMAKE_CURRENT_BINARY_DIR}/element_functions.o)
 endif()
+
+# Downstream use: install to a scratch prefix and build a consumer with
+# find_package(zorder); and the same consumer through add_subdirectory.
+set(_consumer_bin ${CMAKE_CURRENT_BINARY_DIR}/consumer)
+add_test(NAME Consumer.FindPackage
+         COMMAND ${CMAKE_COMMAND} -DSRC=${PROJECT_SOURCE_DIR} -DBIN=${_consumer_bin}/fp -DMODE=find_package
+                 -P ${PROJECT_SOURCE_DIR}/tests/consumer/run.cmake)
+add_test(NAME Consumer.AddSubdirectory
+         COMMAND ${CMAKE_COMMAND} -DSRC=${PROJECT_SOURCE_DIR} -DBIN=${_consumer_bin}/as -DMODE=add_subdirectory
+                 -P ${PROJECT_SOURCE_DIR}/tests/consumer/run.cmake)

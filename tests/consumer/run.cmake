@@ -1,0 +1,18 @@
+# cmake -DSRC=<zorder source> -DBIN=<scratch dir> -DMODE=find_package|add_subdirectory -P run.cmake
+file(REMOVE_RECURSE ${BIN})
+function(run)
+  execute_process(COMMAND ${ARGN} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
+  if(NOT rc EQUAL 0)
+    message(FATAL_ERROR "failed: ${ARGN}\n${out}\n${err}")
+  endif()
+endfunction()
+if(MODE STREQUAL "find_package")
+  run(${CMAKE_COMMAND} -S ${SRC} -B ${BIN}/zorder -DZORDER_BUILD_TESTS=OFF -DZORDER_BUILD_BENCH=OFF
+      -DCMAKE_INSTALL_PREFIX=${BIN}/prefix)
+  run(${CMAKE_COMMAND} --install ${BIN}/zorder)
+  run(${CMAKE_COMMAND} -S ${SRC}/tests/consumer -B ${BIN}/consumer -DCMAKE_PREFIX_PATH=${BIN}/prefix)
+else()
+  run(${CMAKE_COMMAND} -S ${SRC}/tests/consumer -B ${BIN}/consumer -DZORDER_SOURCE_DIR=${SRC})
+endif()
+run(${CMAKE_COMMAND} --build ${BIN}/consumer)
+run(${BIN}/consumer/consumer)
