@@ -41,6 +41,7 @@
 #include <cstring>
 #include <ctime>
 #include <dirent.h>
+#include <unistd.h>
 #include <functional>
 #include <string>
 #include <vector>
@@ -70,6 +71,18 @@ int thread_count_now() {  // threads of this process (/proc/self/task)
     closedir(d);
   }
   return n;
+}
+
+// Busy seconds of the whole machine so far (/proc/stat, all CPUs: user + nice
+// + system + irq + softirq + steal), to tell how much other tenants ran.
+double machine_busy_s() {
+  std::FILE* f = std::fopen("/proc/stat", "r");
+  if (!f) return 0;
+  unsigned long long u = 0, ni = 0, sy = 0, id = 0, io = 0, irq = 0, sirq = 0, st = 0;
+  const int got = std::fscanf(f, "cpu %llu %llu %llu %llu %llu %llu %llu %llu", &u, &ni, &sy, &id, &io, &irq, &sirq, &st);
+  std::fclose(f);
+  if (got < 8) return 0;
+  return double(u + ni + sy + irq + sirq + st) / double(sysconf(_SC_CLK_TCK));
 }
 
 double median(std::vector<double> v) {
@@ -246,11 +259,17 @@ int main(int argc, char** argv) {
       }
     }
 
+    const double busy0 = machine_busy_s(), cpu0 = process_cpu_ms();
+    const auto wall0 = clock_type::now();
     for (int r = 0; r < repeats; ++r)
       for (variant& v : vs) v.samples.push_back(v.run());
+    const double phase_wall_s = ms_between(wall0, clock_type::now()) * 1e-3;
+    const double foreign = (machine_busy_s() - busy0 - (process_cpu_ms() - cpu0) * 1e-3) / phase_wall_s;
 
     std::printf("\n== threads %d  (embree %ld, tasking %s, config \"%s\", %d process threads now)\n", threads, ver,
                 tasking == 1 ? "TBB" : tasking == 0 ? "internal" : "PPL", config.c_str(), thread_count_now());
+    std::printf("other load on the machine during the rounds: %.2f cores (of %ld)\n", std::max(0.0, foreign),
+                sysconf(_SC_NPROCESSORS_ONLN));
     std::printf("%-20s %9s %9s %9s\n", "variant", "best ms", "median", "cpu/wall");
     for (const variant& v : vs) {
       const sample& m = v.median_sample();
