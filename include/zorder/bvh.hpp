@@ -110,7 +110,7 @@ ZORDER_HD aabb<T> checked_box(const triangle_source<T>& s, std::int64_t i, std::
 template <class T>
 std::string describe(const box_source<T>& s, std::int64_t i, std::uint32_t flag) {
   const aabb<T> b = s.box(i);
-  if (flag == bad_coordinate)
+  if (flag & bad_coordinate)
     return std::string(finite3(b.lo) ? "upper" : "lower") + ": box " + std::to_string(i) +
            " has a NaN or infinite coordinate";
   return "lower/upper: box " + std::to_string(i) + " has lower > upper";

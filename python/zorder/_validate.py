@@ -13,6 +13,7 @@ import numpy as np
 
 # Node numbers are int32 and a tree has 2n - 1 nodes.
 MAX_PRIMITIVES = 2**30 - 1
+MAX_THREADS = 2**15
 FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
 
@@ -77,4 +78,6 @@ def threads(t) -> int:
         raise TypeError(f"threads: expected None or an int >= 1, got {t!r}")
     if t < 1:
         raise ValueError(f"threads: must be >= 1, got {t}")
+    if t > MAX_THREADS:
+        raise ValueError(f"threads: at most {MAX_THREADS}, got {t}")
     return int(t)

@@ -124,3 +124,9 @@ def make_triangles(dist: str, n: int, seed: int, dtype):
 
 def seed_id(seed: int) -> str:
     return f"seed{seed}"
+
+
+def library_bug(reason, raises=(TypeError, AssertionError)):
+    """Marks a test that fails because of a reported library bug. strict: once
+    the bug is fixed the XPASS turns into a failure, so then drop the mark."""
+    return pytest.mark.xfail(reason="LIBRARY BUG: " + reason, strict=True, raises=raises)

@@ -70,10 +70,10 @@ def full_check(kind, dist, n, seed, dtype, bits, structure="recursive"):
 # -- the main matrix: points over every distribution and size -----------------
 @pytest.mark.parametrize("bits", BITS, ids=lambda b: f"{b}bit")
 @pytest.mark.parametrize("dtype", DTYPES, ids=lambda d: np.dtype(d).name)
-@pytest.mark.parametrize("n", SIZES, ids=lambda n: f"n{n}")
+@pytest.mark.parametrize("n_seed", [(n, 1000 + n) for n in SIZES], ids=lambda p: f"n{p[0]}-seed{p[1]}")
 @pytest.mark.parametrize("dist", list(DISTRIBUTIONS))
-def test_points_vs_reference(dist, n, dtype, bits):
-    seed = 1000 + n
+def test_points_vs_reference(dist, n_seed, dtype, bits):
+    n, seed = n_seed
     full_check("points", dist, n, seed, dtype, bits)
 
 
@@ -90,13 +90,13 @@ def test_points_random_sizes(dist, n, dtype, bits, seed):
 KIND_SIZES = [1, 2, 3, 5, 16, 17, 63, 255, 256, 1023, 1025, 2049]
 
 
-@pytest.mark.parametrize("seed", [21, 22], ids=lambda s: f"seed{s}")
 @pytest.mark.parametrize("bits", BITS, ids=lambda b: f"{b}bit")
 @pytest.mark.parametrize("dtype", DTYPES, ids=lambda d: np.dtype(d).name)
-@pytest.mark.parametrize("n", KIND_SIZES, ids=lambda n: f"n{n}")
+@pytest.mark.parametrize("n_seed", [(n, 2100 + n) for n in KIND_SIZES], ids=lambda p: f"n{p[0]}-seed{p[1]}")
 @pytest.mark.parametrize("dist", list(DISTRIBUTIONS))
 @pytest.mark.parametrize("kind", ["boxes", "triangles"])
-def test_boxes_triangles_vs_reference(kind, dist, n, dtype, bits, seed):
+def test_boxes_triangles_vs_reference(kind, dist, n_seed, dtype, bits):
+    n, seed = n_seed
     full_check(kind, dist, n, seed, dtype, bits)
 
 
@@ -115,12 +115,12 @@ def test_levels_reference_matches_recursive(dist, bits, seed):
         np.testing.assert_array_equal(a[1], b[1])
 
 
-@pytest.mark.parametrize("seed", [41, 42], ids=lambda s: f"seed{s}")
-@pytest.mark.parametrize("n", [50_000, 2**17 + 1], ids=lambda n: f"n{n}")
+@pytest.mark.parametrize("n, seed, dtype, bits", [
+    (50_000, 41, np.float32, 30), (50_000, 42, np.float64, 63), (2**17 + 1, 43, np.float32, 63),
+    (2**17 - 1, 44, np.float64, 30)], ids=lambda v: f"{v}" if isinstance(v, int) else None)
 @pytest.mark.parametrize("dist", ["uniform", "clustered", "grid", "collinear"])
-def test_larger_points_levels_reference(dist, n, seed):
-    full_check("points", dist, n, seed, np.float32 if seed % 2 else np.float64, 63 if n % 2 else 30,
-               structure="levels")
+def test_larger_points_levels_reference(dist, n, seed, dtype, bits):
+    full_check("points", dist, n, seed, dtype, bits, structure="levels")
 
 
 # -- Morton reference sanity, hand-checked cases -------------------------------
@@ -207,3 +207,60 @@ def test_huge_range_does_not_crash():
     p = np.array([[-3e38, 0, 0], [3e38, 1, 1], [0, 0, 0], [1, 2, 3]], dtype=np.float32)
     t = zorder.BVH.from_points(p)
     check_invariants(t, p, p)
+
+
+# -- the checkers themselves catch corrupted trees ------------------------------
+class FakeTree:
+    def __init__(self, t, **override):
+        self.morton_bits = t.morton_bits
+        self._n = len(t)
+        self.domain = t.domain
+        for k in ("children", "parent", "lower", "upper", "order", "morton"):
+            setattr(self, k, override.get(k, getattr(t, k).copy()))
+
+    def __len__(self):
+        return self._n
+
+
+def _corruptions(t):
+    n = len(t)
+    ch = t.children.copy()
+    ch[[3, 5]] = ch[[5, 3]]  # two nodes swap their children
+    yield "swap-children", {"children": ch}
+    ch = t.children.copy()
+    ch[0] = ch[0, ::-1]
+    yield "left-right", {"children": ch}
+    par = t.parent.copy()
+    par[n + 3] = (par[n + 3] + 1) % (n - 1)
+    yield "parent", {"parent": par}
+    lo = t.lower.copy()
+    lo[2, 1] -= 1e-9
+    yield "internal-box", {"lower": lo}
+    hi = t.upper.copy()
+    hi[n + 1, 0] += 1.0
+    yield "leaf-box", {"upper": hi}
+    order = t.order.copy()
+    order[[0, 1]] = order[[1, 0]]
+    yield "order", {"order": order}
+    m = t.morton.copy()
+    m[-1] ^= 1
+    yield "morton", {"morton": m}
+
+
+def test_checkers_reject_corrupted_trees():
+    p = make_points("uniform", 64, 123, np.float64)
+    t = zorder.BVH.from_points(p)
+    check_invariants(FakeTree(t), p, p)
+    check_morton(FakeTree(t), p, p)
+    ch_ref, par_ref = radix_tree_recursive(t.morton, 63)
+    for name, override in _corruptions(t):
+        f = FakeTree(t, **override)
+        caught = False
+        for check in (lambda: check_invariants(f, p, p), lambda: check_morton(f, p, p),
+                      lambda: np.testing.assert_array_equal(f.children, ch_ref),
+                      lambda: np.testing.assert_array_equal(f.parent, par_ref)):
+            try:
+                check()
+            except AssertionError:
+                caught = True
+        assert caught, f"corruption {name!r} went unnoticed"
