@@ -215,11 +215,12 @@ void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt
   t.lower = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
   t.upper = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
   std::uint32_t* vis = ws.get<std::uint32_t>(workspace::visits, static_cast<std::size_t>(n - 1));
-  exec::for_each(exec, n - 1, [=](std::int64_t i) { vis[i] = 0; });
   T* lo = t.lower.data();
   T* hi = t.upper.data();
   const index_t* ord = t.order.data();
-  exec::for_each(exec, n, [=](std::int64_t i) { propagate_boxes<T>(i, prims, n, ord, ch, par, vis, lo, hi); });
+  exec::for_each_bottom_up(exec, n, par, vis, [=](std::int64_t i, auto visit) {
+    propagate_boxes<T>(i, prims, n, ord, ch, par, vis, lo, hi, visit);
+  });
   t.timings.boxes = ms_since(clock);
 }
 

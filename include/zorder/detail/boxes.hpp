@@ -31,12 +31,21 @@ ZORDER_HD aabb<T> load_box(const T* lower, const T* upper, std::int64_t node) {
 
 }  // namespace detail
 
+// The visit counter every backend can use: an acquire-release increment.
+struct atomic_visit {
+  ZORDER_HD std::uint32_t operator()(std::uint32_t* counter) const { return detail::visit_acq_rel(counter); }
+};
+
 // Element function for sorted leaf i: store its primitive's box at node n-1+i,
-// then walk towards the root. `visits` holds n-1 zeroed counters.
-template <class T, class Source>
+// then walk towards the root. `visits` holds n-1 counters prepared by the
+// backend's bottom-up primitive; `visit(counter)` increments one and returns
+// its previous value (atomic_visit, or a backend's cheaper equivalent where it
+// can prove that no other task touches that counter — exec/cpu.hpp).
+template <class T, class Source, class Visit = atomic_visit>
 ZORDER_HD void propagate_boxes(std::int64_t i, const Source& prims, std::int64_t n,
                                const index_t* order, const index_t* children,
-                               const index_t* parent, std::uint32_t* visits, T* lower, T* upper) {
+                               const index_t* parent, std::uint32_t* visits, T* lower, T* upper,
+                               Visit visit = {}) {
   std::int64_t node = n - 1 + i;
   aabb<T> box = prims.box(order[i]);
   detail::store_box(lower, upper, node, box);
@@ -45,7 +54,7 @@ ZORDER_HD void propagate_boxes(std::int64_t i, const Source& prims, std::int64_t
     // atomic.hpp). Our box for `node` is published by it; if we are second,
     // the sibling's box stored before the other task's increment is visible
     // to the load below.
-    if (detail::visit_acq_rel(&visits[p]) == 0) return;  // first: sibling unfinished
+    if (visit(&visits[p]) == 0) return;  // first: sibling unfinished
     const index_t l = children[2 * p], r = children[2 * p + 1];
     // Merge in child order (left, right), not arrival order, so the result is
     // bit-identical whichever task arrives second (min/max of -0.0 and +0.0

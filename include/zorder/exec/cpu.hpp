@@ -122,6 +122,67 @@ V exclusive_scan(const cpu& c, const V* in, V* out, std::int64_t n) {
   return part[static_cast<std::size_t>(p)];
 }
 
+// ---------------------------------------------------------------------------
+// Bottom-up passes (the BVH boxes, later refit): f(i, visit) for every leaf i,
+// where `visit(counter)` is the node visit counter of Karras 2012 section 4.
+//
+// The paper remarks that global atomics can be replaced by cheaper ones
+// "whenever we detect that all the leaves covered by a given internal node are
+// being processed by the same thread block". The CPU analogue: leaves are
+// processed in one contiguous batch per thread, in order, so a node whose
+// leaves all lie in one batch is only ever visited by that batch's thread and
+// its counter needs no atomic (on x86 every locked RMW is a full fence that
+// stops the gathers of the next leaf from overlapping; measured on the dragon,
+// 1 thread: boxes 34 ms with atomics, 25 ms without). The only nodes shared
+// between batches are the ancestors of the lowest common ancestor of the two
+// leaves at each batch boundary: at most (threads - 1) root paths. They are
+// flagged in their counter's top bit before the pass and keep the
+// acquire-release atomic. With one thread nothing is shared.
+inline constexpr std::uint32_t shared_visit_bit = 0x80000000u;
+
+struct cpu_visit {
+  std::uint32_t operator()(std::uint32_t* counter) const {
+    const std::uint32_t v = __atomic_load_n(counter, __ATOMIC_RELAXED);  // the flag never changes
+    if (v & shared_visit_bit) return __atomic_fetch_add(counter, 1u, __ATOMIC_ACQ_REL) & ~shared_visit_bit;
+    __atomic_store_n(counter, v + 1, __ATOMIC_RELAXED);  // only this thread ever touches it
+    return v;
+  }
+};
+
+namespace detail {
+// Flag every node shared by leaves b-1 and b (their LCA and its ancestors).
+inline void flag_shared_path(const index_t* parent, std::int64_t n, std::int64_t b, std::uint32_t* visits) {
+  std::vector<index_t> path;  // ancestors of leaf b-1; depth <= code bits + index bits
+  for (index_t q = parent[n - 1 + b - 1]; q >= 0; q = parent[q]) path.push_back(q);
+  index_t q = parent[n - 1 + b];
+  while (std::find(path.begin(), path.end(), q) == path.end()) q = parent[q];
+  for (; q >= 0; q = parent[q]) visits[q] |= shared_visit_bit;
+}
+}  // namespace detail
+
+// `visits` must hold n-1 counters; their contents on entry do not matter.
+template <class F>
+void for_each_bottom_up(const cpu& c, std::int64_t n, const index_t* parent, std::uint32_t* visits, F f) {
+  const int p = n < 2048 ? 1 : thread_count(c);
+  for_each(c, n - 1, [=](std::int64_t i) { visits[i] = 0; });
+  for (int t = 1; t < p; ++t) {
+    std::int64_t b, e;
+    chunk(n, p, t, b, e);
+    if (b > 0 && b < n) detail::flag_shared_path(parent, n, b, visits);
+  }
+  auto batch = [&](int t) {
+    std::int64_t b, e;
+    chunk(n, p, t, b, e);
+    for (std::int64_t i = b; i < e; ++i) f(i, cpu_visit{});
+  };
+  if (p == 1) {
+    batch(0);
+    return;
+  }
+#pragma omp parallel num_threads(p)
+  batch(thread_id());
+}
+
 namespace detail {
 
 // One LSD radix pass: stable counting sort of [0, n) by the digit
