@@ -26,6 +26,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <fstream>
 #include <functional>
 #include <random>
 #include <string>
@@ -96,6 +97,17 @@ struct row {
 
 std::vector<row> g_rows;
 
+std::string loadavg() {
+  std::ifstream f("/proc/loadavg");
+  std::string a, b, c;
+  f >> a >> b >> c;
+  return a + " " + b + " " + c;
+}
+
+// The candidates of one (case, threads) block run interleaved: a warm-up
+// round, then `repeats` rounds each calling every candidate once, so a noisy
+// spell on the shared machine hits all of them alike. Outputs are reset to a
+// sentinel before every call (outside the timing) and checked after it.
 template <class Code>
 struct runner {
   std::string cas;
@@ -107,33 +119,44 @@ struct runner {
   const index_t* ref_order;
   Code* sorted;
   index_t* order;
-  double zorder_best = 0;
+  std::vector<std::pair<std::string, sort_fn<Code>>> cands;
 
-  void run(const std::string& lib, const sort_fn<Code>& f) {
-    std::memset(sorted, 0xff, sizeof(Code) * std::size_t(n));
-    std::memset(order, 0xff, sizeof(index_t) * std::size_t(n));
-    f(codes, n, sorted, order);  // warm-up
-    std::vector<double> ms;
-    for (int r = 0; r < repeats; ++r) {
-      const auto t0 = clk::now();
-      f(codes, n, sorted, order);
-      ms.push_back(std::chrono::duration<double, std::milli>(clk::now() - t0).count());
+  void add(const std::string& lib, sort_fn<Code> f) { cands.emplace_back(lib, std::move(f)); }
+
+  void go() {
+    const std::size_t m = cands.size();
+    std::vector<std::vector<double>> ms(m);
+    std::vector<bool> ok(m, true);
+    std::vector<std::int64_t> bad_at(m, -1);
+    for (int r = -1; r < repeats; ++r)
+      for (std::size_t j = 0; j < m; ++j) {
+        std::memset(sorted, 0xff, sizeof(Code) * std::size_t(n));
+        std::memset(order, 0xff, sizeof(index_t) * std::size_t(n));
+        const auto t0 = clk::now();
+        cands[j].second(codes, n, sorted, order);
+        const double dt = std::chrono::duration<double, std::milli>(clk::now() - t0).count();
+        if (r >= 0) ms[j].push_back(dt);
+        if (ok[j] && (std::memcmp(sorted, ref_sorted, sizeof(Code) * std::size_t(n)) != 0 ||
+                      std::memcmp(order, ref_order, sizeof(index_t) * std::size_t(n)) != 0)) {
+          ok[j] = false;
+          std::int64_t k = 0;
+          while (k < n && sorted[k] == ref_sorted[k] && order[k] == ref_order[k]) ++k;
+          bad_at[j] = k;
+        }
+      }
+    double zbest = 0;
+    for (std::size_t j = 0; j < m; ++j) {
+      std::sort(ms[j].begin(), ms[j].end());
+      const double best = ms[j].front(), median = ms[j][ms[j].size() / 2];
+      if (j == 0) zbest = best;  // candidate 0 is zorder sort_codes
+      if (!ok[j])
+        std::printf("FAIL %s threads=%d %s: output differs from zorder at k=%lld\n", cas.c_str(), threads,
+                    cands[j].first.c_str(), (long long)bad_at[j]);
+      g_rows.push_back({cas, threads, cands[j].first, best, median, double(n) / best / 1e3, best / zbest, ok[j]});
+      std::printf("%-14s %3d  %-40s %9.2f %9.2f %9.1f %7.2f%s\n", cas.c_str(), threads, cands[j].first.c_str(),
+                  best, median, double(n) / best / 1e3, best / zbest, ok[j] ? "" : "  FAIL");
     }
-    std::sort(ms.begin(), ms.end());
-    const double best = ms.front(), median = ms[ms.size() / 2];
-    const bool ok = std::memcmp(sorted, ref_sorted, sizeof(Code) * std::size_t(n)) == 0 &&
-                    std::memcmp(order, ref_order, sizeof(index_t) * std::size_t(n)) == 0;
-    if (!ok) {
-      std::int64_t k = 0;
-      while (k < n && sorted[k] == ref_sorted[k] && order[k] == ref_order[k]) ++k;
-      std::printf("FAIL %s threads=%d %s: output differs from zorder at k=%lld\n", cas.c_str(), threads,
-                  lib.c_str(), (long long)k);
-    }
-    if (lib == "zorder sort_codes") zorder_best = best;
-    const double ratio = zorder_best > 0 ? best / zorder_best : 0;
-    g_rows.push_back({cas, threads, lib, best, median, double(n) / best / 1e3, ratio, ok});
-    std::printf("%-14s %3d  %-36s %9.2f %9.2f %9.1f %7.2f%s\n", cas.c_str(), threads, lib.c_str(), best, median,
-                double(n) / best / 1e3, ratio, ok ? "" : "  FAIL");
+    std::printf("  (loadavg after block: %s)\n", loadavg().c_str());
     std::fflush(stdout);
   }
 };
@@ -258,28 +281,32 @@ void bench30(const std::string& cas, const std::vector<std::uint32_t>& codes, in
         c[ref_o[k]] != ref_s[k])
       std::printf("FAIL %s: zorder reference not sorted at %lld\n", cas.c_str(), (long long)k);
   for (int t = 1; t <= 2; ++t) {
-    runner<std::uint32_t> R{cas, c, n, t, repeats, ref_s.data(), ref_o.data(), out_s.data(), out_o.data()};
-    R.run("zorder sort_codes", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
+    runner<std::uint32_t> R{cas, c, n, t, repeats, ref_s.data(), ref_o.data(), out_s.data(), out_o.data(), {}};
+#if ZORDER_BENCH_TBB
+    // oneTBB's thread limit, alive while the block's rounds run.
+    tbb::global_control gc(tbb::global_control::max_allowed_parallelism, std::size_t(t));
+#endif
+    R.add("zorder sort_codes", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
       zorder::exec::sort_codes(zorder::cpu{t}, c, n, 30, s, o);
     });
-    R.run("zorder D=8 (4 passes)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
+    R.add("zorder D=8 (4 passes)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
       radix_variant<8>(t, c, n, 30, s, o);
     });
-    R.run("zorder D=10 (3 passes)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
+    R.add("zorder D=10 (3 passes)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
       radix_variant<10>(t, c, n, 30, s, o);
     });
-    R.run("zorder D=15 (2 passes)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
+    R.add("zorder D=15 (2 passes)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
       radix_variant<15>(t, c, n, 30, s, o);
     });
     if (t == 1)
-      R.run("std::sort u64 +pack", [](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
+      R.add("std::sort u64 +pack", [](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
         zorder::buffer<std::uint64_t> w(n);
         pack30(1, c, n, w.data());
         std::sort(w.begin(), w.end());
         unpack30(1, w.data(), n, s, o);
       });
 #if ZORDER_BENCH_HWY
-    R.run("hwy vqsort u64 +pack (sort 1 thr)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
+    R.add("hwy vqsort u64 +pack (sort 1 thr)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
                                                    index_t* o) {
       static hwy::Sorter sorter;
       zorder::buffer<std::uint64_t> w(n);
@@ -290,8 +317,7 @@ void bench30(const std::string& cas, const std::vector<std::uint32_t>& codes, in
 #endif
 #if ZORDER_BENCH_TBB
     {
-      tbb::global_control gc(tbb::global_control::max_allowed_parallelism, std::size_t(t));
-      R.run("tbb parallel_sort u64 +pack", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
+      R.add("tbb parallel_sort u64 +pack", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
                                                 index_t* o) {
         zorder::buffer<std::uint64_t> w(n);
         pack30(t, c, n, w.data());
@@ -301,28 +327,28 @@ void bench30(const std::string& cas, const std::vector<std::uint32_t>& codes, in
     }
 #endif
 #if ZORDER_BENCH_BOOST
-    R.run("boost block_indirect_sort u64 +pack", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
+    R.add("boost block_indirect_sort u64 +pack", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
                                                      index_t* o) {
       zorder::buffer<std::uint64_t> w(n);
       pack30(t, c, n, w.data());
       boost::sort::block_indirect_sort(w.begin(), w.end(), std::uint32_t(t));
       unpack30(t, w.data(), n, s, o);
     });
-    R.run("boost sample_sort u64 +pack", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
+    R.add("boost sample_sort u64 +pack", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
                                              index_t* o) {
       zorder::buffer<std::uint64_t> w(n);
       pack30(t, c, n, w.data());
       boost::sort::sample_sort(w.begin(), w.end(), std::uint32_t(t));
       unpack30(t, w.data(), n, s, o);
     });
-    R.run("boost parallel_stable_sort u64 +pack", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
+    R.add("boost parallel_stable_sort u64 +pack", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s,
                                                       index_t* o) {
       zorder::buffer<std::uint64_t> w(n);
       pack30(t, c, n, w.data());
       boost::sort::parallel_stable_sort(w.begin(), w.end(), std::uint32_t(t));
       unpack30(t, w.data(), n, s, o);
     });
-    R.run("boost spreadsort u64 +pack (sort 1 thr)", [t](const std::uint32_t* c, std::int64_t n,
+    R.add("boost spreadsort u64 +pack (sort 1 thr)", [t](const std::uint32_t* c, std::int64_t n,
                                                          std::uint32_t* s, index_t* o) {
       zorder::buffer<std::uint64_t> w(n);
       pack30(t, c, n, w.data());
@@ -330,6 +356,7 @@ void bench30(const std::string& cas, const std::vector<std::uint32_t>& codes, in
       unpack30(t, w.data(), n, s, o);
     });
 #endif
+    R.go();
   }
 }
 
@@ -344,24 +371,28 @@ void bench63(const std::string& cas, const std::vector<std::uint64_t>& codes, in
         c[ref_o[k]] != ref_s[k])
       std::printf("FAIL %s: zorder reference not sorted at %lld\n", cas.c_str(), (long long)k);
   for (int t = 1; t <= 2; ++t) {
-    runner<std::uint64_t> R{cas, c, n, t, repeats, ref_s.data(), ref_o.data(), out_s.data(), out_o.data()};
-    R.run("zorder sort_codes", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
+    runner<std::uint64_t> R{cas, c, n, t, repeats, ref_s.data(), ref_o.data(), out_s.data(), out_o.data(), {}};
+#if ZORDER_BENCH_TBB
+    // oneTBB's thread limit, alive while the block's rounds run.
+    tbb::global_control gc(tbb::global_control::max_allowed_parallelism, std::size_t(t));
+#endif
+    R.add("zorder sort_codes", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
       zorder::exec::sort_codes(zorder::cpu{t}, c, n, 63, s, o);
     });
-    R.run("zorder D=8 (8 passes)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
+    R.add("zorder D=8 (8 passes)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
       radix_variant<8>(t, c, n, 63, s, o);
     });
-    R.run("zorder D=13 (5 passes)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
+    R.add("zorder D=13 (5 passes)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
       radix_variant<13>(t, c, n, 63, s, o);
     });
-    R.run("zorder D=16 (4 passes)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
+    R.add("zorder D=16 (4 passes)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
       radix_variant<16>(t, c, n, 63, s, o);
     });
-    R.run("zorder D=11 16B records", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
+    R.add("zorder D=11 16B records", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
       radix_variant<11, true>(t, c, n, 63, s, o);
     });
     if (t == 1)
-      R.run("std::sort pair +pack", [](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
+      R.add("std::sort pair +pack", [](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
         zorder::buffer<pair63> w(n);
         pack63(1, c, n, w.data());
         std::sort(w.begin(), w.end());
@@ -369,7 +400,7 @@ void bench63(const std::string& cas, const std::vector<std::uint64_t>& codes, in
       });
 #if ZORDER_BENCH_HWY
     // uint128_t compares (hi, lo): hi = code, lo = index gives (code, index).
-    R.run("hwy vqsort u128 +pack (sort 1 thr)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
+    R.add("hwy vqsort u128 +pack (sort 1 thr)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
                                                     index_t* o) {
       static hwy::Sorter sorter;
       zorder::buffer<hwy::uint128_t> w(n);
@@ -387,7 +418,7 @@ void bench63(const std::string& cas, const std::vector<std::uint64_t>& codes, in
     });
     // K64V64 compares the key only, so equal codes come out in any order; a
     // fix-up pass sorts each run of equal codes by index.
-    R.run("hwy vqsort k64v64 +pack+tie fix (1 thr)", [t](const std::uint64_t* c, std::int64_t n,
+    R.add("hwy vqsort k64v64 +pack+tie fix (1 thr)", [t](const std::uint64_t* c, std::int64_t n,
                                                           std::uint64_t* s, index_t* o) {
       static hwy::Sorter sorter;
       zorder::buffer<hwy::K64V64> w(n);
@@ -419,8 +450,7 @@ void bench63(const std::string& cas, const std::vector<std::uint64_t>& codes, in
 #endif
 #if ZORDER_BENCH_TBB
     {
-      tbb::global_control gc(tbb::global_control::max_allowed_parallelism, std::size_t(t));
-      R.run("tbb parallel_sort pair +pack", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
+      R.add("tbb parallel_sort pair +pack", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
                                                  index_t* o) {
         zorder::buffer<pair63> w(n);
         pack63(t, c, n, w.data());
@@ -430,14 +460,14 @@ void bench63(const std::string& cas, const std::vector<std::uint64_t>& codes, in
     }
 #endif
 #if ZORDER_BENCH_BOOST
-    R.run("boost block_indirect_sort pair +pack", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
+    R.add("boost block_indirect_sort pair +pack", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
                                                       index_t* o) {
       zorder::buffer<pair63> w(n);
       pack63(t, c, n, w.data());
       boost::sort::block_indirect_sort(w.begin(), w.end(), std::less<pair63>(), std::uint32_t(t));
       unpack63(t, w.data(), n, s, o);
     });
-    R.run("boost sample_sort pair +pack", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
+    R.add("boost sample_sort pair +pack", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
                                               index_t* o) {
       zorder::buffer<pair63> w(n);
       pack63(t, c, n, w.data());
@@ -445,7 +475,7 @@ void bench63(const std::string& cas, const std::vector<std::uint64_t>& codes, in
       unpack63(t, w.data(), n, s, o);
     });
     // Stable, so comparing the code alone keeps ties in index order.
-    R.run("boost parallel_stable_sort pair +pack", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
+    R.add("boost parallel_stable_sort pair +pack", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s,
                                                        index_t* o) {
       zorder::buffer<pair63> w(n);
       pack63(t, c, n, w.data());
@@ -453,7 +483,7 @@ void bench63(const std::string& cas, const std::vector<std::uint64_t>& codes, in
           w.begin(), w.end(), [](const pair63& a, const pair63& b) { return a.code < b.code; }, std::uint32_t(t));
       unpack63(t, w.data(), n, s, o);
     });
-    R.run("boost spreadsort pair +pack (sort 1 thr)", [t](const std::uint64_t* c, std::int64_t n,
+    R.add("boost spreadsort pair +pack (sort 1 thr)", [t](const std::uint64_t* c, std::int64_t n,
                                                           std::uint64_t* s, index_t* o) {
       zorder::buffer<pair63> w(n);
       pack63(t, c, n, w.data());
@@ -463,6 +493,7 @@ void bench63(const std::string& cas, const std::vector<std::uint64_t>& codes, in
       unpack63(t, w.data(), n, s, o);
     });
 #endif
+    R.go();
   }
 }
 

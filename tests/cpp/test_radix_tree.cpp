@@ -85,9 +85,12 @@ TEST_P(RadixTreeOracle, MatchesNaiveReferenceForEveryThreadCount) {
       ASSERT_EQ(t.children, r.children) << "30-bit, threads " << threads;
       ASSERT_EQ(t.parent, r.parent) << "30-bit, threads " << threads;
     }
-    // The paper's original search (l_max from 2, doubling) gives the same tree.
-    const auto t2 = build<30>(k, 2, lmax_search{2, 1});
-    ASSERT_EQ(t2.children, r.children);
+    // Every range-search tuning gives the same tree: the paper's pseudocode
+    // (l_max from 2, doubling) and its GPU choice (from 128, x4).
+    for (const lmax_search s : {lmax_search{2, 1}, lmax_search{128, 2}, lmax_search{1, 3}}) {
+      const auto t2 = build<30>(k, 2, s);
+      ASSERT_EQ(t2.children, r.children) << "l_max from " << s.initial << " growth shift " << s.growth_shift;
+    }
   }
   {
     const auto k = random_sorted<std::uint64_t>(n, 63, seed + 1000, distinct);

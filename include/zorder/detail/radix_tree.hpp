@@ -17,12 +17,17 @@
 
 namespace zorder {
 
-// Tuning of the range search of Figure 4, lines 5-8. The paper starts l_max at
-// 2 and doubles it; in its GPU implementation it found starting at 128 and
-// growing x4 cheaper (bench/bench_core.cpp measures both on this CPU).
+// Tuning of the range search of Figure 4, lines 5-8 (the output does not
+// depend on it). The paper's pseudocode starts l_max at 2 and doubles it; for
+// its GPU it found starting at 128 and growing x4 cheaper, since a warp then
+// runs fewer divergent rounds. On a CPU the opposite holds: most internal nodes
+// cover a handful of keys, and a large start costs every node log2(128) extra
+// binary-search steps. Measured (bench/bench_build, dragon 871K, 1 thread;
+// docs/benchmarks.md): start 128 x4 is 1.35-1.5x slower than start 4 x2, which
+// is the default here. The CUDA backend picks its own.
 struct lmax_search {
-  int initial = 128;
-  int growth_shift = 2;  // l_max <<= growth_shift each round: 2 means x4
+  int initial = 4;
+  int growth_shift = 1;  // l_max <<= growth_shift each round: 1 means x2, 2 means x4
 };
 
 namespace detail {
@@ -45,10 +50,27 @@ struct prefix_length {
   std::int64_t n;
 
   ZORDER_HD int operator()(std::int64_t i, std::int64_t j) const {
-    if (j < 0 || j >= n) return -1;
+    if (static_cast<std::uint64_t>(j) >= static_cast<std::uint64_t>(n)) return -1;  // j < 0 or j >= n
     const code_t a = codes[i], b = codes[j];
     if (a != b) return clz(static_cast<code_t>(a ^ b)) - unused;
     return Bits + clz(static_cast<std::uint32_t>(i ^ j));  // index fallback
+  }
+};
+
+// The same, with one end fixed at i and k_i held in a register: Figure 4
+// evaluates every delta of a node against its own key.
+template <int Bits>
+struct prefix_length_from {
+  using code_t = morton_code_t<Bits>;
+  const code_t* codes;
+  std::int64_t n, i;
+  code_t ki;
+
+  ZORDER_HD int operator()(std::int64_t j) const {
+    if (static_cast<std::uint64_t>(j) >= static_cast<std::uint64_t>(n)) return -1;
+    const code_t kj = codes[j];
+    if (kj != ki) return clz(static_cast<code_t>(ki ^ kj)) - prefix_length<Bits>::unused;
+    return Bits + clz(static_cast<std::uint32_t>(i ^ j));  // index fallback (section 4)
   }
 };
 
@@ -67,29 +89,30 @@ ZORDER_HD void build_radix_node(std::int64_t i, const morton_code_t<Bits>* codes
                                 index_t* children, index_t* parent, lmax_search search = {},
                                 index_t* range_first = nullptr, index_t* range_last = nullptr,
                                 std::int32_t* node_delta = nullptr) {
-  const detail::prefix_length<Bits> delta{codes, n};
+  const detail::prefix_length_from<Bits> delta{codes, n, i, codes[i]};
 
   // Line 3: direction of the range, towards the neighbour sharing more bits.
-  const int d = delta(i, i + 1) > delta(i, i - 1) ? 1 : -1;
+  const int d_next = delta(i + 1), d_prev = delta(i - 1);
+  const int d = d_next > d_prev ? 1 : -1;
 
   // Lines 5-8: exponential search for an upper bound on the range length.
-  const int delta_min = delta(i, i - d);
+  const int delta_min = d > 0 ? d_prev : d_next;  // delta(i, i - d)
   std::int64_t l_max = search.initial;
-  while (delta(i, i + l_max * d) > delta_min) l_max <<= search.growth_shift;
+  while (delta(i + l_max * d) > delta_min) l_max <<= search.growth_shift;
 
   // Lines 10-13: binary search for the other end, one bit of l at a time.
   std::int64_t l = 0;
   for (std::int64_t t = l_max >> 1; t >= 1; t >>= 1)
-    if (delta(i, i + (l + t) * d) > delta_min) l += t;
+    if (delta(i + (l + t) * d) > delta_min) l += t;
   const std::int64_t j = i + l * d;
 
   // Lines 16-21: binary search for the split position gamma, steps
-  // ceil(l/2), ceil(l/4), ..., 1.
-  const int delta_node = delta(i, j);
+  // ceil(l/2), ceil(l/4), ..., 1 (shifts: the divisors are powers of two).
+  const int delta_node = delta(j);
   std::int64_t s = 0;
-  for (std::int64_t div = 2;; div <<= 1) {
-    const std::int64_t t = (l + div - 1) / div;
-    if (delta(i, i + (s + t) * d) > delta_node) s += t;
+  for (int k = 1;; ++k) {
+    const std::int64_t t = (l + (std::int64_t(1) << k) - 1) >> k;
+    if (delta(i + (s + t) * d) > delta_node) s += t;
     if (t == 1) break;
   }
   const std::int64_t gamma = i + s * d + (d < 0 ? -1 : 0);
