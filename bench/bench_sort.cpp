@@ -19,7 +19,9 @@
 //                      parallel_stable_sort / spreadsort (single-threaded)
 // "zorder D=.." rows are variants of our radix sort (the same radix_pass with
 // another digit width, or another 63-bit layout) to see whether cpu.hpp should
-// change.
+// change; "zorder D=11 copy (control)" is the unchanged algorithm run through
+// the same copy, so its distance from "zorder sort_codes" is the noise floor
+// (placement in the round, allocator and page-fault state) for those rows.
 #include <algorithm>
 #include <chrono>
 #include <cstdint>
@@ -289,6 +291,9 @@ void bench30(const std::string& cas, const std::vector<std::uint32_t>& codes, in
     R.add("zorder sort_codes", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
       zorder::exec::sort_codes(zorder::cpu{t}, c, n, 30, s, o);
     });
+    R.add("zorder D=11 copy (control)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
+      radix_variant<11>(t, c, n, 30, s, o);
+    });
     R.add("zorder D=8 (4 passes)", [t](const std::uint32_t* c, std::int64_t n, std::uint32_t* s, index_t* o) {
       radix_variant<8>(t, c, n, 30, s, o);
     });
@@ -378,6 +383,9 @@ void bench63(const std::string& cas, const std::vector<std::uint64_t>& codes, in
 #endif
     R.add("zorder sort_codes", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
       zorder::exec::sort_codes(zorder::cpu{t}, c, n, 63, s, o);
+    });
+    R.add("zorder D=11 copy (control)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
+      radix_variant<11>(t, c, n, 63, s, o);
     });
     R.add("zorder D=8 (8 passes)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
       radix_variant<8>(t, c, n, 63, s, o);

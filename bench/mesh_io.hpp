@@ -1,6 +1,6 @@
 // Benchmark helper: read a triangle mesh stored as two raw little-endian files,
 // <stem>.vertices.f32 (V x 3 float32) and <stem>.faces.i32 (F x 3 int32), as
-// written by `python -m zorder export-raw` (python/zorder/__main__.py).
+// written by bench/run_all.sh from the .npz meshes.
 #pragma once
 
 #include <cstdint>
