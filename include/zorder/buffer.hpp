@@ -1,17 +1,29 @@
-// zorder — an owning, uninitialised array. The tree's arrays are written in
-// full by the build, so zero-filling them first (std::vector) would be a
-// wasted pass over memory on the hot path.
+// zorder — an owning, uninitialised array, and the cache of large blocks
+// behind it.
 //
-// Large buffers are 2 MiB aligned and, on Linux, advised to use transparent
-// huge pages: a fresh 4 KiB page costs a fault, and for a build that touches
-// ~100 MB of new memory (871K triangles, 63-bit codes) the faults cost as much
-// as a whole stage on a virtual machine (measured: 64 MiB of 4 KiB pages
-// 21 ms, of huge pages 7.5 ms; docs/benchmarks.md).
+// The tree's arrays are written in full by the build, so zero-filling them
+// first (std::vector) would be a wasted pass over memory on the hot path.
+//
+// Fresh memory costs a page fault per page on first touch. For a build that
+// touches ~100 MB (871K triangles: output arrays plus the sort's scratch) the
+// faults cost as much as a whole stage, and on a virtual machine that hands
+// freed memory back to its host (free page reporting) they are also wildly
+// variable: measured here, 64 MiB of fresh 4 KiB pages 21 ms, of huge pages
+// 7.5 ms, and the box stage of a dragon build 13 to 67 ms from one run to the
+// next. glibc returns every large block to the system on free, so a physics
+// loop that rebuilds its tree every step would pay this every step.
+// So large blocks (>= 4 MiB) are 2 MiB aligned, advised to use transparent
+// huge pages, and when freed are kept in a process-wide cache (best fit, at
+// most twice the request) for the next build, the way CUB's caching allocator
+// and PyTorch's do on the GPU. The cache holds at most cache_limit() bytes
+// (default 2 GiB; set_cache_limit(0) disables it and frees what it holds).
 #pragma once
 
 #include <cstddef>
 #include <cstdlib>
+#include <map>
 #include <memory>
+#include <mutex>
 #include <new>
 #include <type_traits>
 
@@ -24,27 +36,99 @@ namespace zorder {
 namespace detail {
 
 inline constexpr std::size_t huge_page = std::size_t(2) << 20;
+inline constexpr std::size_t large_block = 2 * huge_page;
 
-inline void* allocate_bytes(std::size_t bytes) {
-  void* p = nullptr;
-  if (bytes >= 2 * huge_page) {
-    const std::size_t rounded = (bytes + huge_page - 1) / huge_page * huge_page;
-    p = std::aligned_alloc(huge_page, rounded);
-#if defined(__linux__) && defined(MADV_HUGEPAGE)
-    if (p) madvise(p, rounded, MADV_HUGEPAGE);  // a hint: failure is harmless
-#endif
-  } else {
-    p = std::malloc(bytes ? bytes : 1);
+class block_cache {
+ public:
+  // Never destroyed: buffers may be freed during static destruction.
+  static block_cache& instance() {
+    static block_cache* c = new block_cache;
+    return *c;
   }
+
+  // A cached block of at least `bytes` (and at most 2x); nullptr if none.
+  void* take(std::size_t bytes, std::size_t& got) {
+    std::lock_guard<std::mutex> lock(m_);
+    auto it = free_.lower_bound(bytes);
+    if (it == free_.end() || it->first > 2 * bytes) return nullptr;
+    void* p = it->second;
+    got = it->first;
+    held_ -= got;
+    free_.erase(it);
+    return p;
+  }
+
+  // Keep a freed block if the limit allows; false means the caller frees it.
+  bool give(void* p, std::size_t bytes) {
+    std::lock_guard<std::mutex> lock(m_);
+    if (held_ + bytes > limit_) return false;
+    free_.emplace(bytes, p);
+    held_ += bytes;
+    return true;
+  }
+
+  void set_limit(std::size_t limit) {
+    std::lock_guard<std::mutex> lock(m_);
+    limit_ = limit;
+    while (held_ > limit_) {  // drop the largest blocks first
+      auto it = std::prev(free_.end());
+      held_ -= it->first;
+      std::free(it->second);
+      free_.erase(it);
+    }
+  }
+  std::size_t limit() {
+    std::lock_guard<std::mutex> lock(m_);
+    return limit_;
+  }
+  std::size_t held() {
+    std::lock_guard<std::mutex> lock(m_);
+    return held_;
+  }
+
+ private:
+  std::mutex m_;
+  std::multimap<std::size_t, void*> free_;
+  std::size_t held_ = 0;
+  std::size_t limit_ = std::size_t(2) << 30;
+};
+
+inline void* allocate_bytes(std::size_t bytes, std::size_t& capacity) {
+  if (bytes < large_block) {
+    capacity = bytes;
+    void* p = std::malloc(bytes ? bytes : 1);
+    if (!p) throw std::bad_alloc();
+    return p;
+  }
+  if (void* p = block_cache::instance().take(bytes, capacity)) return p;
+  capacity = (bytes + huge_page - 1) / huge_page * huge_page;
+  void* p = std::aligned_alloc(huge_page, capacity);
   if (!p) throw std::bad_alloc();
+#if defined(__linux__) && defined(MADV_HUGEPAGE)
+  madvise(p, capacity, MADV_HUGEPAGE);  // a hint: failure is harmless
+#endif
   return p;
 }
 
-struct free_deleter {
-  void operator()(void* p) const noexcept { std::free(p); }
-};
+inline void release_bytes(void* p, std::size_t capacity) noexcept {
+  if (!p) return;
+  bool kept = false;
+  if (capacity >= large_block) {
+    try {
+      kept = block_cache::instance().give(p, capacity);
+    } catch (...) {  // std::mutex::lock may throw in theory; then just free
+    }
+  }
+  if (!kept) std::free(p);
+}
 
 }  // namespace detail
+
+// The block cache's limit in bytes, and changing it (0 disables the cache and
+// frees every block it holds).
+inline std::size_t cache_limit() { return detail::block_cache::instance().limit(); }
+inline void set_cache_limit(std::size_t bytes) { detail::block_cache::instance().set_limit(bytes); }
+inline std::size_t cached_bytes() { return detail::block_cache::instance().held(); }
 
 template <class T>
 class buffer {
@@ -53,25 +137,43 @@ class buffer {
 
  public:
   buffer() = default;
-  explicit buffer(std::size_t n)
-      : data_(n ? static_cast<T*>(detail::allocate_bytes(n * sizeof(T))) : nullptr), size_(n) {}
-  buffer(buffer&&) noexcept = default;
-  buffer& operator=(buffer&&) noexcept = default;
+  explicit buffer(std::size_t n) : size_(n) {
+    if (n) data_ = static_cast<T*>(detail::allocate_bytes(n * sizeof(T), capacity_));
+  }
+  buffer(buffer&& o) noexcept : data_(o.data_), size_(o.size_), capacity_(o.capacity_) {
+    o.data_ = nullptr;
+    o.size_ = o.capacity_ = 0;
+  }
+  buffer& operator=(buffer&& o) noexcept {
+    if (this != &o) {
+      detail::release_bytes(data_, capacity_);
+      data_ = o.data_;
+      size_ = o.size_;
+      capacity_ = o.capacity_;
+      o.data_ = nullptr;
+      o.size_ = o.capacity_ = 0;
+    }
+    return *this;
+  }
+  buffer(const buffer&) = delete;
+  buffer& operator=(const buffer&) = delete;
+  ~buffer() { detail::release_bytes(data_, capacity_); }
 
-  T* data() noexcept { return data_.get(); }
-  const T* data() const noexcept { return data_.get(); }
+  T* data() noexcept { return data_; }
+  const T* data() const noexcept { return data_; }
   std::size_t size() const noexcept { return size_; }
   bool empty() const noexcept { return size_ == 0; }
-  T& operator[](std::size_t i) noexcept { return data_.get()[i]; }
-  const T& operator[](std::size_t i) const noexcept { return data_.get()[i]; }
-  T* begin() noexcept { return data(); }
-  T* end() noexcept { return data() + size_; }
-  const T* begin() const noexcept { return data(); }
-  const T* end() const noexcept { return data() + size_; }
+  T& operator[](std::size_t i) noexcept { return data_[i]; }
+  const T& operator[](std::size_t i) const noexcept { return data_[i]; }
+  T* begin() noexcept { return data_; }
+  T* end() noexcept { return data_ + size_; }
+  const T* begin() const noexcept { return data_; }
+  const T* end() const noexcept { return data_ + size_; }
 
  private:
-  std::unique_ptr<T, detail::free_deleter> data_;
+  T* data_ = nullptr;
   std::size_t size_ = 0;
+  std::size_t capacity_ = 0;
 };
 
 }  // namespace zorder

@@ -27,7 +27,6 @@
 #include "zorder/exec.hpp"
 #include "zorder/exec/cpu.hpp"
 #include "zorder/types.hpp"
-#include "zorder/workspace.hpp"
 
 namespace zorder {
 
@@ -181,13 +180,14 @@ morton_domain<T> reduce_domain(const cpu& exec, const Source& prims) {
 
 template <int Bits, class T, class Source>
 void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt, bvh<T>& t,
-                    std::chrono::steady_clock::time_point& clock, workspace& ws) {
+                    std::chrono::steady_clock::time_point& clock) {
   using code_t = morton_code_t<Bits>;
   const std::int64_t n = t.n;
   const morton_domain<T> dom = t.domain;
 
   // Stage "morton": one code per primitive, from the centre of its box.
-  code_t* c = ws.get<code_t>(workspace::codes, static_cast<std::size_t>(n));
+  buffer<code_t> codes(static_cast<std::size_t>(n));
+  code_t* c = codes.data();
   exec::for_each(exec, n, [=](std::int64_t i) { c[i] = morton_encode<Bits>(centre(prims.box(i)), dom); });
   t.timings.morton = ms_since(clock);
 
@@ -197,7 +197,8 @@ void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt
   }();
   sorted = buffer<code_t>(static_cast<std::size_t>(n));
   t.order = buffer<index_t>(static_cast<std::size_t>(n));
-  exec::sort_codes(exec, c, n, Bits, sorted.data(), t.order.data(), ws);
+  exec::sort_codes(exec, c, n, Bits, sorted.data(), t.order.data());
+  codes = buffer<code_t>();  // back to the block cache for the next allocation
   t.timings.sort = ms_since(clock);
 
   // Stage "build": the radix tree, one task per internal node (Figure 4).
@@ -214,7 +215,8 @@ void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt
   // Stage "boxes": bottom-up, one task per leaf, atomic visit counters.
   t.lower = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
   t.upper = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
-  std::uint32_t* vis = ws.get<std::uint32_t>(workspace::visits, static_cast<std::size_t>(n - 1));
+  buffer<std::uint32_t> visits(static_cast<std::size_t>(n - 1));
+  std::uint32_t* vis = visits.data();
   T* lo = t.lower.data();
   T* hi = t.upper.data();
   const index_t* ord = t.order.data();
@@ -230,13 +232,11 @@ void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt
 // point_source). Throws std::invalid_argument naming the bad argument for
 // empty or oversized input, NaN/inf coordinates, lower > upper, face indices
 // out of range, morton_bits other than 30/63 and negative thread counts.
-//
-// Temporaries come from `ws`; by default the calling thread's workspace, so
-// repeated builds (a physics loop) reuse scratch memory instead of faulting in
-// fresh pages every time.
+// All memory, output and scratch, comes from buffer<> (buffer.hpp), whose
+// cache of large blocks lets repeated builds reuse pages instead of faulting
+// in fresh ones.
 template <class T, template <class> class Source>
-bvh<T> build_bvh(const cpu& exec, const Source<T>& prims, const bvh_options& opt = {},
-                 workspace& ws = thread_workspace()) {
+bvh<T> build_bvh(const cpu& exec, const Source<T>& prims, const bvh_options& opt = {}) {
   static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
   detail::check_options(exec, opt.morton_bits);
   const std::int64_t n = prims.size();
@@ -253,9 +253,9 @@ bvh<T> build_bvh(const cpu& exec, const Source<T>& prims, const bvh_options& opt
   t.domain = detail::reduce_domain<T>(exec, prims);
   t.timings.bounds = detail::ms_since(clock);
   if (opt.morton_bits == 30)
-    detail::build_bvh_bits<30>(exec, prims, opt, t, clock, ws);
+    detail::build_bvh_bits<30>(exec, prims, opt, t, clock);
   else
-    detail::build_bvh_bits<63>(exec, prims, opt, t, clock, ws);
+    detail::build_bvh_bits<63>(exec, prims, opt, t, clock);
   t.timings.total = std::chrono::duration<double, std::milli>(clock - start).count();
   return t;
 }

@@ -3,4 +3,4 @@
 
 #include "zorder/bvh.hpp"
 #include "zorder/exec.hpp"
-#include "zorder/workspace.hpp"
+#include "zorder/buffer.hpp"

@@ -20,7 +20,6 @@
 #include "zorder/buffer.hpp"
 #include "zorder/config.hpp"
 #include "zorder/exec.hpp"
-#include "zorder/workspace.hpp"
 
 namespace zorder::exec {
 
@@ -256,14 +255,14 @@ struct kv {
 //  * 64-bit codes travel as separate key and index arrays (12 bytes).
 // The first pass reads the codes with the implicit index, the last writes the
 // outputs, so there is no separate pack or unpack pass.
-// Temporaries come from `ws` (see workspace.hpp).
 template <class Code>
 void sort_codes(const cpu& c, const Code* codes, std::int64_t n, int key_bits, Code* sorted,
-                index_t* order, workspace& ws = thread_workspace()) {
+                index_t* order) {
   constexpr int D = 11;
   const int p = n < 65536 ? 1 : thread_count(c);
   const int passes = std::max(1, (key_bits + D - 1) / D);
-  std::uint32_t* hist = ws.get<std::uint32_t>(workspace::histogram, std::size_t(p) << D);
+  buffer<std::uint32_t> hist_buf(std::size_t(p) << D);
+  std::uint32_t* hist = hist_buf.data();
   const std::size_t un = static_cast<std::size_t>(n);
   using detail::kv;
 
@@ -278,8 +277,8 @@ void sort_codes(const cpu& c, const Code* codes, std::int64_t n, int key_bits, C
   }
 
   if constexpr (sizeof(Code) == 4) {
-    std::uint64_t* a = ws.get<std::uint64_t>(workspace::sort_a, un);
-    std::uint64_t* b = ws.get<std::uint64_t>(workspace::sort_b, un);
+    buffer<std::uint64_t> a_buf(un), b_buf(un);
+    std::uint64_t *a = a_buf.data(), *b = b_buf.data();
     auto pack = [](std::uint64_t* dst) {
       return [dst](std::uint32_t pos, Code k, std::uint32_t v) { dst[pos] = (std::uint64_t(k) << 32) | v; };
     };
@@ -294,10 +293,10 @@ void sort_codes(const cpu& c, const Code* codes, std::int64_t n, int key_bits, C
     }
     detail::radix_pass<D>(p, n, (passes - 1) * D, unpack(src), final_store, hist);
   } else {
-    Code* ka = ws.get<Code>(workspace::sort_a, un);
-    Code* kb = ws.get<Code>(workspace::sort_b, un);
-    std::uint32_t* va = ws.get<std::uint32_t>(workspace::sort_va, un);
-    std::uint32_t* vb = ws.get<std::uint32_t>(workspace::sort_vb, un);
+    buffer<Code> ka_buf(un), kb_buf(un);
+    buffer<std::uint32_t> va_buf(un), vb_buf(un);
+    Code *ka = ka_buf.data(), *kb = kb_buf.data();
+    std::uint32_t *va = va_buf.data(), *vb = vb_buf.data();
     auto put = [](Code* ks, std::uint32_t* vs) {
       return [ks, vs](std::uint32_t pos, Code k, std::uint32_t v) {
         ks[pos] = k;
