@@ -11,9 +11,27 @@ from . import _core
 from .bvh import BVH
 
 __version__ = "0.1.0"
-__all__ = ["BVH", "max_threads", "__version__"]
+__all__ = ["BVH", "max_threads", "cached_bytes", "set_cache_limit", "__version__"]
 
 
 def max_threads() -> int:
     """Number of threads `threads=None` uses (OpenMP's default)."""
     return _core.max_threads()
+
+
+def cached_bytes() -> int:
+    """Bytes of freed large blocks zorder keeps for reuse by the next build.
+
+    Fresh memory costs a page fault per page on first touch, which for a build
+    of a million primitives costs as much as a whole stage; freed blocks of
+    4 MiB or more are therefore kept (best fit, at most twice the request) and
+    reused, up to a limit (default 2 GiB). See include/zorder/buffer.hpp.
+    """
+    return _core.cached_bytes()
+
+
+def set_cache_limit(nbytes: int) -> None:
+    """Limit the memory kept by the block cache; 0 disables it and frees what it holds."""
+    if isinstance(nbytes, bool) or not isinstance(nbytes, int) or nbytes < 0:
+        raise ValueError(f"nbytes: expected an int >= 0, got {nbytes!r}")
+    _core.set_cache_limit(nbytes)

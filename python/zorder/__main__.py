@@ -51,7 +51,7 @@ def bench_geometry(geom: io.Geometry, bits: int, threads: list[int], repeats: in
     """Best-of-`repeats` stage times (by total) per thread count, after one warm-up."""
     rows = []
     for t in threads:
-        _build(geom, bits, t)  # warm-up: page in the input, start the thread pool
+        cold = _build(geom, bits, t).timings["total"]  # warm-up: page in, start the thread pool
         best = None
         for _ in range(repeats):
             b = _build(geom, bits, t)
@@ -63,6 +63,7 @@ def bench_geometry(geom: io.Geometry, bits: int, threads: list[int], repeats: in
         codes[tree.order] = tree.morton
         tm["sort_alone"] = _core.time_sort(codes, bits, t, repeats)
         tm["threads"] = t
+        tm["cold"] = cold
         tm["n"] = len(tree)
         rows.append(tm)
     return rows
@@ -74,13 +75,13 @@ STAGES = ("bounds", "morton", "sort", "build", "boxes", "total")
 def print_table(name: str, kind: str, bits: int, rows: list[dict], out=sys.stdout) -> None:
     n = rows[0]["n"]
     print(f"\n{name}: {n:,} {kind}, {bits}-bit Morton codes", file=out)
-    head = "threads " + "".join(f"{s:>9}" for s in STAGES) + f"{'Mprims/s':>10}{'sort alone':>12}{'(build+boxes)/sort':>20}"
+    head = "threads " + "".join(f"{s:>9}" for s in STAGES) + f"{'Mprims/s':>10}{'sort alone':>12}{'(build+boxes)/sort':>20}{'cold total':>12}"
     print(head, file=out)
     base = rows[0]
     for r in rows:
         line = f"{r['threads']:>7} " + "".join(f"{r[s]:>9.2f}" for s in STAGES)
         line += f"{n / r['total'] / 1e3:>10.1f}{r['sort_alone']:>12.2f}"
-        line += f"{(r['build'] + r['boxes']) / r['sort_alone']:>20.2f}"
+        line += f"{(r['build'] + r['boxes']) / r['sort_alone']:>20.2f}{r['cold']:>12.2f}"
         print(line, file=out)
     if len(rows) > 1:
         last = rows[-1]
@@ -94,7 +95,8 @@ def cmd_bench(args) -> int:
     threads = _parse_threads(args.threads)
     print(f"zorder bench — {_cpu_name()}, {max_threads()} threads available; "
           f"milliseconds, best of {args.repeats} after a warm-up")
-    print("stages as in Karras 2012 Table 1: bounds (domain + validation), morton, sort, build (radix tree), boxes")
+    print("stages as in Karras 2012 Table 1: bounds (domain + validation), morton, sort, build (radix tree), boxes;")
+    print("'cold total' is the first build of each row, before freed memory could be reused")
     for path in files:
         geom = io.load(path)
         rows = bench_geometry(geom, args.bits, threads, args.repeats)

@@ -167,4 +167,7 @@ NB_MODULE(_core, m) {
   m.def("time_sort", &time_sort<std::uint32_t>, "codes"_a, "bits"_a, "threads"_a, "repeats"_a);
   m.def("time_sort", &time_sort<std::uint64_t>, "codes"_a, "bits"_a, "threads"_a, "repeats"_a);
   m.def("max_threads", [] { return zorder::exec::thread_count(zorder::cpu{}); });
+  m.def("cache_limit", [] { return zorder::cache_limit(); });
+  m.def("set_cache_limit", [](std::size_t bytes) { zorder::set_cache_limit(bytes); }, "bytes"_a);
+  m.def("cached_bytes", [] { return zorder::cached_bytes(); });
 }

@@ -184,63 +184,57 @@ void for_each_bottom_up(const cpu& c, std::int64_t n, const index_t* parent, std
 
 namespace detail {
 
-// One LSD radix pass: stable counting sort of [0, n) by the digit
-// (key(i) >> shift) & mask. load(i) -> (key, value); store(pos, key, value).
-// Each thread histograms its own chunk, offsets are laid out digit-major,
-// thread-minor, and each thread scatters its chunk in order: stable, hence
-// independent of the thread count.
-template <int DigitBits, class Load, class Store>
-void radix_pass(int p, std::int64_t n, int shift, Load load, Store store, std::uint32_t* hist) {
-  constexpr int R = 1 << DigitBits;
-  constexpr std::uint64_t mask = R - 1;
-  auto count = [&](int t) {
-    std::int64_t b, e;
-    chunk(n, p, t, b, e);
-    std::uint32_t* h = hist + std::size_t(t) * R;
-    std::memset(h, 0, sizeof(std::uint32_t) * R);
-    for (std::int64_t i = b; i < e; ++i) ++h[(std::uint64_t(load(i).first) >> shift) & mask];
-  };
-  auto offsets = [&] {
-    std::uint32_t run = 0;
-    for (int d = 0; d < R; ++d)
-      for (int t = 0; t < p; ++t) {
-        std::uint32_t& h = hist[std::size_t(t) * R + d];
-        const std::uint32_t c = h;
-        h = run;
-        run += c;
-      }
-  };
-  auto scatter = [&](int t) {
-    std::int64_t b, e;
-    chunk(n, p, t, b, e);
-    std::uint32_t* h = hist + std::size_t(t) * R;
-    for (std::int64_t i = b; i < e; ++i) {
-      const auto kv = load(i);
-      store(h[(std::uint64_t(kv.first) >> shift) & mask]++, kv.first, kv.second);
-    }
-  };
-  if (p == 1) {
-    count(0);
-    offsets();
-    scatter(0);
-    return;
-  }
-#pragma omp parallel num_threads(p)
-  {
-    const int t = thread_id();
-    count(t);
-#pragma omp barrier
-#pragma omp single
-    offsets();
-    scatter(t);
-  }
-}
-
 template <class K>
 struct kv {
   K first;
   std::uint32_t second;
 };
+
+// One LSD radix pass, run by thread t of p inside a parallel region: stable
+// counting sort of [0, n) by the digit (key >> shift) & mask, where
+// load(i) -> (key, value) and store(pos, key, value). Each thread histograms
+// its own chunk, the offsets are laid out digit-major, thread-minor, and each
+// thread scatters its chunk in order: stable, hence independent of p. `hist`
+// holds p << DigitBits counters. Ends with a barrier, so the next pass may
+// read what this one stored.
+template <int DigitBits, class Load, class Store>
+void radix_pass(int p, int t, std::int64_t n, int shift, Load load, Store store, std::uint32_t* hist) {
+  constexpr int R = 1 << DigitBits;
+  constexpr std::uint64_t mask = R - 1;
+  std::int64_t b, e;
+  chunk(n, p, t, b, e);
+  std::uint32_t* h = hist + std::size_t(t) * R;
+  std::memset(h, 0, sizeof(std::uint32_t) * R);
+  for (std::int64_t i = b; i < e; ++i) ++h[(std::uint64_t(load(i).first) >> shift) & mask];
+#pragma omp barrier
+#pragma omp single
+  {
+    std::uint32_t run = 0;
+    for (int d = 0; d < R; ++d)
+      for (int u = 0; u < p; ++u) {
+        std::uint32_t& c = hist[std::size_t(u) * R + d];
+        const std::uint32_t count = c;
+        c = run;
+        run += count;
+      }
+  }  // implicit barrier: every offset is ready
+  for (std::int64_t i = b; i < e; ++i) {
+    const auto kv = load(i);
+    store(h[(std::uint64_t(kv.first) >> shift) & mask]++, kv.first, kv.second);
+  }
+#pragma omp barrier
+}
+
+// Run body(t) on p threads: one parallel region (p > 1) or a plain call.
+template <class Body>
+void run_threads(int p, Body body) {
+  if (p == 1) {
+    body(0);
+    return;
+  }
+#pragma omp parallel num_threads(p)
+  body(thread_id());
+}
 
 }  // namespace detail
 
@@ -248,55 +242,62 @@ struct kv {
 //   sorted[k] = codes[order[k]], (sorted[k], order[k]) lexicographically increasing.
 // Only the low `key_bits` bits of each code may be set. LSD radix sort with
 // 11-bit digits (bench/bench_sort.cpp compares it with vqsort, oneTBB and
-// Boost.Sort; docs/benchmarks.md has the numbers):
+// Boost.Sort; docs/sort.md has the numbers):
 //  * 32-bit codes travel packed with their index in one 64-bit word
 //    (code << 32 | index), so a pass moves 8 bytes per element and 30-bit keys
 //    need 3 passes;
 //  * 64-bit codes travel as separate key and index arrays (12 bytes).
 // The first pass reads the codes with the implicit index, the last writes the
-// outputs, so there is no separate pack or unpack pass.
+// outputs, so there is no separate pack or unpack pass. All passes run in one
+// parallel region: on a virtual machine waking sleeping threads for a fresh
+// region per pass cost more than the passes themselves at 10^5 keys.
 template <class Code>
 void sort_codes(const cpu& c, const Code* codes, std::int64_t n, int key_bits, Code* sorted,
                 index_t* order) {
   constexpr int D = 11;
   const int p = n < 65536 ? 1 : thread_count(c);
   const int passes = std::max(1, (key_bits + D - 1) / D);
+  const std::size_t un = static_cast<std::size_t>(n);
   buffer<std::uint32_t> hist_buf(std::size_t(p) << D);
   std::uint32_t* hist = hist_buf.data();
-  const std::size_t un = static_cast<std::size_t>(n);
   using detail::kv;
 
-  auto first_load = [&](std::int64_t i) { return kv<Code>{codes[i], std::uint32_t(i)}; };
-  auto final_store = [&](std::uint32_t pos, Code k, std::uint32_t v) {
+  auto first_load = [=](std::int64_t i) { return kv<Code>{codes[i], std::uint32_t(i)}; };
+  auto final_store = [=](std::uint32_t pos, Code k, std::uint32_t v) {
     sorted[pos] = k;
     order[pos] = index_t(v);
   };
   if (passes == 1) {
-    detail::radix_pass<D>(p, n, 0, first_load, final_store, hist);
+    detail::run_threads(p, [&](int t) { detail::radix_pass<D>(p, t, n, 0, first_load, final_store, hist); });
     return;
   }
 
   if constexpr (sizeof(Code) == 4) {
     buffer<std::uint64_t> a_buf(un), b_buf(un);
-    std::uint64_t *a = a_buf.data(), *b = b_buf.data();
+    std::uint64_t* const a = a_buf.data();
+    std::uint64_t* const b = b_buf.data();
     auto pack = [](std::uint64_t* dst) {
       return [dst](std::uint32_t pos, Code k, std::uint32_t v) { dst[pos] = (std::uint64_t(k) << 32) | v; };
     };
     auto unpack = [](const std::uint64_t* src) {
       return [src](std::int64_t i) { return kv<Code>{Code(src[i] >> 32), std::uint32_t(src[i])}; };
     };
-    detail::radix_pass<D>(p, n, 0, first_load, pack(a), hist);
-    std::uint64_t *src = a, *dst = b;
-    for (int k = 1; k < passes - 1; ++k) {
-      detail::radix_pass<D>(p, n, k * D, unpack(src), pack(dst), hist);
-      std::swap(src, dst);
-    }
-    detail::radix_pass<D>(p, n, (passes - 1) * D, unpack(src), final_store, hist);
+    detail::run_threads(p, [&](int t) {
+      detail::radix_pass<D>(p, t, n, 0, first_load, pack(a), hist);
+      std::uint64_t *src = a, *dst = b;
+      for (int k = 1; k < passes - 1; ++k) {
+        detail::radix_pass<D>(p, t, n, k * D, unpack(src), pack(dst), hist);
+        std::swap(src, dst);
+      }
+      detail::radix_pass<D>(p, t, n, (passes - 1) * D, unpack(src), final_store, hist);
+    });
   } else {
     buffer<Code> ka_buf(un), kb_buf(un);
     buffer<std::uint32_t> va_buf(un), vb_buf(un);
-    Code *ka = ka_buf.data(), *kb = kb_buf.data();
-    std::uint32_t *va = va_buf.data(), *vb = vb_buf.data();
+    Code* const ka = ka_buf.data();
+    Code* const kb = kb_buf.data();
+    std::uint32_t* const va = va_buf.data();
+    std::uint32_t* const vb = vb_buf.data();
     auto put = [](Code* ks, std::uint32_t* vs) {
       return [ks, vs](std::uint32_t pos, Code k, std::uint32_t v) {
         ks[pos] = k;
@@ -306,15 +307,17 @@ void sort_codes(const cpu& c, const Code* codes, std::int64_t n, int key_bits, C
     auto get = [](const Code* ks, const std::uint32_t* vs) {
       return [ks, vs](std::int64_t i) { return kv<Code>{ks[i], vs[i]}; };
     };
-    detail::radix_pass<D>(p, n, 0, first_load, put(ka, va), hist);
-    Code *ks = ka, *kd = kb;
-    std::uint32_t *vs = va, *vd = vb;
-    for (int k = 1; k < passes - 1; ++k) {
-      detail::radix_pass<D>(p, n, k * D, get(ks, vs), put(kd, vd), hist);
-      std::swap(ks, kd);
-      std::swap(vs, vd);
-    }
-    detail::radix_pass<D>(p, n, (passes - 1) * D, get(ks, vs), final_store, hist);
+    detail::run_threads(p, [&](int t) {
+      detail::radix_pass<D>(p, t, n, 0, first_load, put(ka, va), hist);
+      Code *ks = ka, *kd = kb;
+      std::uint32_t *vs = va, *vd = vb;
+      for (int k = 1; k < passes - 1; ++k) {
+        detail::radix_pass<D>(p, t, n, k * D, get(ks, vs), put(kd, vd), hist);
+        std::swap(ks, kd);
+        std::swap(vs, vd);
+      }
+      detail::radix_pass<D>(p, t, n, (passes - 1) * D, get(ks, vs), final_store, hist);
+    });
   }
 }
 
