@@ -164,81 +164,11 @@ struct runner {
 };
 
 // ------------------------------------------- variants of our radix sort
-// The algorithm of zorder::exec::sort_codes with the digit width D as a
-// parameter (same radix_pass, same fused pack/unpack in first/last pass).
-// Aos63 = true moves 63-bit codes as one 16-byte {code, index} record per
-// element instead of separate key and index arrays.
-template <int D, bool Aos63 = false, class Code>
+// zorder::exec::sort_codes itself with another digit width D (the library's
+// default is 11); "control" is the default width called the same way.
+template <int D, class Code>
 void radix_variant(int threads, const Code* codes, std::int64_t n, int key_bits, Code* sorted, index_t* order) {
-  using zorder::buffer;
-  using zorder::exec::detail::kv;
-  using zorder::exec::detail::radix_pass;
-  const int p = n < 65536 ? 1 : threads;
-  const int passes = std::max(1, (key_bits + D - 1) / D);
-  buffer<std::uint32_t> hist{std::size_t(p) << D};
-  auto first_load = [&](std::int64_t i) { return kv<Code>{codes[i], std::uint32_t(i)}; };
-  auto final_store = [&](std::uint32_t pos, Code k, std::uint32_t v) {
-    sorted[pos] = k;
-    order[pos] = index_t(v);
-  };
-  if (passes == 1) {
-    radix_pass<D>(p, n, 0, first_load, final_store, hist.data());
-    return;
-  }
-  if constexpr (sizeof(Code) == 4) {
-    buffer<std::uint64_t> a{std::size_t(n)}, b{std::size_t(n)};
-    auto pack = [](std::uint64_t* dst) {
-      return [dst](std::uint32_t pos, Code k, std::uint32_t v) { dst[pos] = (std::uint64_t(k) << 32) | v; };
-    };
-    auto unpack = [](const std::uint64_t* src) {
-      return [src](std::int64_t i) { return kv<Code>{Code(src[i] >> 32), std::uint32_t(src[i])}; };
-    };
-    radix_pass<D>(p, n, 0, first_load, pack(a.data()), hist.data());
-    std::uint64_t *src = a.data(), *dst = b.data();
-    for (int k = 1; k < passes - 1; ++k) {
-      radix_pass<D>(p, n, k * D, unpack(src), pack(dst), hist.data());
-      std::swap(src, dst);
-    }
-    radix_pass<D>(p, n, (passes - 1) * D, unpack(src), final_store, hist.data());
-  } else if constexpr (Aos63) {
-    struct alignas(16) rec {
-      Code k;
-      std::uint64_t v;
-    };
-    buffer<rec> a{std::size_t(n)}, b{std::size_t(n)};
-    auto put = [](rec* d) { return [d](std::uint32_t pos, Code k, std::uint32_t v) { d[pos] = rec{k, v}; }; };
-    auto get = [](const rec* s) {
-      return [s](std::int64_t i) { return kv<Code>{s[i].k, std::uint32_t(s[i].v)}; };
-    };
-    radix_pass<D>(p, n, 0, first_load, put(a.data()), hist.data());
-    rec *src = a.data(), *dst = b.data();
-    for (int k = 1; k < passes - 1; ++k) {
-      radix_pass<D>(p, n, k * D, get(src), put(dst), hist.data());
-      std::swap(src, dst);
-    }
-    radix_pass<D>(p, n, (passes - 1) * D, get(src), final_store, hist.data());
-  } else {
-    buffer<Code> ka{std::size_t(n)}, kb{std::size_t(n)};
-    buffer<std::uint32_t> va{std::size_t(n)}, vb{std::size_t(n)};
-    auto put = [](Code* ks, std::uint32_t* vs) {
-      return [ks, vs](std::uint32_t pos, Code k, std::uint32_t v) {
-        ks[pos] = k;
-        vs[pos] = v;
-      };
-    };
-    auto get = [](const Code* ks, const std::uint32_t* vs) {
-      return [ks, vs](std::int64_t i) { return kv<Code>{ks[i], vs[i]}; };
-    };
-    radix_pass<D>(p, n, 0, first_load, put(ka.data(), va.data()), hist.data());
-    Code *ks = ka.data(), *kd = kb.data();
-    std::uint32_t *vs = va.data(), *vd = vb.data();
-    for (int k = 1; k < passes - 1; ++k) {
-      radix_pass<D>(p, n, k * D, get(ks, vs), put(kd, vd), hist.data());
-      std::swap(ks, kd);
-      std::swap(vs, vd);
-    }
-    radix_pass<D>(p, n, (passes - 1) * D, get(ks, vs), final_store, hist.data());
-  }
+  zorder::exec::sort_codes<D>(zorder::cpu{threads}, codes, n, key_bits, sorted, order);
 }
 
 // ------------------------------------------------------- packed helpers
@@ -395,9 +325,6 @@ void bench63(const std::string& cas, const std::vector<std::uint64_t>& codes, in
     });
     R.add("zorder D=16 (4 passes)", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
       radix_variant<16>(t, c, n, 63, s, o);
-    });
-    R.add("zorder D=11 16B records", [t](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {
-      radix_variant<11, true>(t, c, n, 63, s, o);
     });
     if (t == 1)
       R.add("std::sort pair +pack", [](const std::uint64_t* c, std::int64_t n, std::uint64_t* s, index_t* o) {

@@ -251,10 +251,11 @@ void run_threads(int p, Body body) {
 // outputs, so there is no separate pack or unpack pass. All passes run in one
 // parallel region: on a virtual machine waking sleeping threads for a fresh
 // region per pass cost more than the passes themselves at 10^5 keys.
-template <class Code>
+// DigitBits is a parameter only so bench_sort can measure other widths.
+template <int DigitBits = 11, class Code>
 void sort_codes(const cpu& c, const Code* codes, std::int64_t n, int key_bits, Code* sorted,
                 index_t* order) {
-  constexpr int D = 11;
+  constexpr int D = DigitBits;
   const int p = n < 65536 ? 1 : thread_count(c);
   const int passes = std::max(1, (key_bits + D - 1) / D);
   const std::size_t un = static_cast<std::size_t>(n);
