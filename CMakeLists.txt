@@ -33,7 +33,9 @@ if(ZORDER_BUILD_PYTHON)
   # Built by scikit-build-core (pip install .); see pyproject.toml.
   find_package(Python 3.9 REQUIRED COMPONENTS Interpreter Development.Module)
   find_package(nanobind CONFIG REQUIRED)
-  nanobind_add_module(_core NB_STATIC src/python/module.cpp)
+  # NOMINSIZE: nanobind otherwise builds the module with -Os, which made every
+  # stage 2-3x slower than the same headers at -O3 (measured, dragon 871K).
+  nanobind_add_module(_core NB_STATIC NOMINSIZE src/python/module.cpp)
   target_link_libraries(_core PRIVATE zorder::zorder)
   install(TARGETS _core LIBRARY DESTINATION zorder)
 else()
