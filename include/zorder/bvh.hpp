@@ -31,8 +31,9 @@
 namespace zorder {
 
 struct bvh_options {
-  int morton_bits = 63;  // 30 (uint32 codes) or 63 (uint64 codes)
-  lmax_search search{};  // range-search tuning of Figure 4 (lines 5-8)
+  int morton_bits = 63;          // 30 (uint32 codes) or 63 (uint64 codes)
+  lmax_search search{};          // range-search tuning of Figure 4 (lines 5-8)
+  bool keep_node_delta = false;  // also store each internal node's prefix length
 };
 
 // Milliseconds per stage: the paper's Table 1 breakdown, plus the domain
@@ -51,6 +52,7 @@ struct bvh {
   buffer<index_t> order;              // (n,): input index of leaf n-1+i
   buffer<std::uint32_t> morton30;     // (n,) sorted codes when morton_bits == 30
   buffer<std::uint64_t> morton63;     // (n,) sorted codes when morton_bits == 63
+  buffer<std::int32_t> node_delta;    // (n-1,) prefix lengths, if bvh_options::keep_node_delta
   morton_domain<T> domain{};          // cube: [lo, lo + side]^3
   bvh_timings timings;
 
@@ -178,28 +180,34 @@ morton_domain<T> reduce_domain(const cpu& exec, const Source& prims) {
   return make_domain(acc.keys);
 }
 
+// Stages "morton" and "sort", shared by every tree: one code per primitive
+// from the centre of its box, then (code, index) ascending, ties by index.
+template <int Bits, class T, class Source>
+void encode_and_sort(const cpu& exec, const Source& prims, const morton_domain<T>& dom,
+                     buffer<morton_code_t<Bits>>& sorted, buffer<index_t>& order, double& morton_ms,
+                     double& sort_ms, std::chrono::steady_clock::time_point& clock) {
+  using code_t = morton_code_t<Bits>;
+  const std::int64_t n = prims.size();
+  buffer<code_t> codes(static_cast<std::size_t>(n));
+  code_t* c = codes.data();
+  exec::for_each(exec, n, [=](std::int64_t i) { c[i] = morton_encode<Bits>(centre(prims.box(i)), dom); });
+  morton_ms = ms_since(clock);
+
+  sorted = buffer<code_t>(static_cast<std::size_t>(n));
+  order = buffer<index_t>(static_cast<std::size_t>(n));
+  exec::sort_codes(exec, c, n, Bits, sorted.data(), order.data());
+  sort_ms = ms_since(clock);
+}
+
 template <int Bits, class T, class Source>
 void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt, bvh<T>& t,
                     std::chrono::steady_clock::time_point& clock) {
   using code_t = morton_code_t<Bits>;
   const std::int64_t n = t.n;
-  const morton_domain<T> dom = t.domain;
-
-  // Stage "morton": one code per primitive, from the centre of its box.
-  buffer<code_t> codes(static_cast<std::size_t>(n));
-  code_t* c = codes.data();
-  exec::for_each(exec, n, [=](std::int64_t i) { c[i] = morton_encode<Bits>(centre(prims.box(i)), dom); });
-  t.timings.morton = ms_since(clock);
-
-  // Stage "sort": (code, index) ascending, ties by index.
   buffer<code_t>& sorted = [&]() -> buffer<code_t>& {
     if constexpr (Bits == 30) return t.morton30; else return t.morton63;
   }();
-  sorted = buffer<code_t>(static_cast<std::size_t>(n));
-  t.order = buffer<index_t>(static_cast<std::size_t>(n));
-  exec::sort_codes(exec, c, n, Bits, sorted.data(), t.order.data());
-  codes = buffer<code_t>();  // back to the block cache for the next allocation
-  t.timings.sort = ms_since(clock);
+  encode_and_sort<Bits>(exec, prims, t.domain, sorted, t.order, t.timings.morton, t.timings.sort, clock);
 
   // Stage "build": the radix tree, one task per internal node (Figure 4).
   t.children = buffer<index_t>(static_cast<std::size_t>(2 * (n - 1)));
@@ -209,7 +217,11 @@ void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt
   index_t* par = t.parent.data();
   const lmax_search search = opt.search;
   par[0] = -1;  // the root: internal node 0, or the single leaf when n == 1
-  exec::for_each(exec, n - 1, [=](std::int64_t i) { build_radix_node<Bits>(i, k, n, ch, par, search); });
+  // Prefix lengths per internal node only where asked (the k-d tree's planes).
+  t.node_delta = buffer<std::int32_t>(opt.keep_node_delta ? static_cast<std::size_t>(n - 1) : 0);
+  std::int32_t* nd = opt.keep_node_delta ? t.node_delta.data() : nullptr;
+  exec::for_each(exec, n - 1,
+                 [=](std::int64_t i) { build_radix_node<Bits>(i, k, n, ch, par, search, nullptr, nullptr, nd); });
   t.timings.build = ms_since(clock);
 
   // Stage "boxes": bottom-up, one task per leaf, atomic visit counters.
