@@ -83,9 +83,11 @@ V reduce(const cpu& c, std::int64_t n, V init, Map map, Combine combine) {
   return acc;
 }
 
-// out[i] = in[0] + ... + in[i-1]; returns the total. out may alias in.
-template <class V>
-V exclusive_scan(const cpu& c, const V* in, V* out, std::int64_t n) {
+// out[i] = in[0] + ... + in[i-1], summed in Out (which may be wider than In);
+// returns the total. out may alias in when the types agree.
+template <class In, class Out>
+Out exclusive_scan(const cpu& c, const In* in, Out* out, std::int64_t n) {
+  using V = Out;
   const int p = n < 16384 ? 1 : thread_count(c);
   std::vector<V> part(static_cast<std::size_t>(p) + 1, V(0));
   auto sum_chunk = [&](int t) {
@@ -100,7 +102,7 @@ V exclusive_scan(const cpu& c, const V* in, V* out, std::int64_t n) {
     chunk(n, p, t, b, e);
     V s = part[static_cast<std::size_t>(t)];
     for (std::int64_t i = b; i < e; ++i) {
-      const V v = in[i];
+      const V v = V(in[i]);
       out[i] = s;
       s += v;
     }

@@ -1,0 +1,362 @@
+// zorder — top-down traversal of a BVH over points: exact k-nearest-neighbour
+// and fixed-radius queries, one query per call. These are element functions
+// (ZORDER_HD, plain pointers, no allocation, no exceptions, no recursion), so
+// the CPU backend (query.hpp) and a CUDA backend launch the very same code.
+//
+// Distances are squared Euclidean distances computed in double whatever the
+// coordinate type (scipy.spatial.cKDTree computes in float64):
+//   d2 = dx*dx + dy*dy + dz*dz, dx = double(p.x) - double(q.x), ...
+// summed in x, y, z order. A node's lower bound (box_dist2) uses the same
+// arithmetic on the distance from the query to the box per axis. Rounding is
+// monotone, so for every point p in a box, box_dist2(box) <= d2(p) exactly in
+// the computed values, not just in real arithmetic: pruning on box_dist2 never
+// loses a point, with no epsilon. A leaf's box is its point, so box_dist2 of
+// a leaf IS the point's distance; no separate point array is read.
+// (The same holds with FMA contraction as long as every call site contracts
+// the same pattern, which compilers do; CPU and GPU results may still differ
+// by an ulp if one contracts and the other does not.)
+#pragma once
+
+#include <cmath>
+#include <cstdint>
+
+#include "zorder/config.hpp"
+#include "zorder/types.hpp"
+
+namespace zorder {
+
+// Stack depth bound. Along any root-to-leaf path of a Karras radix tree the
+// common-prefix length of the node's key range strictly increases; over b-bit
+// Morton codes with the 32-bit index fallback for duplicates (radix_tree.hpp)
+// an internal node's prefix lies in [0, b + 31], so a path holds at most
+// b + 32 internal nodes plus one leaf: depth <= b + 33 <= 63 + 33 = 96 nodes.
+// Both traversals below keep at most one stack entry per internal node on the
+// current path, plus one, so 96 entries suffice; 128 leaves a margin. The
+// stack can therefore never overflow and no run-time check is needed.
+inline constexpr int traverse_max_code_bits = 63;
+inline constexpr int traverse_index_bits = 32;
+inline constexpr int traverse_stack_size = 128;
+static_assert(traverse_stack_size >= traverse_max_code_bits + traverse_index_bits + 1,
+              "traversal stack must hold one entry per level of the deepest radix tree");
+
+// What a query sees of a tree: plain pointers into the bvh's arrays
+// (docs/layout.md). Internal nodes 0..n-2 (root 0), leaf n-1+i holds sorted
+// point i, whose input index is order[i]; for n = 1 the single leaf is node 0.
+template <class T>
+struct tree_view {
+  const T* lower;           // (2n-1, 3)
+  const T* upper;           // (2n-1, 3)
+  const index_t* children;  // (n-1, 2)
+  const index_t* order;     // (n,)
+  std::int64_t n;
+
+  ZORDER_HD bool is_leaf(std::int64_t node) const { return node >= n - 1; }
+  ZORDER_HD std::int64_t leaf_position(std::int64_t node) const { return node - (n - 1); }
+};
+
+namespace detail {
+
+ZORDER_HD double inf_double() { return static_cast<double>(INFINITY); }
+
+// Squared distance from q to the box of `node` (0 inside it).
+template <class T>
+ZORDER_HD double box_dist2(const tree_view<T>& t, std::int64_t node, const vec3<double>& q) {
+  const T* l = t.lower + 3 * node;
+  const T* u = t.upper + 3 * node;
+  const double qs[3] = {q.x, q.y, q.z};
+  double d2 = 0;
+  for (int a = 0; a < 3; ++a) {
+    const double below = double(l[a]) - qs[a];  // > 0: q is below the box
+    const double above = qs[a] - double(u[a]);  // > 0: q is above the box
+    const double d = below > 0 ? below : (above > 0 ? above : 0.0);
+    d2 += d * d;
+  }
+  return d2;
+}
+
+// Squared distance from q to the farthest corner of the box: an upper bound
+// (again in the computed values) on d2 of every point in it.
+template <class T>
+ZORDER_HD double box_max_dist2(const tree_view<T>& t, std::int64_t node, const vec3<double>& q) {
+  const T* l = t.lower + 3 * node;
+  const T* u = t.upper + 3 * node;
+  const double qs[3] = {q.x, q.y, q.z};
+  double d2 = 0;
+  for (int a = 0; a < 3; ++a) {
+    const double dl = qs[a] - double(l[a]);  // >= 0 unless q is below the box
+    const double du = double(u[a]) - qs[a];  // >= 0 unless q is above the box
+    const double d = dl > du ? dl : du;      // the larger one is >= |p - q| for p in [l, u]
+    d2 += d * d;
+  }
+  return d2;
+}
+
+// Leftmost / rightmost sorted leaf position under `node`: a node's leaves are
+// one contiguous run of sorted positions.
+template <class T>
+ZORDER_HD std::int64_t first_leaf(const tree_view<T>& t, std::int64_t node) {
+  while (!t.is_leaf(node)) node = t.children[2 * node];
+  return t.leaf_position(node);
+}
+template <class T>
+ZORDER_HD std::int64_t last_leaf(const tree_view<T>& t, std::int64_t node) {
+  while (!t.is_leaf(node)) node = t.children[2 * node + 1];
+  return t.leaf_position(node);
+}
+
+// Candidate order: (d2, input index) lexicographic, so ties go to the lower
+// input index and the result does not depend on traversal order.
+ZORDER_HD bool candidate_less(double da, index_t ia, double db, index_t ib) {
+  return da < db || (da == db && ia < ib);
+}
+
+// Max-heap on candidate_less over (d2[0..m), idx[0..m)); the worst at 0.
+ZORDER_HD void heap_sift_down(double* d2, index_t* idx, std::int64_t m, std::int64_t pos) {
+  const double d = d2[pos];
+  const index_t j = idx[pos];
+  for (;;) {
+    std::int64_t c = 2 * pos + 1;
+    if (c >= m) break;
+    if (c + 1 < m && candidate_less(d2[c], idx[c], d2[c + 1], idx[c + 1])) ++c;
+    if (!candidate_less(d, j, d2[c], idx[c])) break;
+    d2[pos] = d2[c];
+    idx[pos] = idx[c];
+    pos = c;
+  }
+  d2[pos] = d;
+  idx[pos] = j;
+}
+
+ZORDER_HD void heap_push(double* d2, index_t* idx, std::int64_t& m, double d, index_t j) {
+  std::int64_t pos = m++;
+  while (pos > 0) {
+    const std::int64_t p = (pos - 1) / 2;
+    if (!candidate_less(d2[p], idx[p], d, j)) break;
+    d2[pos] = d2[p];
+    idx[pos] = idx[p];
+    pos = p;
+  }
+  d2[pos] = d;
+  idx[pos] = j;
+}
+
+// Heap -> ascending candidate order, in place.
+ZORDER_HD void heap_sort(double* d2, index_t* idx, std::int64_t m) {
+  for (std::int64_t end = m - 1; end > 0; --end) {
+    const double d = d2[end];
+    const index_t j = idx[end];
+    d2[end] = d2[0];
+    idx[end] = idx[0];
+    d2[0] = d;
+    idx[0] = j;
+    heap_sift_down(d2, idx, end, 0);
+  }
+}
+
+// The bounded candidate set of one k-NN query.
+struct knn_heap {
+  double* d2;
+  index_t* idx;
+  std::int64_t capacity;  // min(k, n)
+  std::int64_t m;
+  double bound2;          // accept only d2 < bound2 (scipy's distance_upper_bound is strict)
+
+  ZORDER_HD bool full() const { return m == capacity; }
+  // Could a point at squared distance >= d still enter? A node at exactly the
+  // current k-th distance is NOT pruned: it may hold a tie with a lower index.
+  ZORDER_HD bool viable(double d) const { return d < bound2 && !(full() && d > d2[0]); }
+  ZORDER_HD void offer(double d, index_t j) {
+    if (!(d < bound2)) return;
+    if (!full()) {
+      heap_push(d2, idx, m, d, j);
+    } else if (candidate_less(d, j, d2[0], idx[0])) {
+      d2[0] = d;
+      idx[0] = j;
+      heap_sift_down(d2, idx, m, 0);
+    }
+  }
+};
+
+}  // namespace detail
+
+// Element function: the min(k, n) nearest points to q with squared distance
+// < bound2, exactly, ties by lower input index. Writes them to d2[0..m) and
+// idx[0..m) (input indices) in ascending (d2, index) order and returns m.
+// d2 and idx are caller-provided scratch of at least min(k, n) entries each
+// (the CPU backend passes the output row itself). Depth-first, nearer child
+// first, a node pruned when its box is farther than the current k-th
+// candidate (strictly) or not nearer than bound2.
+template <class T>
+ZORDER_HD std::int64_t knn_search(const tree_view<T>& t, const vec3<double>& q, std::int64_t k,
+                                  double bound2, double* d2, index_t* idx) {
+  const std::int64_t n = t.n;
+  detail::knn_heap h{d2, idx, k < n ? k : n, 0, bound2};
+  if (h.capacity <= 0) return 0;
+  if (n == 1) {
+    h.offer(detail::box_dist2(t, 0, q), t.order[0]);
+    return h.m;
+  }
+  if (!h.viable(detail::box_dist2(t, 0, q))) return 0;
+
+  index_t stack_node[traverse_stack_size];
+  double stack_d2[traverse_stack_size];
+  int sp = 0;
+  std::int64_t node = 0;  // invariant: an internal, viable node
+  for (;;) {
+    const std::int64_t c[2] = {t.children[2 * node], t.children[2 * node + 1]};
+    const double dc[2] = {detail::box_dist2(t, c[0], q), detail::box_dist2(t, c[1], q)};
+    bool go[2];
+    for (int s = 0; s < 2; ++s) {
+      go[s] = !t.is_leaf(c[s]);
+      if (!go[s]) h.offer(dc[s], t.order[t.leaf_position(c[s])]);
+    }
+    for (int s = 0; s < 2; ++s) go[s] = go[s] && h.viable(dc[s]);
+    if (go[0] && go[1]) {
+      const int near = dc[1] < dc[0] ? 1 : 0;  // equal: left first
+      stack_node[sp] = index_t(c[1 - near]);  // sp <= internal nodes on the path (see above)
+      stack_d2[sp] = dc[1 - near];
+      ++sp;
+      node = c[near];
+      continue;
+    }
+    if (go[0] || go[1]) {
+      node = c[go[0] ? 0 : 1];
+      continue;
+    }
+    bool found = false;
+    while (sp > 0) {  // re-check: the k-th distance may have shrunk since the push
+      --sp;
+      if (h.viable(stack_d2[sp])) {
+        node = stack_node[sp];
+        found = true;
+        break;
+      }
+    }
+    if (!found) break;
+  }
+  detail::heap_sort(d2, idx, h.m);
+  return h.m;
+}
+
+// Element function: one full output row of a k-NN query, scipy's convention:
+// dist[0..k) Euclidean distances ascending, idx[0..k) input indices; missing
+// neighbours (fewer than k points with distance < distance_upper_bound, or
+// k > n) are distance inf, index n. `bound2` is distance_upper_bound squared.
+template <class T>
+ZORDER_HD void knn_row(const tree_view<T>& t, const vec3<double>& q, std::int64_t k, double bound2,
+                       double* dist, index_t* idx) {
+  const std::int64_t m = knn_search(t, q, k, bound2, dist, idx);
+  for (std::int64_t j = 0; j < m; ++j) dist[j] = std::sqrt(dist[j]);
+  for (std::int64_t j = m; j < k; ++j) {
+    dist[j] = detail::inf_double();
+    idx[j] = index_t(t.n);
+  }
+}
+
+// Element function: every point with d2 <= r2 (scipy's query_ball_point:
+// distance <= r). Calls visit(first, last) for runs [first, last] of sorted
+// leaf positions lying wholly inside the ball — a whole subtree when its box's
+// farthest corner is within r, else single leaves — in ascending sorted
+// position order (left child first), so the output order is deterministic.
+template <class T, class Visit>
+ZORDER_HD void ball_search(const tree_view<T>& t, const vec3<double>& q, double r2, Visit& visit) {
+  index_t stack[traverse_stack_size];
+  int sp = 0;
+  stack[sp++] = 0;  // the root (the single leaf when n == 1)
+  while (sp > 0) {
+    const std::int64_t node = stack[--sp];
+    if (detail::box_dist2(t, node, q) > r2) continue;
+    if (t.is_leaf(node)) {
+      visit(t.leaf_position(node), t.leaf_position(node));
+      continue;
+    }
+    if (detail::box_max_dist2(t, node, q) <= r2) {
+      visit(detail::first_leaf(t, node), detail::last_leaf(t, node));
+      continue;
+    }
+    // Popping takes one entry and pushes two, so the stack holds at most one
+    // pending right child per internal node on the current path, plus one.
+    stack[sp++] = t.children[2 * node + 1];
+    stack[sp++] = t.children[2 * node];
+  }
+}
+
+namespace detail {
+
+struct ball_count {
+  std::int64_t count = 0;
+  ZORDER_HD void operator()(std::int64_t first, std::int64_t last) { count += last - first + 1; }
+};
+
+struct ball_fill {
+  const index_t* order;
+  index_t* out;
+  std::int64_t count;
+  ZORDER_HD void operator()(std::int64_t first, std::int64_t last) {
+    for (std::int64_t p = first; p <= last; ++p) out[count++] = order[p];
+  }
+};
+
+// Pairs: the query is a point of the tree with input index i; keep j > i.
+struct pair_count {
+  const index_t* order;
+  index_t i;
+  std::int64_t count;
+  ZORDER_HD void operator()(std::int64_t first, std::int64_t last) {
+    for (std::int64_t p = first; p <= last; ++p) count += order[p] > i ? 1 : 0;
+  }
+};
+
+struct pair_fill {
+  const index_t* order;
+  index_t i;
+  index_t* out;
+  std::int64_t count;
+  ZORDER_HD void operator()(std::int64_t first, std::int64_t last) {
+    for (std::int64_t p = first; p <= last; ++p)
+      if (order[p] > i) out[count++] = order[p];
+  }
+};
+
+template <class T>
+ZORDER_HD vec3<double> leaf_point(const tree_view<T>& t, std::int64_t pos) {
+  const T* p = t.lower + 3 * (t.n - 1 + pos);
+  return {double(p[0]), double(p[1]), double(p[2])};
+}
+
+}  // namespace detail
+
+// Element functions of the two-phase (count, then fill) radius query.
+template <class T>
+ZORDER_HD std::int64_t ball_count_one(const tree_view<T>& t, const vec3<double>& q, double r2) {
+  detail::ball_count v;
+  ball_search(t, q, r2, v);
+  return v.count;
+}
+
+// Writes the input indices of the points within the ball to out (exactly
+// ball_count_one entries), in the tree's traversal order; returns the count.
+template <class T>
+ZORDER_HD std::int64_t ball_fill_one(const tree_view<T>& t, const vec3<double>& q, double r2, index_t* out) {
+  detail::ball_fill v{t.order, out, 0};
+  ball_search(t, q, r2, v);
+  return v.count;
+}
+
+// Pairs within r, the query being the tree's own point at sorted position
+// pos (input index i = order[pos]): count / write the j > i within the ball.
+template <class T>
+ZORDER_HD std::int64_t pair_count_one(const tree_view<T>& t, std::int64_t pos, double r2) {
+  detail::pair_count v{t.order, t.order[pos], 0};
+  ball_search(t, detail::leaf_point(t, pos), r2, v);
+  return v.count;
+}
+
+template <class T>
+ZORDER_HD std::int64_t pair_fill_one(const tree_view<T>& t, std::int64_t pos, double r2, index_t* out) {
+  detail::pair_fill v{t.order, t.order[pos], out, 0};
+  ball_search(t, detail::leaf_point(t, pos), r2, v);
+  return v.count;
+}
+
+}  // namespace zorder

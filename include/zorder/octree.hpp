@@ -1,0 +1,186 @@
+// zorder — octree construction (Karras 2012, section 4, the seven steps):
+// Morton codes -> sort -> flag duplicates -> compact -> radix tree over the
+// unique codes -> count octree nodes per radix edge and allocate them with one
+// prefix sum -> link each node to its parent. Every step is one data-parallel
+// pass of an element function (include/zorder/detail/octree.hpp); nothing
+// walks the tree level by level.
+//
+// The node set is exactly every cell at levels 0..max_level that holds at
+// least one point. Node 0 is the root; the nodes of a chain between two radix
+// tree branch points are consecutive, and chains follow the radix tree's
+// depth-first layout, so subtrees are contiguous in memory.
+#pragma once
+
+#include <chrono>
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+
+#include "zorder/buffer.hpp"
+#include "zorder/bvh.hpp"
+#include "zorder/detail/octree.hpp"
+#include "zorder/detail/radix_tree.hpp"
+#include "zorder/exec/cpu.hpp"
+
+namespace zorder {
+
+struct octree_options {
+  int morton_bits = 63;  // 30 or 63
+  int max_level = -1;    // deepest level, 0..morton_bits/3; -1: the codes' full depth
+};
+
+// Milliseconds per stage: the paper's Table 2 breakdown (eval = morton; dup =
+// dedup; radix = build; conv = convert), plus the domain reduction.
+struct octree_timings {
+  double bounds = 0, morton = 0, sort = 0, dedup = 0, build = 0, convert = 0, total = 0;
+};
+
+template <class T>
+struct octree {
+  std::int64_t n = 0;             // points
+  std::int64_t num_nodes = 0;     // M
+  int morton_bits = 63, max_level = 21;
+  buffer<std::int8_t> level;      // (M,) root 0
+  buffer<std::uint64_t> code;     // (M,) the node's 3*level leading code bits as an integer
+  buffer<index_t> parent;         // (M,) -1 for the root
+  buffer<index_t> children;       // (M, 8) child per octant (x highest bit), -1 where empty
+  buffer<T> lower, upper;         // (M, 3) the cell (a cube)
+  buffer<index_t> first, count;   // (M,) points order[first : first + count]
+  buffer<std::uint8_t> is_leaf;   // (M,)
+  buffer<index_t> order;          // (N,) point permutation into Morton order
+  buffer<index_t> point_leaf;     // (N,) leaf node of each input point
+  morton_domain<T> domain{};
+  octree_timings timings;
+};
+
+namespace detail {
+
+template <int Bits, class T, class Source>
+void build_octree_bits(const cpu& exec, const Source& prims, octree<T>& t,
+                       std::chrono::steady_clock::time_point& clock) {
+  using code_t = morton_code_t<Bits>;
+  const std::int64_t n = t.n;
+  const int L = t.max_level;
+
+  // (1) Morton codes, (2) sort.
+  buffer<code_t> sorted;
+  encode_and_sort<Bits>(exec, prims, t.domain, sorted, t.order, t.timings.morton, t.timings.sort, clock);
+  const code_t* k = sorted.data();
+
+  // (3) flag duplicates (same cell at max_level), (4) compact by a prefix sum.
+  buffer<std::int32_t> flag(static_cast<std::size_t>(n));
+  buffer<index_t> pos(static_cast<std::size_t>(n));
+  std::int32_t* fl = flag.data();
+  index_t* ps = pos.data();
+  exec::for_each(exec, n, [=](std::int64_t i) { fl[i] = flag_unique<Bits>(i, k, L); });
+  const std::int64_t m = exec::exclusive_scan(exec, fl, ps, n);
+  buffer<code_t> cell_code(static_cast<std::size_t>(m));
+  buffer<index_t> cell_first(static_cast<std::size_t>(m + 1));
+  code_t* cc = cell_code.data();
+  index_t* cf = cell_first.data();
+  exec::for_each(exec, n, [=](std::int64_t i) { compact_unique<Bits>(i, k, fl, ps, L, cc, cf); });
+  cf[m] = index_t(n);
+  t.timings.dedup = ms_since(clock);
+
+  // (5) radix tree over the unique codes, keeping ranges and prefix lengths.
+  const std::int64_t nr = 2 * m - 1;  // radix nodes
+  buffer<index_t> rchildren(static_cast<std::size_t>(2 * (m - 1)));
+  buffer<index_t> rparent(static_cast<std::size_t>(nr));
+  buffer<index_t> rfirst(static_cast<std::size_t>(m - 1)), rlast(static_cast<std::size_t>(m - 1));
+  buffer<std::int32_t> rdelta(static_cast<std::size_t>(m - 1));
+  index_t* rch = rchildren.data();
+  index_t* rpar = rparent.data();
+  index_t* rf = rfirst.data();
+  index_t* rl = rlast.data();
+  std::int32_t* rd = rdelta.data();
+  rpar[0] = -1;
+  exec::for_each(exec, m - 1, [=](std::int64_t i) { build_radix_node<Bits>(i, cc, m, rch, rpar, {}, rf, rl, rd); });
+  t.timings.build = ms_since(clock);
+
+  // (6) octree nodes per radix edge, allocated by a prefix sum.
+  buffer<index_t> cnt(static_cast<std::size_t>(nr));
+  buffer<std::int64_t> off(static_cast<std::size_t>(nr));
+  index_t* cn = cnt.data();
+  std::int64_t* of = off.data();
+  exec::for_each(exec, nr, [=](std::int64_t r) { cn[r] = count_octree_nodes(r, m, rpar, rd, L); });
+  const std::int64_t M = exec::exclusive_scan(exec, cn, of, nr);
+  if (M >= std::int64_t(1) << 31)
+    throw std::invalid_argument("points: the octree would have " + std::to_string(M) +
+                                " nodes, more than int32 node numbers allow; lower max_level");
+  t.num_nodes = M;
+
+  // (7) emit the nodes and link parents (and children), then each point's leaf.
+  const std::size_t uM = static_cast<std::size_t>(M);
+  t.level = buffer<std::int8_t>(uM);
+  t.code = buffer<std::uint64_t>(uM);
+  t.parent = buffer<index_t>(uM);
+  t.children = buffer<index_t>(8 * uM);
+  t.lower = buffer<T>(3 * uM);
+  t.upper = buffer<T>(3 * uM);
+  t.first = buffer<index_t>(uM);
+  t.count = buffer<index_t>(uM);
+  t.is_leaf = buffer<std::uint8_t>(uM);
+  index_t* och = t.children.data();
+  exec::for_each(exec, 8 * M, [=](std::int64_t i) { och[i] = -1; });
+  std::int8_t* olev = t.level.data();
+  std::uint64_t* ocode = t.code.data();
+  index_t* opar = t.parent.data();
+  index_t* ofirst = t.first.data();
+  index_t* ocount = t.count.data();
+  T* olo = t.lower.data();
+  T* ohi = t.upper.data();
+  const morton_domain<T> dom = t.domain;
+  exec::for_each(exec, nr, [=](std::int64_t r) {
+    emit_octree_nodes<Bits, T>(r, m, rpar, rd, rf, rl, cn, of, cc, cf, dom, L, olev, ocode, opar, och, ofirst,
+                               ocount, olo, ohi);
+  });
+  std::uint8_t* leaf = t.is_leaf.data();
+  exec::for_each(exec, M, [=](std::int64_t o) { leaf[o] = olev[o] == L; });
+  t.point_leaf = buffer<index_t>(static_cast<std::size_t>(n));
+  index_t* pl = t.point_leaf.data();
+  const index_t* ord = t.order.data();
+  exec::for_each(exec, n, [=](std::int64_t i) {
+    const std::int64_t u = ps[i] + fl[i] - 1;  // the unique cell of sorted point i
+    const std::int64_t r = m - 1 + u;          // its radix leaf, whose edge ends in the octree leaf
+    pl[ord[i]] = index_t(of[r] + cn[r] - 1);
+  });
+  t.timings.convert = ms_since(clock);
+}
+
+}  // namespace detail
+
+// Build an octree over any primitive source (its key points are the box
+// centres, as for the BVH; for points, the points). Throws
+// std::invalid_argument naming the bad argument (see build_bvh, plus
+// max_level outside 0..morton_bits/3).
+template <class T, template <class> class Source>
+octree<T> build_octree(const cpu& exec, const Source<T>& prims, const octree_options& opt = {}) {
+  static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
+  detail::check_options(exec, opt.morton_bits);
+  const int full = opt.morton_bits / 3;
+  if (opt.max_level < -1 || opt.max_level > full)
+    throw std::invalid_argument("max_level: must be in 0.." + std::to_string(full) + " for " +
+                                std::to_string(opt.morton_bits) + "-bit codes, got " + std::to_string(opt.max_level));
+  const std::int64_t n = prims.size();
+  if (n <= 0) throw std::invalid_argument("points: need at least one point, got " + std::to_string(n));
+  // Worst case M <= n * (max_level + 1) nodes must fit int32 node numbers.
+  if (n >= max_primitives)
+    throw std::invalid_argument("points: " + std::to_string(n) + " points exceed the limit of 2^30 - 1");
+
+  octree<T> t;
+  t.n = n;
+  t.morton_bits = opt.morton_bits;
+  t.max_level = opt.max_level < 0 ? full : opt.max_level;
+  const auto start = std::chrono::steady_clock::now();
+  auto clock = start;
+  t.domain = detail::reduce_domain<T>(exec, prims);
+  t.timings.bounds = detail::ms_since(clock);
+  if (opt.morton_bits == 30)
+    detail::build_octree_bits<30>(exec, prims, t, clock);
+  else
+    detail::build_octree_bits<63>(exec, prims, t, clock);
+  t.timings.total = std::chrono::duration<double, std::milli>(clock - start).count();
+  return t;
+}
+
+}  // namespace zorder

@@ -1,0 +1,224 @@
+// zorder — nearest-neighbour and fixed-radius queries over a BVH built over
+// points (build_bvh(cpu{}, point_source<T>{pts, n})), the basis of a
+// scipy.spatial.cKDTree-like API:
+//
+//   knn(exec, tree, x, nq, k, distance_upper_bound)   ~ cKDTree.query
+//   radius_count(exec, tree, x, nq, r)                ~ query_ball_point(return_length=True)
+//   radius_fill(exec, tree, x, nq, r, sorted)         ~ query_ball_point (CSR)
+//   pairs_within(exec, tree, r)                       ~ query_pairs (sorted (P, 2))
+//
+// Each runs one element function of detail/traverse.hpp per query through
+// exec::for_each; every query is independent, so results are identical for
+// every thread count. Distances are computed in double whatever T is.
+// Indices are INPUT indices (via tree.order). Inputs are validated here:
+// std::invalid_argument whose message starts with the argument's name.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <stdexcept>
+#include <string>
+#include <type_traits>
+
+#include "zorder/buffer.hpp"
+#include "zorder/bvh.hpp"
+#include "zorder/config.hpp"
+#include "zorder/detail/traverse.hpp"
+#include "zorder/exec.hpp"
+#include "zorder/exec/cpu.hpp"
+#include "zorder/types.hpp"
+
+namespace zorder {
+
+// k-NN result: row q of `distances` / `indices` (both (nq, k) row-major) is
+// query q's neighbours by ascending distance, ties by lower input index;
+// missing neighbours are distance inf, index n (scipy's convention).
+struct knn_result {
+  std::int64_t nq = 0, k = 0;
+  buffer<double> distances;
+  buffer<index_t> indices;
+};
+
+// Neighbour lists in CSR form: query q's input indices are
+// indices[offsets[q] .. offsets[q+1]); offsets has nq + 1 entries.
+struct neighbor_lists {
+  buffer<std::int64_t> offsets;
+  buffer<index_t> indices;
+};
+
+namespace detail {
+
+template <class T>
+tree_view<T> view_of(const bvh<T>& t) {
+  return {t.lower.data(), t.upper.data(), t.children.data(), t.order.data(), t.n};
+}
+
+template <class T>
+void check_query_common(const cpu& exec, const bvh<T>& tree, const T* x, std::int64_t nq) {
+  static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
+  if (exec.threads < 0)
+    throw std::invalid_argument("threads: must be >= 1, got " + std::to_string(exec.threads));
+  if (tree.n <= 0 || tree.lower.size() != std::size_t(3 * (2 * tree.n - 1)) ||
+      tree.order.size() != std::size_t(tree.n))
+    throw std::invalid_argument("tree: is empty or not built");
+  if (nq < 0) throw std::invalid_argument("x: number of queries must be >= 0, got " + std::to_string(nq));
+  if (nq > 0 && !x) throw std::invalid_argument("x: is null");
+  // NaN queries have no meaningful neighbours (infinite ones are allowed:
+  // every distance is then inf).
+  for (std::int64_t q = 0; q < nq; ++q)
+    for (int a = 0; a < 3; ++a)
+      if (std::isnan(x[3 * q + a]))
+        throw std::invalid_argument("x: query " + std::to_string(q) + " has a NaN coordinate");
+}
+
+// r: one radius for every query (nr == 1) or one per query (nr == nq).
+inline void check_radii(const double* r, std::int64_t nr, std::int64_t nq) {
+  if (nr != 1 && nr != nq)
+    throw std::invalid_argument("r: has " + std::to_string(nr) + " values, expected 1 or one per query (" +
+                                std::to_string(nq) + ")");
+  if (!r) throw std::invalid_argument("r: is null");
+  for (std::int64_t q = 0; q < nr; ++q)
+    if (!(r[q] >= 0))  // also NaN
+      throw std::invalid_argument("r: must be >= 0, got " + std::to_string(r[q]) +
+                                  (nr > 1 ? " for query " + std::to_string(q) : std::string()));
+}
+
+template <class T>
+vec3<double> query_point(const T* x, std::int64_t q) {
+  return {double(x[3 * q]), double(x[3 * q + 1]), double(x[3 * q + 2])};
+}
+
+}  // namespace detail
+
+// The k nearest points of the tree to each of the nq queries x (nq, 3).
+// distance_upper_bound: only neighbours at distance < distance_upper_bound
+// (strictly, as scipy) are reported. Exact; k may exceed n. The output rows
+// themselves serve as each query's candidate heap, so there is no scratch.
+template <class T>
+knn_result knn(const cpu& exec, const bvh<T>& tree, const T* x, std::int64_t nq, std::int64_t k,
+               double distance_upper_bound = std::numeric_limits<double>::infinity()) {
+  detail::check_query_common(exec, tree, x, nq);
+  if (k < 1) throw std::invalid_argument("k: must be >= 1, got " + std::to_string(k));
+  if (nq > 0 && k > std::numeric_limits<std::int64_t>::max() / 16 / nq)
+    throw std::invalid_argument("k: " + std::to_string(k) + " neighbours for " + std::to_string(nq) +
+                                " queries is too large");
+  if (std::isnan(distance_upper_bound)) throw std::invalid_argument("distance_upper_bound: must not be NaN");
+  // d < ub  <=>  d2 < ub^2 for ub > 0; nothing qualifies for ub <= 0.
+  const double bound2 = distance_upper_bound > 0 ? distance_upper_bound * distance_upper_bound : 0.0;
+
+  knn_result res;
+  res.nq = nq;
+  res.k = k;
+  res.distances = buffer<double>(std::size_t(nq * k));
+  res.indices = buffer<index_t>(std::size_t(nq * k));
+  const tree_view<T> t = detail::view_of(tree);
+  double* dist = res.distances.data();
+  index_t* idx = res.indices.data();
+  exec::for_each(exec, nq, [=](std::int64_t q) {
+    knn_row(t, detail::query_point(x, q), k, bound2, dist + q * k, idx + q * k);
+  });
+  return res;
+}
+
+// Number of points within distance r (<= r) of each query: (nq,) counts.
+// r has nr == 1 (shared) or nr == nq (per-query) entries.
+template <class T>
+buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const T* x, std::int64_t nq,
+                                  const double* r, std::int64_t nr) {
+  detail::check_query_common(exec, tree, x, nq);
+  detail::check_radii(r, nr, nq);
+  buffer<std::int64_t> counts(static_cast<std::size_t>(nq));
+  const tree_view<T> t = detail::view_of(tree);
+  std::int64_t* c = counts.data();
+  const std::int64_t step = nr == 1 ? 0 : 1;
+  exec::for_each(exec, nq, [=](std::int64_t q) {
+    const double rq = r[q * step];
+    c[q] = ball_count_one(t, detail::query_point(x, q), rq * rq);
+  });
+  return counts;
+}
+
+template <class T>
+buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const T* x, std::int64_t nq, double r) {
+  return radius_count(exec, tree, x, nq, &r, 1);
+}
+
+// The points within distance r (<= r) of each query, never truncated, as
+// CSR: count, exclusive scan, fill. sorted = true: each query's indices in
+// ascending input index order; false: the traversal order (ascending Morton
+// order of the points, deterministic).
+template <class T>
+neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const T* x, std::int64_t nq, const double* r,
+                           std::int64_t nr, bool sorted = true) {
+  detail::check_query_common(exec, tree, x, nq);
+  detail::check_radii(r, nr, nq);
+  neighbor_lists res;
+  res.offsets = buffer<std::int64_t>(static_cast<std::size_t>(nq + 1));
+  const tree_view<T> t = detail::view_of(tree);
+  std::int64_t* off = res.offsets.data();
+  const std::int64_t step = nr == 1 ? 0 : 1;
+  exec::for_each(exec, nq, [=](std::int64_t q) {
+    const double rq = r[q * step];
+    off[q] = ball_count_one(t, detail::query_point(x, q), rq * rq);
+  });
+  off[nq] = exec::exclusive_scan(exec, off, off, nq);
+  res.indices = buffer<index_t>(static_cast<std::size_t>(off[nq]));
+  index_t* out = res.indices.data();
+  exec::for_each(exec, nq, [=](std::int64_t q) {
+    const double rq = r[q * step];
+    index_t* row = out + off[q];
+    const std::int64_t m = ball_fill_one(t, detail::query_point(x, q), rq * rq, row);
+    if (sorted) std::sort(row, row + m);
+  });
+  return res;
+}
+
+template <class T>
+neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const T* x, std::int64_t nq, double r,
+                           bool sorted = true) {
+  return radius_fill(exec, tree, x, nq, &r, 1, sorted);
+}
+
+// All pairs (i, j), i < j, of the tree's points at distance <= r, each once,
+// as a (P, 2) row-major array of input indices sorted lexicographically
+// (scipy's query_pairs, output_type='ndarray'). Each point queries the ball
+// around itself and keeps j > i; rows are laid out by i (count, scan, fill),
+// each row's j sorted, so the order is deterministic.
+template <class T>
+buffer<index_t> pairs_within(const cpu& exec, const bvh<T>& tree, double r) {
+  detail::check_query_common<T>(exec, tree, nullptr, 0);
+  detail::check_radii(&r, 1, 1);
+  const std::int64_t n = tree.n;
+  const double r2 = r * r;
+  const tree_view<T> t = detail::view_of(tree);
+  const index_t* order = t.order;
+
+  // offsets by input index i; the query for i is the leaf at sorted position s.
+  buffer<std::int64_t> offsets(static_cast<std::size_t>(n + 1));
+  std::int64_t* off = offsets.data();
+  exec::for_each(exec, n, [=](std::int64_t s) { off[order[s]] = pair_count_one(t, s, r2); });
+  const std::int64_t total = exec::exclusive_scan(exec, off, off, n);
+  off[n] = total;
+
+  buffer<index_t> js(static_cast<std::size_t>(total));
+  index_t* j = js.data();
+  exec::for_each(exec, n, [=](std::int64_t s) {
+    index_t* row = j + off[order[s]];
+    const std::int64_t m = pair_fill_one(t, s, r2, row);
+    std::sort(row, row + m);
+  });
+
+  buffer<index_t> pairs(static_cast<std::size_t>(2 * total));
+  index_t* p = pairs.data();
+  exec::for_each(exec, n, [=](std::int64_t i) {
+    for (std::int64_t e = off[i]; e < off[i + 1]; ++e) {
+      p[2 * e] = index_t(i);
+      p[2 * e + 1] = j[e];
+    }
+  });
+  return pairs;
+}
+
+}  // namespace zorder

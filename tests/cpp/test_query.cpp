@@ -1,0 +1,474 @@
+// Nearest-neighbour, radius and pair queries (query.hpp) against brute force:
+// every distance computed in double, neighbours sorted by (distance, input
+// index). Point sets with many exact ties (duplicates, coarse grids,
+// collinear), float and double, queries inside and far outside the domain,
+// thread counts 1 and 2, and bad input.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <random>
+#include <stdexcept>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "zorder/query.hpp"
+#include "zorder/zorder.hpp"
+
+using namespace zorder;
+
+namespace {
+
+const double inf = std::numeric_limits<double>::infinity();
+
+enum class dist { uniform, clustered, all_duplicate, grid_duplicate, collinear };
+const dist all_dists[] = {dist::uniform, dist::clustered, dist::all_duplicate, dist::grid_duplicate,
+                          dist::collinear};
+const char* name(dist d) {
+  switch (d) {
+    case dist::uniform: return "uniform";
+    case dist::clustered: return "clustered";
+    case dist::all_duplicate: return "all_duplicate";
+    case dist::grid_duplicate: return "grid_duplicate";
+    case dist::collinear: return "collinear";
+  }
+  return "?";
+}
+
+std::vector<double> make_points(dist d, std::int64_t n, unsigned seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  std::vector<double> p(std::size_t(3 * n));
+  switch (d) {
+    case dist::uniform:
+      for (auto& v : p) v = u(rng);
+      break;
+    case dist::clustered: {
+      const double c[4][3] = {{0.1, 0.1, 0.1}, {0.8, 0.2, 0.5}, {0.5, 0.9, 0.3}, {0.3, 0.6, 0.9}};
+      std::normal_distribution<double> g(0.0, 1.0);
+      for (std::int64_t i = 0; i < n; ++i) {
+        const int k = int(rng() % 4);
+        const double s = k == 3 ? 1e-6 : 0.02;  // one very tight cluster
+        for (int a = 0; a < 3; ++a) p[std::size_t(3 * i + a)] = c[k][a] + s * g(rng);
+      }
+      break;
+    }
+    case dist::all_duplicate:
+      for (std::int64_t i = 0; i < n; ++i) {
+        p[std::size_t(3 * i)] = 0.3;
+        p[std::size_t(3 * i + 1)] = -0.2;
+        p[std::size_t(3 * i + 2)] = 0.7;
+      }
+      break;
+    case dist::grid_duplicate:  // a 4x4x4 grid of integer points, each many times
+      for (auto& v : p) v = double(rng() % 4);
+      break;
+    case dist::collinear:  // on a line, 50 distinct positions
+      for (std::int64_t i = 0; i < n; ++i) {
+        const double t = double(rng() % 50) / 50.0;
+        p[std::size_t(3 * i)] = t;
+        p[std::size_t(3 * i + 1)] = 2 * t;
+        p[std::size_t(3 * i + 2)] = -t;
+      }
+      break;
+  }
+  return p;
+}
+
+// Queries: some of the points themselves (distance-0 ties), points of the
+// grid (exact distance ties), uniform in a box around the data, far outside.
+std::vector<double> make_queries(const std::vector<double>& pts, std::int64_t nq, unsigned seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> u(-0.5, 1.5);
+  const std::int64_t n = std::int64_t(pts.size() / 3);
+  std::vector<double> q(std::size_t(3 * nq));
+  for (std::int64_t i = 0; i < nq; ++i) {
+    double* x = &q[std::size_t(3 * i)];
+    switch (i % 5) {
+      case 0: {
+        const std::int64_t j = std::int64_t(rng() % std::uint64_t(n));
+        for (int a = 0; a < 3; ++a) x[a] = pts[std::size_t(3 * j + a)];
+        break;
+      }
+      case 1:
+        for (int a = 0; a < 3; ++a) x[a] = double(rng() % 5) - 0.5 * double(rng() % 2);
+        break;
+      case 2:
+      case 3:
+        for (int a = 0; a < 3; ++a) x[a] = u(rng) * 4.0 - 1.0;
+        break;
+      default:  // far outside the domain
+        for (int a = 0; a < 3; ++a) x[a] = (rng() % 2 ? 1e4 : -3e3) + u(rng);
+        break;
+    }
+  }
+  return q;
+}
+
+template <class T>
+std::vector<T> cast(const std::vector<double>& v) {
+  return std::vector<T>(v.begin(), v.end());
+}
+
+template <class T>
+double d2_of(const T* p, const T* q) {
+  const double dx = double(p[0]) - double(q[0]);
+  const double dy = double(p[1]) - double(q[1]);
+  const double dz = double(p[2]) - double(q[2]);
+  return dx * dx + dy * dy + dz * dz;
+}
+
+// Per query: every point as (d2, index), sorted.
+template <class T>
+std::vector<std::vector<std::pair<double, index_t>>> brute_sorted(const std::vector<T>& pts,
+                                                                   const std::vector<T>& qs) {
+  const std::size_t n = pts.size() / 3, nq = qs.size() / 3;
+  std::vector<std::vector<std::pair<double, index_t>>> all(nq);
+  for (std::size_t q = 0; q < nq; ++q) {
+    auto& row = all[q];
+    row.resize(n);
+    for (std::size_t i = 0; i < n; ++i) row[i] = {d2_of(&pts[3 * i], &qs[3 * q]), index_t(i)};
+    std::sort(row.begin(), row.end());
+  }
+  return all;
+}
+
+template <class T>
+bvh<T> build(const std::vector<T>& pts, int threads = 1, int bits = 63) {
+  bvh_options opt;
+  opt.morton_bits = bits;
+  return build_bvh(cpu{threads}, point_source<T>{pts.data(), std::int64_t(pts.size() / 3)}, opt);
+}
+
+::testing::AssertionResult knn_matches(const knn_result& r,
+                                       const std::vector<std::vector<std::pair<double, index_t>>>& brute,
+                                       std::int64_t n, std::int64_t k, double ub) {
+  const double bound2 = ub > 0 ? ub * ub : 0.0;
+  const std::int64_t nq = std::int64_t(brute.size());
+  if (r.nq != nq || r.k != k || r.distances.size() != std::size_t(nq * k) ||
+      r.indices.size() != std::size_t(nq * k))
+    return ::testing::AssertionFailure() << "wrong shape";
+  for (std::int64_t q = 0; q < nq; ++q)
+    for (std::int64_t j = 0; j < k; ++j) {
+      double de = inf;
+      index_t ie = index_t(n);
+      if (j < n && brute[std::size_t(q)][std::size_t(j)].first < bound2) {
+        de = std::sqrt(brute[std::size_t(q)][std::size_t(j)].first);
+        ie = brute[std::size_t(q)][std::size_t(j)].second;
+      }
+      const double dg = r.distances[std::size_t(q * k + j)];
+      const index_t ig = r.indices[std::size_t(q * k + j)];
+      if (!(dg == de) || ig != ie)
+        return ::testing::AssertionFailure() << "query " << q << " neighbour " << j << ": got (" << dg << ", " << ig
+                                             << "), expected (" << de << ", " << ie << ")";
+    }
+  return ::testing::AssertionSuccess();
+}
+
+bool same(const knn_result& a, const knn_result& b) {
+  return a.nq == b.nq && a.k == b.k && std::equal(a.distances.begin(), a.distances.end(), b.distances.begin()) &&
+         std::equal(a.indices.begin(), a.indices.end(), b.indices.begin());
+}
+
+bool same(const neighbor_lists& a, const neighbor_lists& b) {
+  return a.offsets.size() == b.offsets.size() && a.indices.size() == b.indices.size() &&
+         std::equal(a.offsets.begin(), a.offsets.end(), b.offsets.begin()) &&
+         std::equal(a.indices.begin(), a.indices.end(), b.indices.begin());
+}
+
+template <class T>
+std::vector<std::vector<index_t>> brute_ball(const std::vector<T>& pts, const std::vector<T>& qs,
+                                             const std::vector<double>& r) {
+  const std::size_t n = pts.size() / 3, nq = qs.size() / 3;
+  std::vector<std::vector<index_t>> out(nq);
+  for (std::size_t q = 0; q < nq; ++q) {
+    const double rq = r.size() == 1 ? r[0] : r[q];
+    for (std::size_t i = 0; i < n; ++i)
+      if (d2_of(&pts[3 * i], &qs[3 * q]) <= rq * rq) out[q].push_back(index_t(i));
+  }
+  return out;
+}
+
+template <class T>
+::testing::AssertionResult ball_matches(const cpu& exec, const bvh<T>& tree, const std::vector<T>& pts,
+                                        const std::vector<T>& qs, const std::vector<double>& r) {
+  const std::int64_t nq = std::int64_t(qs.size() / 3);
+  const auto brute = brute_ball(pts, qs, r);
+  const auto counts = radius_count(exec, tree, qs.data(), nq, r.data(), std::int64_t(r.size()));
+  const auto sorted = radius_fill(exec, tree, qs.data(), nq, r.data(), std::int64_t(r.size()), true);
+  const auto unsorted = radius_fill(exec, tree, qs.data(), nq, r.data(), std::int64_t(r.size()), false);
+  if (counts.size() != std::size_t(nq) || sorted.offsets.size() != std::size_t(nq + 1) ||
+      unsorted.offsets.size() != std::size_t(nq + 1))
+    return ::testing::AssertionFailure() << "wrong shape";
+  if (sorted.offsets[0] != 0 || unsorted.offsets[0] != 0) return ::testing::AssertionFailure() << "offsets[0] != 0";
+  for (std::int64_t q = 0; q < nq; ++q) {
+    const auto& e = brute[std::size_t(q)];
+    const std::int64_t b = sorted.offsets[std::size_t(q)], en = sorted.offsets[std::size_t(q + 1)];
+    if (counts[std::size_t(q)] != std::int64_t(e.size()) || en - b != std::int64_t(e.size()))
+      return ::testing::AssertionFailure() << "query " << q << ": count " << counts[std::size_t(q)] << " / "
+                                           << en - b << ", expected " << e.size();
+    if (!std::equal(e.begin(), e.end(), sorted.indices.begin() + b))
+      return ::testing::AssertionFailure() << "query " << q << ": sorted indices differ";
+    if (unsorted.offsets[std::size_t(q)] != b || unsorted.offsets[std::size_t(q + 1)] != en)
+      return ::testing::AssertionFailure() << "query " << q << ": unsorted offsets differ";
+    std::vector<index_t> u(unsorted.indices.begin() + b, unsorted.indices.begin() + en);
+    std::sort(u.begin(), u.end());
+    if (u != e) return ::testing::AssertionFailure() << "query " << q << ": unsorted indices are not the same set";
+  }
+  return ::testing::AssertionSuccess();
+}
+
+template <class T>
+std::vector<std::pair<index_t, index_t>> brute_pairs(const std::vector<T>& pts, double r) {
+  const std::size_t n = pts.size() / 3;
+  std::vector<std::pair<index_t, index_t>> out;
+  for (std::size_t i = 0; i < n; ++i)
+    for (std::size_t j = i + 1; j < n; ++j)
+      if (d2_of(&pts[3 * i], &pts[3 * j]) <= r * r) out.push_back({index_t(i), index_t(j)});
+  return out;
+}
+
+template <class T>
+::testing::AssertionResult pairs_match(const buffer<index_t>& got, const std::vector<T>& pts, double r) {
+  const auto e = brute_pairs(pts, r);
+  if (got.size() != 2 * e.size())
+    return ::testing::AssertionFailure() << got.size() / 2 << " pairs, expected " << e.size();
+  for (std::size_t p = 0; p < e.size(); ++p)
+    if (got[2 * p] != e[p].first || got[2 * p + 1] != e[p].second)
+      return ::testing::AssertionFailure() << "pair " << p << ": got (" << got[2 * p] << ", " << got[2 * p + 1]
+                                           << "), expected (" << e[p].first << ", " << e[p].second << ")";
+  return ::testing::AssertionSuccess();
+}
+
+template <class T>
+void knn_suite(dist d, std::int64_t n, int bits) {
+  SCOPED_TRACE(std::string(name(d)) + " n=" + std::to_string(n) + " bits=" + std::to_string(bits) +
+               (sizeof(T) == 4 ? " float" : " double"));
+  const auto pts = cast<T>(make_points(d, n, 1234u + unsigned(n)));
+  const std::int64_t nq = n >= 20000 ? 60 : 150;
+  const auto qs = cast<T>(make_queries(make_points(d, n, 1234u + unsigned(n)), nq, 99u));
+  const auto tree = build(pts, 1, bits);
+  const auto brute = brute_sorted(pts, qs);
+  for (std::int64_t k : {std::int64_t(1), std::int64_t(2), std::int64_t(8), n, n + 5})
+    for (double ub : {inf, 1.0, 0.1, 0.0}) {
+      SCOPED_TRACE("k=" + std::to_string(k) + " ub=" + std::to_string(ub));
+      const auto r1 = knn(cpu{1}, tree, qs.data(), nq, k, ub);
+      EXPECT_TRUE(knn_matches(r1, brute, n, k, ub));
+      if (k <= 8) {
+        EXPECT_TRUE(same(r1, knn(cpu{2}, tree, qs.data(), nq, k, ub)));
+      }
+    }
+}
+
+}  // namespace
+
+TEST(QueryKnn, MatchesBruteForceFloatAndDouble) {
+  for (dist d : all_dists)
+    for (std::int64_t n : {1, 2, 3, 17, 1000}) {
+      knn_suite<float>(d, n, 63);
+      knn_suite<double>(d, n, 63);
+    }
+}
+
+TEST(QueryKnn, MatchesBruteForceLarge) {
+  for (dist d : all_dists) knn_suite<float>(d, 20000, 63);
+  knn_suite<double>(dist::uniform, 20000, 63);
+  knn_suite<double>(dist::grid_duplicate, 20000, 30);
+}
+
+TEST(QueryKnn, ThirtyBitCodes) {
+  for (dist d : all_dists) knn_suite<double>(d, 1000, 30);
+}
+
+// Many queries so that for_each really runs in parallel (it runs serially
+// below 2048 items): results must be bit-identical for 1 and 2 threads.
+TEST(QueryKnn, IdenticalForOneAndTwoThreads) {
+  const auto pts = cast<float>(make_points(dist::clustered, 20000, 7u));
+  const auto qs = cast<float>(make_queries(make_points(dist::clustered, 20000, 7u), 5000, 8u));
+  const auto tree = build(pts, 2);
+  for (std::int64_t k : {1, 8})
+    for (double ub : {inf, 0.01}) {
+      const auto a = knn(cpu{1}, tree, qs.data(), 5000, k, ub);
+      const auto b = knn(cpu{2}, tree, qs.data(), 5000, k, ub);
+      EXPECT_TRUE(same(a, b));
+    }
+  // and against brute force on a subset
+  const std::vector<float> sub(qs.begin(), qs.begin() + 3 * 100);
+  EXPECT_TRUE(knn_matches(knn(cpu{2}, tree, sub.data(), 100, 8), brute_sorted(pts, sub), 20000, 8, inf));
+}
+
+TEST(QueryKnn, TiesResolvedByLowerIndex) {
+  // 7 points at the same distance 1 from the origin, plus duplicates.
+  const std::vector<double> pts = {1, 0, 0, 0, 1, 0, 0, 0, 1, -1, 0, 0, 0, -1, 0, 0, 0, -1, 1, 0, 0, 5, 5, 5};
+  const auto tree = build(pts);
+  const double q[3] = {0, 0, 0};
+  const auto r = knn(cpu{1}, tree, q, 1, 9);
+  const index_t expect[9] = {0, 1, 2, 3, 4, 5, 6, 7, 8};
+  for (int j = 0; j < 9; ++j) EXPECT_EQ(r.indices[std::size_t(j)], expect[j]) << j;
+  for (int j = 0; j < 7; ++j) EXPECT_EQ(r.distances[std::size_t(j)], 1.0);
+  EXPECT_EQ(r.distances[8], inf);
+  // distance_upper_bound is strict: ub = 1 excludes all of them.
+  const auto s = knn(cpu{1}, tree, q, 1, 3, 1.0);
+  for (int j = 0; j < 3; ++j) EXPECT_EQ(s.indices[std::size_t(j)], 8);
+}
+
+TEST(QueryKnn, NoQueriesGiveEmptyResults) {
+  const auto pts = cast<float>(make_points(dist::uniform, 10, 1u));
+  const auto tree = build(pts);
+  const auto r = knn(cpu{2}, tree, static_cast<const float*>(nullptr), 0, 3);
+  EXPECT_EQ(r.nq, 0);
+  EXPECT_EQ(r.k, 3);
+  EXPECT_TRUE(r.distances.empty());
+  EXPECT_TRUE(r.indices.empty());
+  const auto c = radius_count(cpu{2}, tree, static_cast<const float*>(nullptr), 0, 0.5);
+  EXPECT_TRUE(c.empty());
+  const auto l = radius_fill(cpu{2}, tree, static_cast<const float*>(nullptr), 0, 0.5);
+  ASSERT_EQ(l.offsets.size(), 1u);
+  EXPECT_EQ(l.offsets[0], 0);
+  EXPECT_TRUE(l.indices.empty());
+}
+
+TEST(QueryRadius, MatchesBruteForce) {
+  for (dist d : all_dists)
+    for (std::int64_t n : {1, 2, 3, 17, 1000, 20000}) {
+      SCOPED_TRACE(std::string(name(d)) + " n=" + std::to_string(n));
+      const auto pd = make_points(d, n, 77u + unsigned(n));
+      const std::int64_t nq = n >= 20000 ? 60 : 150;
+      const auto qd = make_queries(pd, nq, 5u);
+      std::mt19937_64 rng(3u);
+      std::uniform_real_distribution<double> u(0.0, 0.3);
+      std::vector<double> per_query(static_cast<std::size_t>(nq));
+      for (auto& v : per_query) v = u(rng);
+      per_query[0] = 0.0;
+      for (int t = 0; t < 2; ++t) {
+        const bool dbl = t == 1;
+        if (n >= 20000 && dbl && d != dist::uniform) continue;
+        const auto pf = cast<float>(pd), qf = cast<float>(qd);
+        const auto tf = build(pf);
+        const auto tdd = build(pd);
+        const std::vector<std::vector<double>> radii = {{0.0}, {0.05}, {1.0}, {1e5}, per_query};
+        for (const std::vector<double>& r : radii) {
+          SCOPED_TRACE("r[0]=" + std::to_string(r[0]) + " nr=" + std::to_string(r.size()) +
+                       (dbl ? " double" : " float"));
+          if (r[0] >= 1e5 && n >= 20000) {  // all points: keep the output small
+            const std::vector<double> q3(qd.begin(), qd.begin() + 9);
+            const std::vector<double> r3 = r.size() == 1 ? r : std::vector<double>(r.begin(), r.begin() + 3);
+            if (dbl) {
+              EXPECT_TRUE(ball_matches(cpu{2}, tdd, pd, q3, r3));
+            } else {
+              EXPECT_TRUE(ball_matches(cpu{2}, tf, pf, cast<float>(q3), r3));
+            }
+            continue;
+          }
+          if (dbl) {
+            EXPECT_TRUE(ball_matches(cpu{1}, tdd, pd, qd, r));
+          } else {
+            EXPECT_TRUE(ball_matches(cpu{1}, tf, pf, qf, r));
+          }
+        }
+      }
+    }
+}
+
+TEST(QueryRadius, BoundaryIsInclusive) {
+  const std::vector<double> pts = {1, 0, 0, 0, 2, 0, 0, 0, 3, 0.5, 0, 0};
+  const auto tree = build(pts);
+  const double q[3] = {0, 0, 0};
+  const auto l = radius_fill(cpu{1}, tree, q, 1, 2.0);
+  ASSERT_EQ(l.offsets[1], 3);
+  EXPECT_EQ(l.indices[0], 0);
+  EXPECT_EQ(l.indices[1], 1);
+  EXPECT_EQ(l.indices[2], 3);
+}
+
+TEST(QueryRadius, IdenticalForOneAndTwoThreads) {
+  const auto pts = cast<double>(make_points(dist::grid_duplicate, 20000, 11u));
+  const auto qs = cast<double>(make_queries(make_points(dist::uniform, 20000, 12u), 4000, 13u));
+  const auto tree = build(pts, 2);
+  std::vector<double> r(4000);
+  for (std::size_t i = 0; i < r.size(); ++i) r[i] = 0.25 * double(i % 5);
+  for (bool sorted : {true, false}) {
+    const auto a = radius_fill(cpu{1}, tree, qs.data(), 4000, r.data(), 4000, sorted);
+    const auto b = radius_fill(cpu{2}, tree, qs.data(), 4000, r.data(), 4000, sorted);
+    EXPECT_TRUE(same(a, b)) << sorted;
+  }
+  const auto c1 = radius_count(cpu{1}, tree, qs.data(), 4000, r.data(), 4000);
+  const auto c2 = radius_count(cpu{2}, tree, qs.data(), 4000, r.data(), 4000);
+  EXPECT_TRUE(std::equal(c1.begin(), c1.end(), c2.begin()));
+}
+
+TEST(QueryPairs, MatchesBruteForce) {
+  for (dist d : all_dists)
+    for (std::int64_t n : {1, 2, 3, 17, 1000, 3000}) {
+      SCOPED_TRACE(std::string(name(d)) + " n=" + std::to_string(n));
+      const auto pd = make_points(d, n, 555u + unsigned(n));
+      const auto pf = cast<float>(pd);
+      const auto tf = build(pf);
+      const auto tdd = build(pd);
+      for (double r : {0.0, 0.02, 1.0, 10.0}) {
+        SCOPED_TRACE("r=" + std::to_string(r));
+        if (n >= 3000 && r >= 1.0 && d != dist::collinear) continue;  // millions of pairs
+        if (n >= 3000 && d == dist::all_duplicate) continue;
+        EXPECT_TRUE(pairs_match(pairs_within(cpu{1}, tf, r), pf, r));
+        EXPECT_TRUE(pairs_match(pairs_within(cpu{1}, tdd, r), pd, r));
+      }
+    }
+}
+
+TEST(QueryPairs, IdenticalForOneAndTwoThreads) {
+  auto pd = make_points(dist::uniform, 20000, 21u);
+  for (std::size_t i = 0; i < 3 * 500; ++i) pd[i + 3 * 500] = pd[i];  // duplicates: ties
+  const auto pts = cast<float>(pd);
+  const auto tree = build(pts, 2);
+  const auto a = pairs_within(cpu{1}, tree, 0.03);
+  const auto b = pairs_within(cpu{2}, tree, 0.03);
+  EXPECT_GT(a.size(), 0u);
+  ASSERT_EQ(a.size(), b.size());
+  EXPECT_TRUE(std::equal(a.begin(), a.end(), b.begin()));
+  for (std::size_t p = 0; p < a.size() / 2; ++p) {
+    ASSERT_LT(a[2 * p], a[2 * p + 1]);
+    if (p > 0) {
+      ASSERT_TRUE(a[2 * p - 2] < a[2 * p] || (a[2 * p - 2] == a[2 * p] && a[2 * p - 1] < a[2 * p + 1]));
+    }
+  }
+}
+
+namespace {
+template <class F>
+void expect_invalid(F f, const std::string& prefix) {
+  try {
+    f();
+    ADD_FAILURE() << "no exception, expected one starting with '" << prefix << "'";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_EQ(std::string(e.what()).rfind(prefix, 0), 0u) << e.what();
+  }
+}
+}  // namespace
+
+TEST(QueryErrors, BadInputThrowsNamingTheArgument) {
+  const auto pts = cast<float>(make_points(dist::uniform, 50, 1u));
+  const auto tree = build(pts);
+  std::vector<float> q = {0.1f, 0.2f, 0.3f, 0.4f, 0.5f, 0.6f, 0.7f, 0.8f, 0.9f, 0.f, 0.f, 0.f};
+  expect_invalid([&] { knn(cpu{1}, tree, q.data(), 4, 0); }, "k:");
+  expect_invalid([&] { knn(cpu{1}, tree, q.data(), 4, -3); }, "k:");
+  expect_invalid([&] { knn(cpu{1}, tree, q.data(), 4, 1, std::nan("")); }, "distance_upper_bound:");
+  expect_invalid([&] { radius_count(cpu{1}, tree, q.data(), 4, -1.0); }, "r:");
+  expect_invalid([&] { radius_fill(cpu{1}, tree, q.data(), 4, std::nan("")); }, "r:");
+  expect_invalid([&] { pairs_within(cpu{1}, tree, -0.5); }, "r:");
+  const double r3[3] = {0.1, 0.2, 0.3};
+  expect_invalid([&] { radius_count(cpu{1}, tree, q.data(), 4, r3, 3); }, "r:");
+  expect_invalid([&] { radius_fill(cpu{1}, tree, q.data(), 4, r3, 3); }, "r:");
+  const double r4[4] = {0.1, 0.2, -0.3, 0.4};
+  expect_invalid([&] { radius_fill(cpu{1}, tree, q.data(), 4, r4, 4); }, "r:");
+  expect_invalid([&] { knn(cpu{-1}, tree, q.data(), 4, 1); }, "threads:");
+  q[3 * 3 + 1] = std::numeric_limits<float>::quiet_NaN();
+  for (auto f : {+[](const bvh<float>& t, const float* x) { knn(cpu{1}, t, x, 4, 2); },
+                 +[](const bvh<float>& t, const float* x) { radius_count(cpu{1}, t, x, 4, 0.1); },
+                 +[](const bvh<float>& t, const float* x) { radius_fill(cpu{1}, t, x, 4, 0.1); }})
+    expect_invalid([&] { f(tree, q.data()); }, "x: query 3 has a NaN coordinate");
+  bvh<float> empty;
+  expect_invalid([&] { knn(cpu{1}, empty, q.data(), 1, 1); }, "tree:");
+}
