@@ -55,8 +55,8 @@ tree_view<T> view_of(const bvh<T>& t) {
   return {t.lower.data(), t.upper.data(), t.children.data(), t.order.data(), t.n};
 }
 
-template <class T>
-void check_query_common(const cpu& exec, const bvh<T>& tree, const T* x, std::int64_t nq) {
+template <class T, class Q>
+void check_query_common(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq) {
   static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
   if (exec.threads < 0)
     throw std::invalid_argument("threads: must be >= 1, got " + std::to_string(exec.threads));
@@ -85,8 +85,8 @@ inline void check_radii(const double* r, std::int64_t nr, std::int64_t nq) {
                                   (nr > 1 ? " for query " + std::to_string(q) : std::string()));
 }
 
-template <class T>
-vec3<double> query_point(const T* x, std::int64_t q) {
+template <class Q>
+vec3<double> query_point(const Q* x, std::int64_t q) {
   return {double(x[3 * q]), double(x[3 * q + 1]), double(x[3 * q + 2])};
 }
 
@@ -96,8 +96,8 @@ vec3<double> query_point(const T* x, std::int64_t q) {
 // distance_upper_bound: only neighbours at distance < distance_upper_bound
 // (strictly, as scipy) are reported. Exact; k may exceed n. The output rows
 // themselves serve as each query's candidate heap, so there is no scratch.
-template <class T>
-knn_result knn(const cpu& exec, const bvh<T>& tree, const T* x, std::int64_t nq, std::int64_t k,
+template <class T, class Q>
+knn_result knn(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq, std::int64_t k,
                double distance_upper_bound = std::numeric_limits<double>::infinity()) {
   detail::check_query_common(exec, tree, x, nq);
   if (k < 1) throw std::invalid_argument("k: must be >= 1, got " + std::to_string(k));
@@ -124,8 +124,8 @@ knn_result knn(const cpu& exec, const bvh<T>& tree, const T* x, std::int64_t nq,
 
 // Number of points within distance r (<= r) of each query: (nq,) counts.
 // r has nr == 1 (shared) or nr == nq (per-query) entries.
-template <class T>
-buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const T* x, std::int64_t nq,
+template <class T, class Q>
+buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq,
                                   const double* r, std::int64_t nr) {
   detail::check_query_common(exec, tree, x, nq);
   detail::check_radii(r, nr, nq);
@@ -140,8 +140,8 @@ buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const T* 
   return counts;
 }
 
-template <class T>
-buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const T* x, std::int64_t nq, double r) {
+template <class T, class Q>
+buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq, double r) {
   return radius_count(exec, tree, x, nq, &r, 1);
 }
 
@@ -149,8 +149,8 @@ buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const T* 
 // CSR: count, exclusive scan, fill. sorted = true: each query's indices in
 // ascending input index order; false: the traversal order (ascending Morton
 // order of the points, deterministic).
-template <class T>
-neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const T* x, std::int64_t nq, const double* r,
+template <class T, class Q>
+neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq, const double* r,
                            std::int64_t nr, bool sorted = true) {
   detail::check_query_common(exec, tree, x, nq);
   detail::check_radii(r, nr, nq);
@@ -175,8 +175,8 @@ neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const T* x, std:
   return res;
 }
 
-template <class T>
-neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const T* x, std::int64_t nq, double r,
+template <class T, class Q>
+neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq, double r,
                            bool sorted = true) {
   return radius_fill(exec, tree, x, nq, &r, 1, sorted);
 }
@@ -188,7 +188,7 @@ neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const T* x, std:
 // each row's j sorted, so the order is deterministic.
 template <class T>
 buffer<index_t> pairs_within(const cpu& exec, const bvh<T>& tree, double r) {
-  detail::check_query_common<T>(exec, tree, nullptr, 0);
+  detail::check_query_common<T, T>(exec, tree, nullptr, 0);
   detail::check_radii(&r, 1, 1);
   const std::int64_t n = tree.n;
   const double r2 = r * r;
