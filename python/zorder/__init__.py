@@ -1,4 +1,4 @@
-"""zorder — parallel BVHs (and, to come, octrees and k-d trees) after Karras 2012,
+"""zorder — parallel BVHs, octrees and k-d trees after Karras 2012,
 "Maximizing Parallelism in the Construction of BVHs, Octrees, and k-d Trees".
 
     >>> import zorder
@@ -9,9 +9,11 @@ from __future__ import annotations
 
 from . import _core
 from .bvh import BVH
+from .kdtree import KDTree
+from .octree import Octree
 
 __version__ = "0.1.0"
-__all__ = ["BVH", "max_threads", "cached_bytes", "set_cache_limit", "__version__"]
+__all__ = ["BVH", "KDTree", "Octree", "max_threads", "cached_bytes", "set_cache_limit", "__version__"]
 
 
 def max_threads() -> int:

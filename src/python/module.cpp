@@ -14,6 +14,9 @@
 #include <variant>
 
 #include "zorder/zorder.hpp"
+#include "zorder/kdtree.hpp"
+#include "zorder/octree.hpp"
+#include "zorder/query.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -35,16 +38,46 @@ struct PyBVH {
   }
 };
 
-// A read-only numpy view of a tree array, kept alive by the tree's Python object.
+// A numpy array that owns a buffer moved out of C++ (query results).
 template <class V>
-nb::object view(const PyBVH& self, const V* data, std::size_t rows, std::size_t cols) {
+nb::object owned(zorder::buffer<V>&& b, std::size_t rows, std::size_t cols) {
+  auto* heap = new zorder::buffer<V>(std::move(b));
+  nb::capsule del(heap, [](void* p) noexcept { delete static_cast<zorder::buffer<V>*>(p); });
+  const std::size_t shape2[2] = {rows, cols};
+  const std::size_t shape1[1] = {rows};
+  if (cols == 0) return nb::cast(nb::ndarray<nb::numpy, V>(heap->data(), 1, shape1, del));
+  return nb::cast(nb::ndarray<nb::numpy, V>(heap->data(), 2, shape2, del));
+}
+
+// A read-only numpy view of a tree array, kept alive by the tree's Python
+// object (no copy on access).
+template <class Owner, class V>
+nb::object view_of(const Owner& self, const V* data, std::size_t rows, std::size_t cols) {
   const std::size_t shape2[2] = {rows, cols};
   const std::size_t shape1[1] = {rows};
   nb::handle owner = nb::find(self);
-  if (cols == 0)
-    return nb::cast(nb::ndarray<nb::numpy, const V>(data, 1, shape1, owner));
+  if (cols == 0) return nb::cast(nb::ndarray<nb::numpy, const V>(data, 1, shape1, owner));
   return nb::cast(nb::ndarray<nb::numpy, const V>(data, 2, shape2, owner));
 }
+
+struct PyOctree {
+  std::variant<zorder::octree<float>, zorder::octree<double>> tree;
+  template <class F>
+  decltype(auto) visit(F&& f) const {
+    return std::visit(std::forward<F>(f), tree);
+  }
+};
+
+struct PyKDTree {
+  std::variant<zorder::kdtree<float>, zorder::kdtree<double>> tree;
+  template <class F>
+  decltype(auto) visit(F&& f) const {
+    return std::visit(std::forward<F>(f), tree);
+  }
+};
+
+using queries_in = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+using radii_in = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 
 zorder::cpu make_exec(int threads) {
   if (threads < 0) throw std::invalid_argument("threads: must be >= 1, got " + std::to_string(threads));
@@ -87,6 +120,27 @@ PyBVH build_points(coords_in<T> points, int morton_bits, int threads) {
   return PyBVH{zorder::build_bvh(exec, src, opt), "points"};
 }
 
+template <class T>
+PyOctree build_octree(coords_in<T> points, int max_level, int morton_bits, int threads) {
+  const zorder::point_source<T> src{points.data(), std::int64_t(points.shape(0))};
+  const auto exec = make_exec(threads);
+  zorder::octree_options o;
+  o.morton_bits = morton_bits;
+  o.max_level = max_level;
+  nb::gil_scoped_release release;
+  return PyOctree{zorder::build_octree(exec, src, o)};
+}
+
+template <class T>
+PyKDTree build_kdtree(coords_in<T> points, int morton_bits, int threads) {
+  const zorder::point_source<T> src{points.data(), std::int64_t(points.shape(0))};
+  const auto exec = make_exec(threads);
+  zorder::kdtree_options o;
+  o.morton_bits = morton_bits;
+  nb::gil_scoped_release release;
+  return PyKDTree{zorder::build_kdtree(exec, src, o)};
+}
+
 // The sort stage alone on given codes, best of `repeats` (milliseconds): the
 // baseline the benchmark prints beside the build.
 template <class Code>
@@ -119,24 +173,24 @@ NB_MODULE(_core, m) {
       })
       .def_prop_ro("morton_bits", [](const PyBVH& s) { return s.visit([](auto& t) { return t.morton_bits; }); })
       .def_prop_ro("children", [](const PyBVH& s) {
-        return s.visit([&](auto& t) { return view(s, t.children.data(), std::size_t(t.n - 1), 2); });
+        return s.visit([&](auto& t) { return view_of(s, t.children.data(), std::size_t(t.n - 1), 2); });
       })
       .def_prop_ro("parent", [](const PyBVH& s) {
-        return s.visit([&](auto& t) { return view(s, t.parent.data(), std::size_t(2 * t.n - 1), 0); });
+        return s.visit([&](auto& t) { return view_of(s, t.parent.data(), std::size_t(2 * t.n - 1), 0); });
       })
       .def_prop_ro("lower", [](const PyBVH& s) {
-        return s.visit([&](auto& t) { return view(s, t.lower.data(), std::size_t(2 * t.n - 1), 3); });
+        return s.visit([&](auto& t) { return view_of(s, t.lower.data(), std::size_t(2 * t.n - 1), 3); });
       })
       .def_prop_ro("upper", [](const PyBVH& s) {
-        return s.visit([&](auto& t) { return view(s, t.upper.data(), std::size_t(2 * t.n - 1), 3); });
+        return s.visit([&](auto& t) { return view_of(s, t.upper.data(), std::size_t(2 * t.n - 1), 3); });
       })
       .def_prop_ro("order", [](const PyBVH& s) {
-        return s.visit([&](auto& t) { return view(s, t.order.data(), std::size_t(t.n), 0); });
+        return s.visit([&](auto& t) { return view_of(s, t.order.data(), std::size_t(t.n), 0); });
       })
       .def_prop_ro("morton", [](const PyBVH& s) {
         return s.visit([&](auto& t) {
-          return t.morton_bits == 30 ? view(s, t.morton30.data(), std::size_t(t.n), 0)
-                                     : view(s, t.morton63.data(), std::size_t(t.n), 0);
+          return t.morton_bits == 30 ? view_of(s, t.morton30.data(), std::size_t(t.n), 0)
+                                     : view_of(s, t.morton63.data(), std::size_t(t.n), 0);
         });
       })
       .def_prop_ro("domain_lo_side", [](const PyBVH& s) {
@@ -158,6 +212,166 @@ NB_MODULE(_core, m) {
         });
       });
 
+  nb::class_<PyOctree>(m, "OctreeCore")
+      .def("__len__", [](const PyOctree& s) { return s.visit([](auto& t) { return t.num_nodes; }); })
+      .def_prop_ro("n", [](const PyOctree& s) { return s.visit([](auto& t) { return t.n; }); })
+      .def_prop_ro("dtype", [](const PyOctree& s) {
+        return std::string(std::holds_alternative<zorder::octree<float>>(s.tree) ? "float32" : "float64");
+      })
+      .def_prop_ro("max_level", [](const PyOctree& s) { return s.visit([](auto& t) { return t.max_level; }); })
+      .def_prop_ro("morton_bits", [](const PyOctree& s) { return s.visit([](auto& t) { return t.morton_bits; }); })
+      .def_prop_ro("level", [](const PyOctree& s) {
+        return s.visit([&](auto& t) { return view_of(s, t.level.data(), std::size_t(t.num_nodes), 0); });
+      })
+      .def_prop_ro("code", [](const PyOctree& s) {
+        return s.visit([&](auto& t) { return view_of(s, t.code.data(), std::size_t(t.num_nodes), 0); });
+      })
+      .def_prop_ro("parent", [](const PyOctree& s) {
+        return s.visit([&](auto& t) { return view_of(s, t.parent.data(), std::size_t(t.num_nodes), 0); });
+      })
+      .def_prop_ro("children", [](const PyOctree& s) {
+        return s.visit([&](auto& t) { return view_of(s, t.children.data(), std::size_t(t.num_nodes), 8); });
+      })
+      .def_prop_ro("lower", [](const PyOctree& s) {
+        return s.visit([&](auto& t) { return view_of(s, t.lower.data(), std::size_t(t.num_nodes), 3); });
+      })
+      .def_prop_ro("upper", [](const PyOctree& s) {
+        return s.visit([&](auto& t) { return view_of(s, t.upper.data(), std::size_t(t.num_nodes), 3); });
+      })
+      .def_prop_ro("first", [](const PyOctree& s) {
+        return s.visit([&](auto& t) { return view_of(s, t.first.data(), std::size_t(t.num_nodes), 0); });
+      })
+      .def_prop_ro("count", [](const PyOctree& s) {
+        return s.visit([&](auto& t) { return view_of(s, t.count.data(), std::size_t(t.num_nodes), 0); });
+      })
+      .def_prop_ro("is_leaf", [](const PyOctree& s) {
+        return s.visit([&](auto& t) {
+          return view_of(s, reinterpret_cast<const bool*>(t.is_leaf.data()), std::size_t(t.num_nodes), 0);
+        });
+      })
+      .def_prop_ro("order", [](const PyOctree& s) {
+        return s.visit([&](auto& t) { return view_of(s, t.order.data(), std::size_t(t.n), 0); });
+      })
+      .def_prop_ro("point_leaf", [](const PyOctree& s) {
+        return s.visit([&](auto& t) { return view_of(s, t.point_leaf.data(), std::size_t(t.n), 0); });
+      })
+      .def_prop_ro("domain_lo_side", [](const PyOctree& s) {
+        return s.visit([](auto& t) {
+          const auto& d = t.domain;
+          return nb::make_tuple(double(d.lo.x), double(d.lo.y), double(d.lo.z), double(d.side));
+        });
+      })
+      .def_prop_ro("timings", [](const PyOctree& s) {
+        return s.visit([](auto& t) {
+          nb::dict d;
+          d["bounds"] = t.timings.bounds;
+          d["morton"] = t.timings.morton;
+          d["sort"] = t.timings.sort;
+          d["dedup"] = t.timings.dedup;
+          d["build"] = t.timings.build;
+          d["convert"] = t.timings.convert;
+          d["total"] = t.timings.total;
+          return d;
+        });
+      });
+
+  nb::class_<PyKDTree>(m, "KDTreeCore")
+      .def("__len__", [](const PyKDTree& s) { return s.visit([](auto& k) { return k.tree.n; }); })
+      .def_prop_ro("dtype", [](const PyKDTree& s) {
+        return std::string(std::holds_alternative<zorder::kdtree<float>>(s.tree) ? "float32" : "float64");
+      })
+      .def_prop_ro("morton_bits", [](const PyKDTree& s) { return s.visit([](auto& k) { return k.tree.morton_bits; }); })
+      .def_prop_ro("split_axis", [](const PyKDTree& s) {
+        return s.visit([&](auto& k) { return view_of(s, k.split_axis.data(), std::size_t(k.tree.n - 1), 0); });
+      })
+      .def_prop_ro("split_value", [](const PyKDTree& s) {
+        return s.visit([&](auto& k) { return view_of(s, k.split_value.data(), std::size_t(k.tree.n - 1), 0); });
+      })
+      .def_prop_ro("children", [](const PyKDTree& s) {
+        return s.visit([&](auto& k) { return view_of(s, k.tree.children.data(), std::size_t(k.tree.n - 1), 2); });
+      })
+      .def_prop_ro("parent", [](const PyKDTree& s) {
+        return s.visit([&](auto& k) { return view_of(s, k.tree.parent.data(), std::size_t(2 * k.tree.n - 1), 0); });
+      })
+      .def_prop_ro("lower", [](const PyKDTree& s) {
+        return s.visit([&](auto& k) { return view_of(s, k.tree.lower.data(), std::size_t(2 * k.tree.n - 1), 3); });
+      })
+      .def_prop_ro("upper", [](const PyKDTree& s) {
+        return s.visit([&](auto& k) { return view_of(s, k.tree.upper.data(), std::size_t(2 * k.tree.n - 1), 3); });
+      })
+      .def_prop_ro("order", [](const PyKDTree& s) {
+        return s.visit([&](auto& k) { return view_of(s, k.tree.order.data(), std::size_t(k.tree.n), 0); });
+      })
+      .def_prop_ro("morton", [](const PyKDTree& s) {
+        return s.visit([&](auto& k) {
+          const auto& t = k.tree;
+          return t.morton_bits == 30 ? view_of(s, t.morton30.data(), std::size_t(t.n), 0)
+                                     : view_of(s, t.morton63.data(), std::size_t(t.n), 0);
+        });
+      })
+      .def_prop_ro("domain_lo_side", [](const PyKDTree& s) {
+        return s.visit([](auto& k) {
+          const auto& d = k.tree.domain;
+          return nb::make_tuple(double(d.lo.x), double(d.lo.y), double(d.lo.z), double(d.side));
+        });
+      })
+      .def_prop_ro("timings", [](const PyKDTree& s) {
+        return s.visit([](auto& k) {
+          const auto& tm = k.tree.timings;
+          nb::dict d;
+          d["bounds"] = tm.bounds;
+          d["morton"] = tm.morton;
+          d["sort"] = tm.sort;
+          d["build"] = tm.build;
+          d["boxes"] = tm.boxes;
+          d["planes"] = k.planes_ms;
+          d["total"] = tm.total;
+          return d;
+        });
+      })
+      .def("knn",
+           [](const PyKDTree& s, queries_in x, std::int64_t k, double bound, int threads) {
+             const auto exec = make_exec(threads);
+             const std::int64_t nq = std::int64_t(x.shape(0));
+             zorder::knn_result r = [&] {
+               nb::gil_scoped_release release;
+               return s.visit([&](auto& kd) { return zorder::knn(exec, kd.tree, x.data(), nq, k, bound); });
+             }();
+             return nb::make_tuple(owned(std::move(r.distances), std::size_t(nq), std::size_t(k)),
+                                   owned(std::move(r.indices), std::size_t(nq), std::size_t(k)));
+           },
+           "x"_a, "k"_a, "distance_upper_bound"_a, "threads"_a)
+      .def("ball_point",
+           [](const PyKDTree& s, queries_in x, radii_in r, bool sorted, int threads) {
+             const auto exec = make_exec(threads);
+             const std::int64_t nq = std::int64_t(x.shape(0));
+             zorder::neighbor_lists l = [&] {
+               nb::gil_scoped_release release;
+               return s.visit([&](auto& kd) {
+                 return zorder::radius_fill(exec, kd.tree, x.data(), nq, r.data(), std::int64_t(r.shape(0)), sorted);
+               });
+             }();
+             const std::size_t total = l.indices.size();
+             return nb::make_tuple(owned(std::move(l.offsets), std::size_t(nq + 1), 0),
+                                   owned(std::move(l.indices), total, 0));
+           },
+           "x"_a, "r"_a, "sorted"_a, "threads"_a)
+      .def("pairs",
+           [](const PyKDTree& s, double r, int threads) {
+             const auto exec = make_exec(threads);
+             zorder::buffer<zorder::index_t> p = [&] {
+               nb::gil_scoped_release release;
+               return s.visit([&](auto& kd) { return zorder::pairs_within(exec, kd.tree, r); });
+             }();
+             const std::size_t rows = p.size() / 2;
+             return owned(std::move(p), rows, 2);
+           },
+           "r"_a, "threads"_a);
+
+  m.def("build_octree", &build_octree<float>, "points"_a, "max_level"_a, "morton_bits"_a, "threads"_a);
+  m.def("build_octree", &build_octree<double>, "points"_a, "max_level"_a, "morton_bits"_a, "threads"_a);
+  m.def("build_kdtree", &build_kdtree<float>, "points"_a, "morton_bits"_a, "threads"_a);
+  m.def("build_kdtree", &build_kdtree<double>, "points"_a, "morton_bits"_a, "threads"_a);
   m.def("build_boxes", &build_boxes<float>, "lower"_a, "upper"_a, "morton_bits"_a, "threads"_a);
   m.def("build_boxes", &build_boxes<double>, "lower"_a, "upper"_a, "morton_bits"_a, "threads"_a);
   m.def("build_triangles", &build_triangles<float>, "vertices"_a, "faces"_a, "morton_bits"_a, "threads"_a);

@@ -1,0 +1,143 @@
+"""The KDTree facade: the radix tree read as a k-d tree, with exact queries
+in the shapes and conventions of scipy.spatial.cKDTree."""
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+from . import _core, _validate
+
+
+def _workers(w) -> int:
+    """scipy's `workers`: None or -1 = every core, else a count >= 1 (0 for the core)."""
+    if isinstance(w, bool) or not (w is None or isinstance(w, numbers.Integral)):
+        raise TypeError(f"workers: expected None, -1 or an int >= 1, got {w!r}")
+    if w is None or w == -1:
+        return 0
+    if w < 1:
+        raise ValueError(f"workers: expected None, -1 or an int >= 1, got {w}")
+    return _validate.threads(w)
+
+
+def _queries(x) -> tuple[np.ndarray, bool]:
+    """Queries as a C-contiguous (m, 3) float64 array, and whether x was one point."""
+    a = np.asarray(x)
+    if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise TypeError(f"x: expected real coordinates, got dtype {a.dtype}")
+    single = a.ndim == 1
+    if single:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"x: expected shape (3,) or (m, 3), got {np.shape(x)}")
+    return np.ascontiguousarray(a, dtype=np.float64), single
+
+
+class KDTree:
+    """A k-d tree over points, read off the binary radix tree (Karras 2012, section 4).
+
+    ``zorder.KDTree(points, *, morton_bits=63, threads=None)``
+
+    An internal node with prefix length delta splits on axis ``delta mod 3`` at
+    the plane ``0.B_d B_{d+3} ... B_{delta-3} 1`` of its prefix bits (domain
+    coordinates), converted to world coordinates. Where several points share
+    one finest Morton cell the radix tree splits them by index (the paper's
+    fallback for duplicate codes): there is no spatial plane, and such nodes
+    store ``split_axis = -1`` and ``split_value = NaN``. Queries bound every
+    node by its box (``lower``/``upper``: the tight bounds of its points), so
+    they are exact regardless.
+
+    Arrays (read-only, owned by the tree): ``split_axis`` (n-1,) int8,
+    ``split_value`` (n-1,), ``children`` (n-1, 2), ``parent`` (2n-1,),
+    ``order`` (n,), ``lower``/``upper`` (2n-1, 3), ``morton`` (n,) — the same
+    numbering as :class:`zorder.BVH` — and ``timings`` (ms per stage).
+    """
+
+    __slots__ = ("_core", "_n")
+
+    def __init__(self, points, *, morton_bits: int = 63, threads: int | None = None):
+        pts = _validate.coords("points", points)
+        self._n = pts.shape[0]
+        self._core = _core.build_kdtree(pts, _validate.morton_bits(morton_bits), _validate.threads(threads))
+
+    split_axis = property(lambda self: self._core.split_axis)
+    split_value = property(lambda self: self._core.split_value)
+    children = property(lambda self: self._core.children)
+    parent = property(lambda self: self._core.parent)
+    order = property(lambda self: self._core.order)
+    lower = property(lambda self: self._core.lower)
+    upper = property(lambda self: self._core.upper)
+    morton = property(lambda self: self._core.morton)
+    timings = property(lambda self: self._core.timings)
+
+    @property
+    def n(self) -> int:
+        return self._n
+
+    def __len__(self) -> int:
+        return self._n
+
+    # -- queries -----------------------------------------------------------
+    def query(self, x, k=1, *, distance_upper_bound=np.inf, workers=None):
+        """The k nearest points of each query, exactly (distances in float64).
+
+        Returns ``(distances, indices)`` shaped as scipy's cKDTree.query: for
+        ``k=1`` shape ``(m,)`` (scalars for a single point), else ``(m, k)``.
+        Neighbours closer than ``distance_upper_bound`` only (strictly); missing
+        ones are reported as distance ``inf`` and index ``n``. Ties go to the
+        lower index, so results are identical for every thread count.
+        """
+        q, single = _queries(x)
+        if isinstance(k, bool) or not isinstance(k, numbers.Integral):
+            raise TypeError(f"k: expected an int >= 1, got {k!r}")
+        if k < 1:
+            raise ValueError(f"k: must be >= 1, got {k}")
+        bound = float(distance_upper_bound)
+        if np.isnan(bound):
+            raise ValueError("distance_upper_bound: must not be NaN")
+        d, i = self._core.knn(q, int(k), bound, _workers(workers))
+        i = i.astype(np.intp)
+        if k == 1:
+            d, i = d[:, 0], i[:, 0]
+        if single:
+            d, i = d[0], i[0]
+        return d, i
+
+    def query_ball_point(self, x, r, *, workers=None, return_sorted=False, return_lists=False):
+        """Indices of the points within distance r (<= r) of each query.
+
+        By default returns CSR ``(offsets, indices)``: the neighbours of query j
+        are ``indices[offsets[j]:offsets[j+1]]`` (offsets int64 (m+1,), indices
+        intp) — one allocation instead of scipy's list per query. With
+        ``return_lists=True`` returns scipy's form instead: a list for a single
+        point, an object array of lists for (m, 3). ``r`` is a scalar or one
+        radius per query. ``return_sorted`` sorts each query's indices
+        (otherwise they come in Morton order, which is deterministic).
+        """
+        q, single = _queries(x)
+        rr = np.ascontiguousarray(np.atleast_1d(np.asarray(r, dtype=np.float64)))
+        if rr.ndim != 1 or (rr.shape[0] != 1 and rr.shape[0] != q.shape[0]):
+            raise ValueError(f"r: expected a scalar or one radius per query ({q.shape[0]}), got shape {np.shape(r)}")
+        if np.any(np.isnan(rr)) or np.any(rr < 0):
+            raise ValueError("r: radii must be >= 0 and not NaN")
+        off, idx = self._core.ball_point(q, rr, bool(return_sorted or return_lists), _workers(workers))
+        idx = idx.astype(np.intp)
+        if not return_lists:
+            return off, idx
+        lists = [idx[off[j]:off[j + 1]].tolist() for j in range(q.shape[0])]
+        if single:
+            return lists[0]
+        out = np.empty(q.shape[0], dtype=object)
+        out[:] = lists
+        return out
+
+    def query_pairs(self, r, *, workers=None) -> np.ndarray:
+        """Every pair (i, j), i < j, with distance <= r: an (P, 2) intp array,
+        each pair once, sorted lexicographically (scipy's output_type='ndarray')."""
+        r = float(r)
+        if np.isnan(r) or r < 0:
+            raise ValueError(f"r: must be >= 0, got {r}")
+        return self._core.pairs(r, _workers(workers)).astype(np.intp)
+
+    def __repr__(self) -> str:
+        return f"<zorder.KDTree of {self.n} points, built in {self.timings['total']:.3f} ms>"

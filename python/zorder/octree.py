@@ -1,0 +1,90 @@
+"""The Octree facade: the paper's seven-step octree (Karras 2012, section 4)."""
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+from . import _core, _validate
+
+
+class Octree:
+    """An octree over points, built in parallel from the binary radix tree.
+
+    ``zorder.Octree(points, *, max_level=None, morton_bits=63, threads=None)``
+
+    The node set is exactly every cell at levels ``0..max_level`` that holds at
+    least one point. ``max_level`` defaults to the codes' full depth (10 for
+    30-bit codes, 21 for 63-bit); a smaller one truncates the codes to
+    ``3*max_level`` bits before duplicates are removed, so leaves hold many
+    points. The domain is the bounding cube of the points, as for the BVH.
+
+    Arrays over the M nodes (read-only numpy views owned by the tree):
+
+    - ``level`` (M,) int8, root 0; ``code`` (M,) uint64: the node's Morton
+      prefix, its ``3*level`` leading bits as an integer; ``parent`` (M,) int32,
+      -1 for the root;
+    - ``children`` (M, 8) int32: child per octant, -1 where the child cell holds
+      no point; octant = the child's 3 low code bits (x highest);
+    - ``lower``, ``upper`` (M, 3): the node's cell (a cube), input dtype;
+    - ``first``, ``count`` (M,) int32: the node's points are
+      ``order[first:first+count]``; ``is_leaf`` (M,) bool;
+    - ``order`` (N,) int32: the points in Morton order; ``point_leaf`` (N,)
+      int32: each input point's leaf node;
+    - ``timings``: milliseconds for ``bounds``, ``morton``, ``sort``, ``dedup``,
+      ``build`` (radix tree), ``convert``, ``total`` (the paper's Table 2).
+
+    Node 0 is the root; the nodes of each radix-tree edge are consecutive, so
+    the layout follows the radix tree's depth-first order.
+    """
+
+    __slots__ = ("_core",)
+
+    def __init__(self, points, *, max_level=None, morton_bits: int = 63, threads: int | None = None):
+        bits = _validate.morton_bits(morton_bits)
+        if max_level is None:
+            level = -1
+        else:
+            if isinstance(max_level, bool) or not isinstance(max_level, numbers.Integral):
+                raise TypeError(f"max_level: expected None or an int, got {max_level!r}")
+            if not 0 <= max_level <= bits // 3:
+                raise ValueError(f"max_level: must be in 0..{bits // 3} for {bits}-bit codes, got {max_level}")
+            level = int(max_level)
+        pts = _validate.coords("points", points)
+        self._core = _core.build_octree(pts, level, bits, _validate.threads(threads))
+
+    level = property(lambda self: self._core.level)
+    code = property(lambda self: self._core.code)
+    parent = property(lambda self: self._core.parent)
+    children = property(lambda self: self._core.children)
+    lower = property(lambda self: self._core.lower)
+    upper = property(lambda self: self._core.upper)
+    first = property(lambda self: self._core.first)
+    count = property(lambda self: self._core.count)
+    is_leaf = property(lambda self: self._core.is_leaf)
+    order = property(lambda self: self._core.order)
+    point_leaf = property(lambda self: self._core.point_leaf)
+    timings = property(lambda self: self._core.timings)
+    max_level = property(lambda self: self._core.max_level)
+    morton_bits = property(lambda self: self._core.morton_bits)
+
+    @property
+    def domain(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower corner, upper corner) of the Morton cube, in the input dtype."""
+        x, y, z, side = self._core.domain_lo_side
+        dt = np.dtype(self._core.dtype)
+        lo = np.array([x, y, z], dtype=dt)
+        return lo, (lo + dt.type(side)).astype(dt)
+
+    @property
+    def n(self) -> int:
+        """Number of points."""
+        return self._core.n
+
+    def __len__(self) -> int:
+        """Number of octree nodes."""
+        return len(self._core)
+
+    def __repr__(self) -> str:
+        return (f"<zorder.Octree of {len(self)} nodes over {self.n} points, max_level {self.max_level}, "
+                f"built in {self.timings['total']:.3f} ms>")
