@@ -12,10 +12,10 @@
 // 7.5 ms, and the box stage of a dragon build 13 to 67 ms from one run to the
 // next. glibc returns every large block to the system on free, so a physics
 // loop that rebuilds its tree every step would pay this every step.
-// So large blocks (>= 4 MiB) are 2 MiB aligned, advised to use transparent
-// huge pages, and when freed are kept in a process-wide cache (best fit, at
-// most twice the request) for the next build, the way CUB's caching allocator
-// and PyTorch's do on the GPU. The cache holds at most cache_limit() bytes
+// So blocks of 64 KiB or more are kept, when freed, in a process-wide cache
+// (best fit, at most twice the request) for the next build, the way CUB's
+// caching allocator and PyTorch's do on the GPU; those of 4 MiB or more are
+// also 2 MiB aligned and advised to use transparent huge pages. The cache holds at most cache_limit() bytes
 // (default 2 GiB; set_cache_limit(0) disables it and frees what it holds).
 #pragma once
 
@@ -36,7 +36,8 @@ namespace zorder {
 namespace detail {
 
 inline constexpr std::size_t huge_page = std::size_t(2) << 20;
-inline constexpr std::size_t large_block = 2 * huge_page;
+inline constexpr std::size_t large_block = 2 * huge_page;   // huge-page aligned from here
+inline constexpr std::size_t cached_block = std::size_t(64) << 10;  // cached from here
 
 class block_cache {
  public:
@@ -94,18 +95,19 @@ class block_cache {
 };
 
 inline void* allocate_bytes(std::size_t bytes, std::size_t& capacity) {
-  if (bytes < large_block) {
+  if (bytes < cached_block) {
     capacity = bytes;
     void* p = std::malloc(bytes ? bytes : 1);
     if (!p) throw std::bad_alloc();
     return p;
   }
   if (void* p = block_cache::instance().take(bytes, capacity)) return p;
-  capacity = (bytes + huge_page - 1) / huge_page * huge_page;
-  void* p = std::aligned_alloc(huge_page, capacity);
+  const std::size_t align = bytes >= large_block ? huge_page : std::size_t(4096);
+  capacity = (bytes + align - 1) / align * align;
+  void* p = std::aligned_alloc(align, capacity);
   if (!p) throw std::bad_alloc();
 #if defined(__linux__) && defined(MADV_HUGEPAGE)
-  madvise(p, capacity, MADV_HUGEPAGE);  // a hint: failure is harmless
+  if (align == huge_page) madvise(p, capacity, MADV_HUGEPAGE);  // a hint: failure is harmless
 #endif
   return p;
 }
@@ -113,7 +115,7 @@ inline void* allocate_bytes(std::size_t bytes, std::size_t& capacity) {
 inline void release_bytes(void* p, std::size_t capacity) noexcept {
   if (!p) return;
   bool kept = false;
-  if (capacity >= large_block) {
+  if (capacity >= cached_block) {
     try {
       kept = block_cache::instance().give(p, capacity);
     } catch (...) {  // std::mutex::lock may throw in theory; then just free

@@ -26,7 +26,7 @@ def cached_bytes() -> int:
 
     Fresh memory costs a page fault per page on first touch, which for a build
     of a million primitives costs as much as a whole stage; freed blocks of
-    4 MiB or more are therefore kept (best fit, at most twice the request) and
+    64 KiB or more are therefore kept (best fit, at most twice the request) and
     reused, up to a limit (default 2 GiB). See include/zorder/buffer.hpp.
     """
     return _core.cached_bytes()

@@ -52,19 +52,24 @@ def bench_geometry(geom: io.Geometry, bits: int, threads: list[int], repeats: in
     rows = []
     for t in threads:
         cold = _build(geom, bits, t).timings["total"]  # warm-up: page in, start the thread pool
-        best = None
+        tm = None
         for _ in range(repeats):
-            b = _build(geom, bits, t)
-            if best is None or b.timings["total"] < best[1]["total"]:
-                best = (b, dict(b.timings))
-        tree, tm = best
+            # Keep only the timings: holding on to the best tree would keep its
+            # memory from being reused by the next build (buffer.hpp's cache),
+            # which is not how a loop that rebuilds its tree runs.
+            timings = _build(geom, bits, t).timings
+            if tm is None or timings["total"] < tm["total"]:
+                tm = dict(timings)
+        tree = _build(geom, bits, t)
         # The sort alone, on the same codes in input order.
         codes = np.empty_like(tree.morton)
         codes[tree.order] = tree.morton
+        n = len(tree)
+        del tree
         tm["sort_alone"] = _core.time_sort(codes, bits, t, repeats)
         tm["threads"] = t
         tm["cold"] = cold
-        tm["n"] = len(tree)
+        tm["n"] = n
         rows.append(tm)
     return rows
 
