@@ -14,7 +14,7 @@ import sys
 
 import numpy as np
 
-from . import BVH, _core, io, max_threads
+from . import BVH, Octree, _core, io, max_threads
 
 
 def _cpu_name() -> str:
@@ -41,31 +41,46 @@ def _parse_threads(s: str | None) -> list[int]:
     return out
 
 
-def _build(geom: io.Geometry, bits: int, threads: int) -> BVH:
+def _key_points(geom: io.Geometry) -> np.ndarray:
+    """The points an octree is built over: the points, or the triangles' box
+    centres (as the paper's Table 2, which uses the triangle centroids)."""
+    if geom.points is not None:
+        return geom.points
+    tri = geom.vertices[geom.faces]
+    half = tri.dtype.type(0.5)
+    return np.ascontiguousarray(tri.min(axis=1) * half + tri.max(axis=1) * half)
+
+
+def _build(geom: io.Geometry, bits: int, threads: int, tree: str = "bvh"):
+    if tree == "octree":
+        if geom.octree_points is None:
+            geom.octree_points = _key_points(geom)
+        return Octree(geom.octree_points, morton_bits=bits, threads=threads)
     if geom.faces is not None:
         return BVH.from_triangles(geom.vertices, geom.faces, morton_bits=bits, threads=threads)
     return BVH.from_points(geom.points, morton_bits=bits, threads=threads)
 
 
-def bench_geometry(geom: io.Geometry, bits: int, threads: list[int], repeats: int) -> list[dict]:
+def bench_geometry(geom: io.Geometry, bits: int, threads: list[int], repeats: int, tree: str = "bvh") -> list[dict]:
     """Best-of-`repeats` stage times (by total) per thread count, after one warm-up."""
     rows = []
     for t in threads:
-        cold = _build(geom, bits, t).timings["total"]  # warm-up: page in, start the thread pool
+        cold = _build(geom, bits, t, tree).timings["total"]  # warm-up: page in, start the thread pool
         tm = None
         for _ in range(repeats):
             # Keep only the timings: holding on to the best tree would keep its
             # memory from being reused by the next build (buffer.hpp's cache),
             # which is not how a loop that rebuilds its tree runs.
-            timings = _build(geom, bits, t).timings
+            timings = _build(geom, bits, t, tree).timings
             if tm is None or timings["total"] < tm["total"]:
                 tm = dict(timings)
-        tree = _build(geom, bits, t)
-        # The sort alone, on the same codes in input order.
-        codes = np.empty_like(tree.morton)
-        codes[tree.order] = tree.morton
-        n = len(tree)
-        del tree
+        # The sort alone, on the same codes in input order (the BVH's codes:
+        # the octree sorts the same ones).
+        bvh = _build(geom, bits, t)
+        codes = np.empty_like(bvh.morton)
+        codes[bvh.order] = bvh.morton
+        n = len(bvh)
+        del bvh
         tm["sort_alone"] = _core.time_sort(codes, bits, t, repeats)
         tm["threads"] = t
         tm["cold"] = cold
@@ -74,24 +89,30 @@ def bench_geometry(geom: io.Geometry, bits: int, threads: list[int], repeats: in
     return rows
 
 
-STAGES = ("bounds", "morton", "sort", "build", "boxes", "total")
+STAGES = {
+    "bvh": ("bounds", "morton", "sort", "build", "boxes", "total"),  # the paper's Table 1
+    "octree": ("bounds", "morton", "sort", "dedup", "build", "convert", "total"),  # Table 2
+}
 
 
-def print_table(name: str, kind: str, bits: int, rows: list[dict], out=sys.stdout) -> None:
+def print_table(name: str, kind: str, bits: int, rows: list[dict], out=sys.stdout, tree: str = "bvh") -> None:
     n = rows[0]["n"]
-    print(f"\n{name}: {n:,} {kind}, {bits}-bit Morton codes", file=out)
-    head = "threads " + "".join(f"{s:>9}" for s in STAGES) + f"{'Mprims/s':>10}{'sort alone':>12}{'(build+boxes)/sort':>20}{'cold total':>12}"
+    stages = STAGES[tree]
+    tree_stages = ("build", "boxes") if tree == "bvh" else ("build", "convert")
+    what = "BVH" if tree == "bvh" else "octree over the key points"
+    print(f"\n{name}: {what}, {n:,} {kind}, {bits}-bit Morton codes", file=out)
+    ratio = f"({'+'.join(tree_stages)})/sort"
+    head = "threads " + "".join(f"{s:>9}" for s in stages) + f"{'Mprims/s':>10}{'sort alone':>12}{ratio:>24}{'cold total':>12}"
     print(head, file=out)
     base = rows[0]
     for r in rows:
-        line = f"{r['threads']:>7} " + "".join(f"{r[s]:>9.2f}" for s in STAGES)
+        line = f"{r['threads']:>7} " + "".join(f"{r[s]:>9.2f}" for s in stages)
         line += f"{n / r['total'] / 1e3:>10.1f}{r['sort_alone']:>12.2f}"
-        line += f"{(r['build'] + r['boxes']) / r['sort_alone']:>20.2f}{r['cold']:>12.2f}"
+        line += f"{sum(r[s] for s in tree_stages) / r['sort_alone']:>24.2f}{r['cold']:>12.2f}"
         print(line, file=out)
     if len(rows) > 1:
         last = rows[-1]
-        par = ("bounds", "morton", "sort", "build", "boxes", "total")
-        sp = "  ".join(f"{s} {base[s] / last[s]:.2f}x" for s in par)
+        sp = "  ".join(f"{s} {base[s] / last[s]:.2f}x" for s in stages)
         print(f"speed-up {base['threads']} -> {last['threads']} threads: {sp}", file=out)
 
 
@@ -100,12 +121,16 @@ def cmd_bench(args) -> int:
     threads = _parse_threads(args.threads)
     print(f"zorder bench — {_cpu_name()}, {max_threads()} threads available; "
           f"milliseconds, best of {args.repeats} after a warm-up")
-    print("stages as in Karras 2012 Table 1: bounds (domain + validation), morton, sort, build (radix tree), boxes;")
+    if args.tree == "bvh":
+        print("stages as in Karras 2012 Table 1: bounds (domain + validation), morton, sort, build (radix tree), boxes;")
+    else:
+        print("stages as in Karras 2012 Table 2: bounds, morton, sort, dedup (flag + compact), build (radix tree), "
+              "convert (count, scan, link);")
     print("'cold total' is the first build of each row, before freed memory could be reused")
     for path in files:
         geom = io.load(path)
-        rows = bench_geometry(geom, args.bits, threads, args.repeats)
-        print_table(geom.name, geom.kind, args.bits, rows)
+        rows = bench_geometry(geom, args.bits, threads, args.repeats, args.tree)
+        print_table(geom.name, geom.kind, args.bits, rows, tree=args.tree)
     if not args.files:
         print("\n(the Stanford Bunny, courtesy of the Stanford Computer Graphics Laboratory; "
               "pass mesh files to benchmark your own)")
@@ -120,6 +145,8 @@ def main(argv=None) -> int:
     b.add_argument("--threads", default=None, help="thread count or list, e.g. 2 or 1,2 (default: 1 and all cores)")
     b.add_argument("--bits", type=int, choices=(30, 63), default=63, help="Morton code width (default 63)")
     b.add_argument("--repeats", type=int, default=7, help="builds per configuration; the best is reported (default 7)")
+    b.add_argument("--tree", choices=("bvh", "octree"), default="bvh",
+                   help="bvh (Table 1, default) or octree over the key points (Table 2)")
     b.set_defaults(func=cmd_bench)
     args = p.parse_args(argv)
     if getattr(args, "repeats", 1) < 1:

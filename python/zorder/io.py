@@ -21,6 +21,7 @@ class Geometry:
     vertices: np.ndarray | None = None
     faces: np.ndarray | None = None
     points: np.ndarray | None = None
+    octree_points: np.ndarray | None = None  # cached key points for --tree octree
 
     @property
     def size(self) -> int:
