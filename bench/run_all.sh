@@ -21,10 +21,12 @@ src, dst = sys.argv[1], sys.argv[2]
 for f in sorted(os.listdir(src)):
     if f.endswith(".npz"):
         d = np.load(os.path.join(src, f))
+        stem = os.path.join(dst, f[:-4])
         if "faces" in d:
-            stem = os.path.join(dst, f[:-4])
             np.ascontiguousarray(d["vertices"], np.float32).tofile(stem + ".vertices.f32")
             np.ascontiguousarray(d["faces"], np.int32).tofile(stem + ".faces.i32")
+        else:
+            np.ascontiguousarray(d["points"], np.float64).tofile(stem + ".f64")
 PY
 
 {
@@ -33,6 +35,15 @@ PY
     python3 -m zorder bench "$data"/*.npz --threads 1,2 --bits "$bits" --repeats 9
   done
 } | tee "$out/table1.txt"
+
+for bits in 30 63; do
+  python3 -m zorder bench --tree octree "$data"/stanford_dragon_871k.npz "$data"/turbine_blade_decimated_199k.npz \
+    "$data"/lidar_aerial_france_698k.npz --threads 1,2 --bits "$bits" --repeats 9
+done | tee "$out/table2.txt"
+
+[ -x build/bench/bench/bench_kdtree ] && for m in lidar_autzen_trim_110k lidar_aerial_france_698k; do
+  ./build/bench/bench/bench_kdtree build/raw/$m.f64 5
+done | tee "$out/kdtree.txt"
 
 for cfg in "4 1" "2 1" "128 2"; do
   ./build/bench/bench/bench_build build/raw/stanford_dragon_871k 11 $cfg

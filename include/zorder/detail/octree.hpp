@@ -127,18 +127,20 @@ ZORDER_HD void emit_octree_nodes(std::int64_t r, std::int64_t m, const index_t* 
     if (parent_out[o] >= 0) children_out[8 * std::int64_t(parent_out[o]) + (prefix & 7)] = o;
     first_out[o] = pfirst;
     count_out[o] = pcount;
-    // The cell box: lo + side * (cell coordinates) / 2^level on each axis.
-    const T size = dom.side / T(std::uint64_t(1) << level);
+    // The cell box: lo + side * (cell / 2^level) on each axis. The fraction is
+    // exact (a power-of-two division), so there is a single rounding: no
+    // overflow for huge domains, no subnormal cell size for tiny ones.
+    const T scale = T(std::uint64_t(1) << level);
     const T cx = T(detail::compact_bits(prefix >> 2)), cy = T(detail::compact_bits(prefix >> 1)),
             cz = T(detail::compact_bits(prefix));
     T* l = lower + 3 * std::int64_t(o);
     T* u = upper + 3 * std::int64_t(o);
-    l[0] = dom.lo.x + cx * size;
-    l[1] = dom.lo.y + cy * size;
-    l[2] = dom.lo.z + cz * size;
-    u[0] = dom.lo.x + (cx + T(1)) * size;
-    u[1] = dom.lo.y + (cy + T(1)) * size;
-    u[2] = dom.lo.z + (cz + T(1)) * size;
+    l[0] = dom.lo.x + dom.side * (cx / scale);
+    l[1] = dom.lo.y + dom.side * (cy / scale);
+    l[2] = dom.lo.z + dom.side * (cz / scale);
+    u[0] = dom.lo.x + dom.side * ((cx + T(1)) / scale);
+    u[1] = dom.lo.y + dom.side * ((cy + T(1)) / scale);
+    u[2] = dom.lo.z + dom.side * ((cz + T(1)) / scale);
   }
 }
 
