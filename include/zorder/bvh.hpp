@@ -145,6 +145,15 @@ inline double ms_since(std::chrono::steady_clock::time_point& t0) {
   return ms;
 }
 
+// Input size: at least one primitive, and few enough for int32 node numbers
+// (a tree of n primitives has 2n - 1 nodes).
+inline void check_size(std::int64_t n, const char* what) {
+  if (n <= 0) throw std::invalid_argument(std::string(what) + ": need at least one, got " + std::to_string(n));
+  if (n >= max_primitives)
+    throw std::invalid_argument(std::string(what) + ": " + std::to_string(n) +
+                                " exceed the limit of 2^30 - 1 (node numbers are int32)");
+}
+
 inline void check_options(const cpu& exec, int morton_bits) {
   if (morton_bits != 30 && morton_bits != 63)
     throw std::invalid_argument("morton_bits: must be 30 or 63, got " + std::to_string(morton_bits));
@@ -252,10 +261,7 @@ bvh<T> build_bvh(const cpu& exec, const Source<T>& prims, const bvh_options& opt
   static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
   detail::check_options(exec, opt.morton_bits);
   const std::int64_t n = prims.size();
-  if (n <= 0) throw std::invalid_argument("primitives: need at least one primitive, got " + std::to_string(n));
-  if (n >= max_primitives)
-    throw std::invalid_argument("primitives: " + std::to_string(n) + " primitives exceed the limit of 2^30 - 1 " +
-                                "(node numbers are int32)");
+  detail::check_size(n, "primitives");
 
   bvh<T> t;
   t.n = n;

@@ -162,10 +162,7 @@ octree<T> build_octree(const cpu& exec, const Source<T>& prims, const octree_opt
     throw std::invalid_argument("max_level: must be in 0.." + std::to_string(full) + " for " +
                                 std::to_string(opt.morton_bits) + "-bit codes, got " + std::to_string(opt.max_level));
   const std::int64_t n = prims.size();
-  if (n <= 0) throw std::invalid_argument("points: need at least one point, got " + std::to_string(n));
-  // Worst case M <= n * (max_level + 1) nodes must fit int32 node numbers.
-  if (n >= max_primitives)
-    throw std::invalid_argument("points: " + std::to_string(n) + " points exceed the limit of 2^30 - 1");
+  detail::check_size(n, "points");
 
   octree<T> t;
   t.n = n;

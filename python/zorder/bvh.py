@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _core, _validate
+from . import _common, _core, _validate
 
 
 class BVH:
@@ -90,10 +90,7 @@ class BVH:
     @property
     def domain(self) -> tuple[np.ndarray, np.ndarray]:
         """(lower corner, upper corner) of the Morton cube, in the input dtype."""
-        x, y, z, side = self._core.domain_lo_side
-        dt = np.dtype(self._core.dtype)
-        lo = np.array([x, y, z], dtype=dt)
-        return lo, (lo + dt.type(side)).astype(dt)
+        return _common.domain(self._core)
 
     @property
     def timings(self) -> dict[str, float]:

@@ -6,7 +6,7 @@ import numbers
 
 import numpy as np
 
-from . import _core, _validate
+from . import _common, _core, _validate
 
 
 def _workers(w) -> int:
@@ -69,6 +69,11 @@ class KDTree:
     upper = property(lambda self: self._core.upper)
     morton = property(lambda self: self._core.morton)
     timings = property(lambda self: self._core.timings)
+
+    @property
+    def domain(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower corner, upper corner) of the Morton cube, in the input dtype."""
+        return _common.domain(self._core)
 
     @property
     def n(self) -> int:
