@@ -34,6 +34,7 @@ struct bvh_options {
   int morton_bits = 63;          // 30 (uint32 codes) or 63 (uint64 codes)
   lmax_search search{};          // range-search tuning of Figure 4 (lines 5-8)
   bool keep_node_delta = false;  // also store each internal node's prefix length
+  bool keep_ranges = false;      // also store each internal node's key range
 };
 
 // Milliseconds per stage: the paper's Table 1 breakdown, plus the domain
@@ -53,6 +54,8 @@ struct bvh {
   buffer<std::uint32_t> morton30;     // (n,) sorted codes when morton_bits == 30
   buffer<std::uint64_t> morton63;     // (n,) sorted codes when morton_bits == 63
   buffer<std::int32_t> node_delta;    // (n-1,) prefix lengths, if bvh_options::keep_node_delta
+  buffer<index_t> range_first;        // (n-1,) first sorted leaf of each internal node, if keep_ranges
+  buffer<index_t> range_last;         // (n-1,) last sorted leaf, if keep_ranges
   morton_domain<T> domain{};          // cube: [lo, lo + side]^3
   bvh_timings timings;
 
@@ -229,8 +232,12 @@ void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt
   // Prefix lengths per internal node only where asked (the k-d tree's planes).
   t.node_delta = buffer<std::int32_t>(opt.keep_node_delta ? static_cast<std::size_t>(n - 1) : 0);
   std::int32_t* nd = opt.keep_node_delta ? t.node_delta.data() : nullptr;
-  exec::for_each(exec, n - 1,
-                 [=](std::int64_t i) { build_radix_node<Bits>(i, k, n, ch, par, search, nullptr, nullptr, nd); });
+  const std::size_t nr = opt.keep_ranges ? static_cast<std::size_t>(n - 1) : 0;
+  t.range_first = buffer<index_t>(nr);
+  t.range_last = buffer<index_t>(nr);
+  index_t* rf = opt.keep_ranges ? t.range_first.data() : nullptr;
+  index_t* rl = opt.keep_ranges ? t.range_last.data() : nullptr;
+  exec::for_each(exec, n - 1, [=](std::int64_t i) { build_radix_node<Bits>(i, k, n, ch, par, search, rf, rl, nd); });
   t.timings.build = ms_since(clock);
 
   // Stage "boxes": bottom-up, one task per leaf, atomic visit counters.

@@ -34,6 +34,7 @@ kdtree<T> build_kdtree(const cpu& exec, const Source<T>& points, const kdtree_op
   bvh_options bo;
   bo.morton_bits = opt.morton_bits;
   bo.keep_node_delta = true;
+  bo.keep_ranges = true;  // lets queries scan small subtrees as buckets
   kdtree<T> k;
   k.tree = build_bvh(exec, points, bo);
   auto clock = std::chrono::steady_clock::now();

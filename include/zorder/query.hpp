@@ -52,7 +52,9 @@ namespace detail {
 
 template <class T>
 tree_view<T> view_of(const bvh<T>& t) {
-  return {t.lower.data(), t.upper.data(), t.children.data(), t.order.data(), t.n};
+  const bool ranges = !t.range_first.empty();
+  return {t.lower.data(), t.upper.data(), t.children.data(), t.order.data(), t.n,
+          ranges ? t.range_first.data() : nullptr, ranges ? t.range_last.data() : nullptr};
 }
 
 template <class T, class Q>

@@ -78,12 +78,13 @@ void check_octree(const std::vector<T>& pts, int max_level, int threads) {
     }
     ASSERT_EQ(kids == 0, l == L);
     // Cell box: a cube of side side/2^l at the decoded cell coordinates.
-    const T size = side / T(std::uint64_t(1) << l);
+    const T cells = T(std::uint64_t(1) << l);
+    const T lo[3] = {o.domain.lo.x, o.domain.lo.y, o.domain.lo.z};
     for (int a = 0; a < 3; ++a) {
       std::uint64_t q = 0;
       for (int k = 0; k < l; ++k) q |= ((o.code[v] >> (3 * k + (2 - a))) & 1) << k;
-      ASSERT_EQ(o.lower[3 * v + a], (&o.domain.lo.x)[a] + T(q) * size);
-      ASSERT_EQ(o.upper[3 * v + a], (&o.domain.lo.x)[a] + T(q + 1) * size);
+      ASSERT_EQ(o.lower[3 * v + a], lo[a] + side * (T(q) / cells));
+      ASSERT_EQ(o.upper[3 * v + a], lo[a] + side * (T(q + 1) / cells));
     }
   }
   // Every point's leaf holds it.

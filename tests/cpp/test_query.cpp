@@ -137,9 +137,10 @@ std::vector<std::vector<std::pair<double, index_t>>> brute_sorted(const std::vec
 }
 
 template <class T>
-bvh<T> build(const std::vector<T>& pts, int threads = 1, int bits = 63) {
+bvh<T> build(const std::vector<T>& pts, int threads = 1, int bits = 63, bool ranges = false) {
   bvh_options opt;
   opt.morton_bits = bits;
+  opt.keep_ranges = ranges;  // with ranges, k-NN scans small subtrees as buckets
   return build_bvh(cpu{threads}, point_source<T>{pts.data(), std::int64_t(pts.size() / 3)}, opt);
 }
 
@@ -250,17 +251,19 @@ void knn_suite(dist d, std::int64_t n, int bits) {
   const auto pts = cast<T>(make_points(d, n, 1234u + unsigned(n)));
   const std::int64_t nq = n >= 20000 ? 60 : 150;
   const auto qs = cast<T>(make_queries(make_points(d, n, 1234u + unsigned(n)), nq, 99u));
-  const auto tree = build(pts, 1, bits);
   const auto brute = brute_sorted(pts, qs);
-  for (std::int64_t k : {std::int64_t(1), std::int64_t(2), std::int64_t(8), n, n + 5})
+  for (bool ranges : {false, true}) {
+    const auto tree = build(pts, 1, bits, ranges);
+    for (std::int64_t k : {std::int64_t(1), std::int64_t(2), std::int64_t(8), n, n + 5})
     for (double ub : {inf, 1.0, 0.1, 0.0}) {
-      SCOPED_TRACE("k=" + std::to_string(k) + " ub=" + std::to_string(ub));
+      SCOPED_TRACE("k=" + std::to_string(k) + " ub=" + std::to_string(ub) + (ranges ? " buckets" : ""));
       const auto r1 = knn(cpu{1}, tree, qs.data(), nq, k, ub);
       EXPECT_TRUE(knn_matches(r1, brute, n, k, ub));
       if (k <= 8) {
         EXPECT_TRUE(same(r1, knn(cpu{2}, tree, qs.data(), nq, k, ub)));
       }
     }
+  }
 }
 
 }  // namespace

@@ -49,6 +49,10 @@ struct tree_view {
   const index_t* children;  // (n-1, 2)
   const index_t* order;     // (n,)
   std::int64_t n;
+  // Optional (nullptr if absent): each internal node's key range, so that a
+  // small subtree can be scanned as one contiguous run of leaves (a bucket).
+  const index_t* range_first = nullptr;
+  const index_t* range_last = nullptr;
 
   ZORDER_HD bool is_leaf(std::int64_t node) const { return node >= n - 1; }
   ZORDER_HD std::int64_t leaf_position(std::int64_t node) const { return node - (n - 1); }
@@ -179,6 +183,10 @@ struct knn_heap {
 
 }  // namespace detail
 
+// Subtrees of at most this many points are scanned, not descended (needs the
+// tree's node ranges; see tree_view).
+inline constexpr std::int64_t knn_bucket = 16;
+
 // Element function: the min(k, n) nearest points to q with squared distance
 // < bound2, exactly, ties by lower input index. Writes them to d2[0..m) and
 // idx[0..m) (input indices) in ascending (d2, index) order and returns m.
@@ -202,7 +210,28 @@ ZORDER_HD std::int64_t knn_search(const tree_view<T>& t, const vec3<double>& q, 
   double stack_d2[traverse_stack_size];
   int sp = 0;
   std::int64_t node = 0;  // invariant: an internal, viable node
+  // Next pending node still viable (the k-th distance may have shrunk since
+  // it was pushed); false when none is left.
+  auto pop = [&]() {
+    while (sp > 0) {
+      --sp;
+      if (h.viable(stack_d2[sp])) {
+        node = stack_node[sp];
+        return true;
+      }
+    }
+    return false;
+  };
   for (;;) {
+    // A subtree of at most knn_bucket leaves is scanned as one run of sorted
+    // positions: its points are contiguous (a leaf's box is its point), which
+    // beats descending through up to knn_bucket - 1 more boxes.
+    if (t.range_first && t.range_last[node] - t.range_first[node] < knn_bucket) {
+      for (std::int64_t p = t.range_first[node]; p <= t.range_last[node]; ++p)
+        h.offer(detail::box_dist2(t, n - 1 + p, q), t.order[p]);
+      if (!pop()) break;
+      continue;
+    }
     const std::int64_t c[2] = {t.children[2 * node], t.children[2 * node + 1]};
     const double dc[2] = {detail::box_dist2(t, c[0], q), detail::box_dist2(t, c[1], q)};
     bool go[2];
@@ -223,16 +252,7 @@ ZORDER_HD std::int64_t knn_search(const tree_view<T>& t, const vec3<double>& q, 
       node = c[go[0] ? 0 : 1];
       continue;
     }
-    bool found = false;
-    while (sp > 0) {  // re-check: the k-th distance may have shrunk since the push
-      --sp;
-      if (h.viable(stack_d2[sp])) {
-        node = stack_node[sp];
-        found = true;
-        break;
-      }
-    }
-    if (!found) break;
+    if (!pop()) break;
   }
   detail::heap_sort(d2, idx, h.m);
   return h.m;
