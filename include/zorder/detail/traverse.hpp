@@ -72,10 +72,22 @@ ZORDER_HD double box_dist2(const tree_view<T>& t, std::int64_t node, const vec3<
   for (int a = 0; a < 3; ++a) {
     const double below = double(l[a]) - qs[a];  // > 0: q is below the box
     const double above = qs[a] - double(u[a]);  // > 0: q is above the box
-    const double d = below > 0 ? below : (above > 0 ? above : 0.0);
+    // max(below, above, 0), written so that it compiles to max instructions
+    // rather than branches (at most one of the two is positive).
+    const double m = below > above ? below : above;
+    const double d = m > 0.0 ? m : 0.0;
     d2 += d * d;
   }
   return d2;
+}
+
+// Squared distance from q to the point of leaf `node` (a leaf's box is its
+// point): the same arithmetic as box_dist2 on a zero-extent box, cheaper.
+template <class T>
+ZORDER_HD double point_dist2(const tree_view<T>& t, std::int64_t node, const vec3<double>& q) {
+  const T* p = t.lower + 3 * node;
+  const double dx = double(p[0]) - q.x, dy = double(p[1]) - q.y, dz = double(p[2]) - q.z;
+  return dx * dx + dy * dy + dz * dz;
 }
 
 // Squared distance from q to the farthest corner of the box: an upper bound
@@ -228,12 +240,15 @@ ZORDER_HD std::int64_t knn_search(const tree_view<T>& t, const vec3<double>& q, 
     // beats descending through up to knn_bucket - 1 more boxes.
     if (t.range_first && t.range_last[node] - t.range_first[node] < knn_bucket) {
       for (std::int64_t p = t.range_first[node]; p <= t.range_last[node]; ++p)
-        h.offer(detail::box_dist2(t, n - 1 + p, q), t.order[p]);
+        h.offer(detail::point_dist2(t, n - 1 + p, q), t.order[p]);
       if (!pop()) break;
       continue;
     }
     const std::int64_t c[2] = {t.children[2 * node], t.children[2 * node + 1]};
-    const double dc[2] = {detail::box_dist2(t, c[0], q), detail::box_dist2(t, c[1], q)};
+    auto dist2 = [&](std::int64_t v) {
+      return t.is_leaf(v) ? detail::point_dist2(t, v, q) : detail::box_dist2(t, v, q);
+    };
+    const double dc[2] = {dist2(c[0]), dist2(c[1])};
     bool go[2];
     for (int s = 0; s < 2; ++s) {
       go[s] = !t.is_leaf(c[s]);
