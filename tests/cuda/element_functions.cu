@@ -4,6 +4,9 @@
 #include <cstdint>
 
 #include "zorder/detail/boxes.hpp"
+#include "zorder/detail/kdtree.hpp"
+#include "zorder/detail/octree.hpp"
+#include "zorder/detail/traverse.hpp"
 #include "zorder/detail/morton.hpp"
 #include "zorder/detail/primitives.hpp"
 #include "zorder/detail/radix_tree.hpp"
@@ -29,3 +32,43 @@ template __global__ void pipeline<63, double, zorder::box_source<double>>(
 template __global__ void pipeline<63, float, zorder::point_source<float>>(
     zorder::point_source<float>, zorder::morton_domain<float>, std::uint64_t*, const zorder::index_t*,
     zorder::index_t*, zorder::index_t*, std::uint32_t*, float*, float*);
+
+// Octree steps, k-d planes and the per-query traversals.
+template <int Bits, class T>
+__global__ void trees(const zorder::morton_code_t<Bits>* codes, std::int64_t n, std::int32_t* flag,
+                      const zorder::index_t* pos, zorder::morton_code_t<Bits>* cell_code, zorder::index_t* cell_first,
+                      const zorder::index_t* parent, const std::int32_t* delta, zorder::index_t* count,
+                      std::int8_t* axis, T* value, zorder::morton_domain<T> dom) {
+  const std::int64_t i = std::int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (i >= n) return;
+  flag[i] = zorder::flag_unique<Bits>(i, codes, 5);
+  zorder::compact_unique<Bits>(i, codes, flag, pos, 5, cell_code, cell_first);
+  count[i] = zorder::count_octree_nodes(i, n, parent, delta, 5);
+  if (i < n - 1) zorder::kd_split<Bits, T>(i, codes, delta, dom, axis, value);
+  zorder::emit_octree_nodes<Bits, T>(i, n, parent, delta, pos, pos, count, reinterpret_cast<const std::int64_t*>(codes),
+                                     cell_code, cell_first, dom, 5, axis, reinterpret_cast<std::uint64_t*>(flag),
+                                     count, count, count, count, value, value);
+}
+
+template <class T>
+__global__ void queries(zorder::tree_view<T> t, const double* q, std::int64_t nq, double* d, zorder::index_t* idx,
+                        std::int64_t* counts) {
+  const std::int64_t j = std::int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (j >= nq) return;
+  const zorder::vec3<double> x{q[3 * j], q[3 * j + 1], q[3 * j + 2]};
+  zorder::knn_row(t, x, 8, 1e300, d + 8 * j, idx + 8 * j);
+  counts[j] = zorder::ball_count_one(t, x, 0.01);
+}
+
+template __global__ void trees<30, float>(const std::uint32_t*, std::int64_t, std::int32_t*, const zorder::index_t*,
+                                          std::uint32_t*, zorder::index_t*, const zorder::index_t*,
+                                          const std::int32_t*, zorder::index_t*, std::int8_t*, float*,
+                                          zorder::morton_domain<float>);
+template __global__ void trees<63, double>(const std::uint64_t*, std::int64_t, std::int32_t*, const zorder::index_t*,
+                                           std::uint64_t*, zorder::index_t*, const zorder::index_t*,
+                                           const std::int32_t*, zorder::index_t*, std::int8_t*, double*,
+                                           zorder::morton_domain<double>);
+template __global__ void queries<float>(zorder::tree_view<float>, const double*, std::int64_t, double*,
+                                        zorder::index_t*, std::int64_t*);
+template __global__ void queries<double>(zorder::tree_view<double>, const double*, std::int64_t, double*,
+                                         zorder::index_t*, std::int64_t*);
