@@ -13,6 +13,10 @@ cmake --build build/tests -j"$jobs" >> build/tests.log 2>&1 || { cat build/tests
 
 ctest --test-dir build/tests -j"$jobs" --output-on-failure
 
+echo "== C++ tests under sanitizers"
+bash scripts/sanitize.sh all > build/sanitize.log 2>&1 || { tail -n 80 build/sanitize.log; exit 1; }
+grep -E "^== |tests passed|reported, as it must be" build/sanitize.log
+
 echo "== Python tests (pytest)"
 python3 -m pip install -q ".[test]"
 python3 -m pytest tests/python -q

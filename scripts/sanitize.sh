@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# The C++ tests under sanitizers (called by scripts/test.sh):
+#  1. AddressSanitizer + UndefinedBehaviorSanitizer (g++), any error fatal;
+#  2. ThreadSanitizer on the OpenMP paths: clang++ with LLVM's OpenMP runtime
+#     (libomp) and its TSan support, the Archer tool (libarcher), loaded
+#     through OMP_TOOL_LIBRARIES, so that OpenMP barriers and reductions are
+#     understood and not reported as races. GCC's libgomp is not instrumented,
+#     so TSan on a g++ build only reports false positives.
+# Usage: bash scripts/sanitize.sh [asan|tsan|all]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+what=${1:-all}
+jobs=$(nproc 2>/dev/null || echo 2)
+mkdir -p build
+
+run_build() {  # name, extra cmake args...
+  local name=$1; shift
+  cmake -S . -B "build/$name" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DZORDER_BUILD_BENCH=OFF "$@" \
+    > "build/$name.log" 2>&1 || { cat "build/$name.log"; exit 1; }
+  cmake --build "build/$name" -j"$jobs" >> "build/$name.log" 2>&1 || { cat "build/$name.log"; exit 1; }
+}
+
+if [ "$what" = asan ] || [ "$what" = all ]; then
+  echo "== C++ tests under AddressSanitizer + UndefinedBehaviorSanitizer"
+  run_build asan -DCMAKE_CXX_COMPILER=g++ \
+    "-DCMAKE_CXX_FLAGS=-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer"
+  ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1 \
+    ctest --test-dir build/asan -j"$jobs" --output-on-failure -E "Consumer|CudaElementFunctions"
+fi
+
+if [ "$what" = tsan ] || [ "$what" = all ]; then
+  archer=$(ls /usr/lib/llvm-*/lib/libarcher.so 2>/dev/null | sort -V | tail -n 1)
+  if ! command -v clang++ > /dev/null || [ -z "$archer" ]; then
+    echo "ThreadSanitizer: clang++ or libarcher missing (Debian: clang libomp-dev)"; exit 1
+  fi
+  echo "== ThreadSanitizer negative control: a planted OpenMP race must be reported"
+  clang++ -fopenmp=libomp -fsanitize=thread -g tests/sanitize/planted_race.cpp -o build/planted_race
+  report=$(OMP_TOOL_LIBRARIES=$archer TSAN_OPTIONS="ignore_noninstrumented_modules=1" ./build/planted_race 2>&1 || true)
+  if grep -q "ThreadSanitizer: data race" <<< "$report"; then
+    echo "reported, as it must be"
+  else
+    echo "ThreadSanitizer did not report the planted race: the TSan run would prove nothing"; exit 1
+  fi
+  echo "== C++ tests under ThreadSanitizer (clang++, libomp, $archer)"
+  run_build tsan -DCMAKE_CXX_COMPILER=clang++ \
+    "-DCMAKE_CXX_FLAGS=-fsanitize=thread -fno-omit-frame-pointer" \
+    "-DOpenMP_CXX_FLAGS=-fopenmp=libomp" -DOpenMP_CXX_LIB_NAMES=omp \
+    "-DOpenMP_omp_LIBRARY=$(dirname "$archer")/libomp.so"
+  OMP_TOOL_LIBRARIES=$archer TSAN_OPTIONS="halt_on_error=1 ignore_noninstrumented_modules=1" \
+    ctest --test-dir build/tsan -j"$jobs" --output-on-failure -E "Consumer|CudaElementFunctions"
+fi
