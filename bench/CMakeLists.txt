@@ -3,6 +3,9 @@
 # benchmark, never the build.
 add_executable(bench_build bench_build.cpp)
 target_link_libraries(bench_build PRIVATE zorder::zorder)
+if(ZORDER_BUILD_TESTS)
+  add_test(NAME Bench.BuildTinyRun COMMAND bench_build --synthetic 5000 2)
+endif()
 
 # --- bench_sort: our radix sort vs vqsort / oneTBB / Boost.Sort (owner: bench_sort.cpp)
 find_package(PkgConfig QUIET)

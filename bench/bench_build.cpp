@@ -1,10 +1,13 @@
 // Per-stage BVH build times (the paper's Table 1) on a raw mesh, best of N,
 // for both code widths and threads 1..nproc, beside the sort alone on the
 // same codes. Usage: bench_build <mesh-stem> [repeats] [lmax_initial lmax_shift]
+// or bench_build --synthetic N [repeats]: a random triangle soup of N triangles
+// (the tiny run CTest uses so this driver never rots).
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <random>
 #include <string>
 
 #include "mesh_io.hpp"
@@ -15,7 +18,20 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "usage: %s <mesh-stem> [repeats] [lmax_initial lmax_shift]\n", argv[0]);
     return 2;
   }
-  const bench::mesh m = bench::read_mesh(argv[1]);
+  bench::mesh m;
+  if (std::string(argv[1]) == "--synthetic") {
+    const std::int64_t nf = argc > 2 ? std::atoll(argv[2]) : 1000;
+    std::mt19937 rng(1);
+    std::uniform_real_distribution<float> u(0.0f, 1.0f);
+    m.vertices.resize(std::size_t(9 * nf));
+    for (auto& x : m.vertices) x = u(rng);
+    m.faces.resize(std::size_t(3 * nf));
+    for (std::size_t i = 0; i < m.faces.size(); ++i) m.faces[i] = std::int32_t(i);
+    argv += 1;  // the remaining arguments shift by one
+    argc -= 1;
+  } else {
+    m = bench::read_mesh(argv[1]);
+  }
   const int repeats = argc > 2 ? std::atoi(argv[2]) : 7;
   zorder::bvh_options opt;
   if (argc > 4) opt.search = {std::atoi(argv[3]), std::atoi(argv[4])};
