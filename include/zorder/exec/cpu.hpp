@@ -258,12 +258,13 @@ template <int DigitBits = 11, class Code>
 void sort_codes(const cpu& c, const Code* codes, std::int64_t n, int key_bits, Code* sorted,
                 index_t* order) {
   constexpr int D = DigitBits;
-  // Threads scatter into interleaved (digit, thread) segments; below ~2^15
-  // (32-bit codes) or ~2^17 (64-bit codes, whose index array has half-length
+  // Threads scatter into interleaved (digit, thread) segments; below ~32K
+  // (32-bit codes) or ~48K (64-bit codes, whose index array has half-length
   // segments) elements per thread the segments share cache lines between the
-  // cores and a second thread made the sort slower, not faster (measured:
-  // 63-bit bunny 69K keys 1.4 ms on 1 thread, 2.2 ms on 2).
-  const std::int64_t per_thread = sizeof(Code) == 8 ? (std::int64_t(1) << 17) : (std::int64_t(1) << 15);
+  // cores and a second thread made the sort slower, not faster (measured on
+  // LiDAR codes, 63-bit: 55K keys 0.93 ms on 1 thread, 1.07 on 2; 110K keys
+  // 1.95 ms on 1, 1.55 on 2).
+  const std::int64_t per_thread = sizeof(Code) == 8 ? 49152 : 32768;
   const int p = int(std::max<std::int64_t>(1, std::min<std::int64_t>(thread_count(c), n / per_thread)));
   const int passes = std::max(1, (key_bits + D - 1) / D);
   const std::size_t un = static_cast<std::size_t>(n);
