@@ -10,8 +10,9 @@
 // arithmetic on the distance from the query to the box per axis. Rounding is
 // monotone, so for every point p in a box, box_dist2(box) <= d2(p) exactly in
 // the computed values, not just in real arithmetic: pruning on box_dist2 never
-// loses a point, with no epsilon. A leaf's box is its point, so box_dist2 of
-// a leaf IS the point's distance; no separate point array is read.
+// loses a point, with no epsilon. A leaf's box is its point: point_dist2 reads
+// it from the leaf's box and computes what box_dist2 would on that zero-extent
+// box, more cheaply; no separate point array is read.
 // (The same holds with FMA contraction as long as every call site contracts
 // the same pattern, which compilers do; CPU and GPU results may still differ
 // by an ulp if one contracts and the other does not.)
