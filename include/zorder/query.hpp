@@ -6,6 +6,8 @@
 //   radius_count(exec, tree, x, nq, r)                ~ query_ball_point(return_length=True)
 //   radius_fill(exec, tree, x, nq, r, sorted)         ~ query_ball_point (CSR)
 //   pairs_within(exec, tree, r)                       ~ query_pairs (sorted (P, 2))
+//   overlap_pairs(exec, tree)                         the broad phase: overlapping boxes (P, 2)
+//   boxes_fill(exec, tree, lower, upper, nq, sorted)  primitives overlapping each query box (CSR)
 //
 // Each runs one element function of detail/traverse.hpp per query through
 // exec::for_each; every query is independent, so results are identical for
@@ -188,19 +190,19 @@ neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const Q* x, std:
 // (scipy's query_pairs, output_type='ndarray'). Each point queries the ball
 // around itself and keeps j > i; rows are laid out by i (count, scan, fill),
 // each row's j sorted, so the order is deterministic.
-template <class T>
-buffer<index_t> pairs_within(const cpu& exec, const bvh<T>& tree, double r) {
-  detail::check_query_common<T, T>(exec, tree, nullptr, 0);
-  detail::check_radii(&r, 1, 1);
-  const std::int64_t n = tree.n;
-  const double r2 = r * r;
-  const tree_view<T> t = detail::view_of(tree);
-  const index_t* order = t.order;
+namespace detail {
 
-  // offsets by input index i; the query for i is the leaf at sorted position s.
+// Every pair (i, j), i < j, that a per-leaf self query finds, as a sorted
+// (P, 2) array: count(s) / fill(s, row) run the query of the leaf at sorted
+// position s and report the j > order[s]. Rows are laid out by input index i
+// (count, scan, fill), each row's j sorted, so the order is deterministic.
+template <class T, class Count, class Fill>
+buffer<index_t> self_join(const cpu& exec, const bvh<T>& tree, Count count, Fill fill) {
+  const std::int64_t n = tree.n;
+  const index_t* order = tree.order.data();
   buffer<std::int64_t> offsets(static_cast<std::size_t>(n + 1));
   std::int64_t* off = offsets.data();
-  exec::for_each(exec, n, [=](std::int64_t s) { off[order[s]] = pair_count_one(t, s, r2); });
+  exec::for_each(exec, n, [=](std::int64_t s) { off[order[s]] = count(s); });
   const std::int64_t total = exec::exclusive_scan(exec, off, off, n);
   off[n] = total;
 
@@ -208,7 +210,7 @@ buffer<index_t> pairs_within(const cpu& exec, const bvh<T>& tree, double r) {
   index_t* j = js.data();
   exec::for_each(exec, n, [=](std::int64_t s) {
     index_t* row = j + off[order[s]];
-    const std::int64_t m = pair_fill_one(t, s, r2, row);
+    const std::int64_t m = fill(s, row);
     std::sort(row, row + m);
   });
 
@@ -221,6 +223,69 @@ buffer<index_t> pairs_within(const cpu& exec, const bvh<T>& tree, double r) {
     }
   });
   return pairs;
+}
+
+}  // namespace detail
+
+// Every pair (i, j), i < j, of input points within distance r (<= r), as a
+// (P, 2) row-major array sorted lexicographically, each pair once
+// (scipy's query_pairs, output_type='ndarray').
+template <class T>
+buffer<index_t> pairs_within(const cpu& exec, const bvh<T>& tree, double r) {
+  detail::check_query_common<T, T>(exec, tree, nullptr, 0);
+  detail::check_radii(&r, 1, 1);
+  const double r2 = r * r;
+  const tree_view<T> t = detail::view_of(tree);
+  return detail::self_join(
+      exec, tree, [=](std::int64_t s) { return pair_count_one(t, s, r2); },
+      [=](std::int64_t s, index_t* row) { return pair_fill_one(t, s, r2, row); });
+}
+
+// The broad phase: every pair (i, j), i < j, of input primitives whose boxes
+// overlap (closed boxes: touching counts), as a (P, 2) row-major array sorted
+// lexicographically, each pair exactly once. Works on any BVH (boxes,
+// triangles, points); exact, in the tree's precision.
+template <class T>
+buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
+  detail::check_query_common<T, T>(exec, tree, nullptr, 0);
+  const tree_view<T> t = detail::view_of(tree);
+  return detail::self_join(
+      exec, tree, [=](std::int64_t s) { return overlap_count_one(t, s); },
+      [=](std::int64_t s, index_t* row) { return overlap_fill_one(t, s, row); });
+}
+
+// For each query box [lower[q], upper[q]] (nq x 3 each, the tree's precision),
+// the input indices of the primitives whose boxes overlap it, in CSR form;
+// each list sorted when `sorted`, else in the tree's (deterministic) order.
+template <class T>
+neighbor_lists boxes_fill(const cpu& exec, const bvh<T>& tree, const T* lower, const T* upper, std::int64_t nq,
+                          bool sorted = true) {
+  detail::check_query_common<T, T>(exec, tree, nullptr, 0);
+  if (nq < 0) throw std::invalid_argument("lower: number of query boxes must be >= 0, got " + std::to_string(nq));
+  for (std::int64_t q = 0; q < nq; ++q)
+    for (int a = 0; a < 3; ++a) {
+      const T lo = lower[3 * q + a], hi = upper[3 * q + a];
+      if (std::isnan(double(lo)))
+        throw std::invalid_argument("lower: query box " + std::to_string(q) + " has a NaN coordinate");
+      if (std::isnan(double(hi)))
+        throw std::invalid_argument("upper: query box " + std::to_string(q) + " has a NaN coordinate");
+      if (lo > hi)
+        throw std::invalid_argument("lower/upper: query box " + std::to_string(q) + " has lower > upper");
+    }
+  const tree_view<T> t = detail::view_of(tree);
+  neighbor_lists out;
+  out.offsets = buffer<std::int64_t>(static_cast<std::size_t>(nq + 1));
+  std::int64_t* off = out.offsets.data();
+  exec::for_each(exec, nq, [=](std::int64_t q) { off[q] = box_count_one(t, lower + 3 * q, upper + 3 * q); });
+  off[nq] = exec::exclusive_scan(exec, off, off, nq);
+  out.indices = buffer<index_t>(static_cast<std::size_t>(off[nq]));
+  index_t* idx = out.indices.data();
+  exec::for_each(exec, nq, [=](std::int64_t q) {
+    index_t* row = idx + off[q];
+    const std::int64_t m = box_fill_one(t, lower + 3 * q, upper + 3 * q, row);
+    if (sorted) std::sort(row, row + m);
+  });
+  return out;
 }
 
 }  // namespace zorder

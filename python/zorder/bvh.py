@@ -62,6 +62,34 @@ class BVH:
         points = _validate.coords("points", points)
         return cls(_core.build_points(points, _validate.morton_bits(morton_bits), _validate.threads(threads)))
 
+    # -- queries ---------------------------------------------------------
+    def overlap_pairs(self, *, threads: int | None = None) -> np.ndarray:
+        """The broad phase: every pair (i, j), i < j, of input primitives whose
+        boxes overlap (closed boxes: touching counts), each pair exactly once,
+        as an (P, 2) int32 array sorted lexicographically. Exact in the tree's
+        precision; the same for every thread count."""
+        return self._core.overlap_pairs(_validate.threads(threads))
+
+    def query_boxes(self, lower, upper, *, threads: int | None = None, return_sorted: bool = True):
+        """Input indices of the primitives whose boxes overlap each query box
+        [lower[q], upper[q]] (closed), as CSR ``(offsets, indices)``: query q's
+        are ``indices[offsets[q]:offsets[q+1]]`` (offsets int64 (m+1,)). Never
+        truncated. Query boxes are converted to the tree's dtype rounding
+        outwards, so a float32 tree never misses a primitive that touches a
+        float64 query box (it may include one that is within an ulp)."""
+        dt = self.dtype
+        lo = _query_boxes_array("lower", lower)
+        hi = _query_boxes_array("upper", upper)
+        if lo.shape != hi.shape:
+            raise ValueError(f"upper: shape {hi.shape} differs from lower's {lo.shape}")
+        if np.isnan(lo).any() or np.isnan(hi).any():
+            raise ValueError(f"{'lower' if np.isnan(lo).any() else 'upper'}: query boxes must not contain NaN")
+        if (lo > hi).any():
+            raise ValueError(f"lower/upper: query box {int(np.nonzero((lo > hi).any(axis=1))[0][0])} has lower > upper")
+        lo, hi = _round_outwards(lo, hi, dt)
+        f = self._core.query_boxes_f32 if dt == np.float32 else self._core.query_boxes_f64
+        return f(lo, hi, bool(return_sorted), _validate.threads(threads))
+
     # -- arrays ----------------------------------------------------------
     @property
     def children(self) -> np.ndarray:
@@ -117,3 +145,26 @@ class BVH:
             f"<zorder.BVH of {len(self)} {self.kind}, {self.dtype}, {self.morton_bits}-bit Morton codes, "
             f"built in {self.timings['total']:.3f} ms>"
         )
+
+
+def _query_boxes_array(name: str, a) -> np.ndarray:
+    a = np.asarray(a)
+    if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise TypeError(f"{name}: expected real coordinates, got dtype {a.dtype}")
+    if a.ndim == 1 and a.shape[0] == 3:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (m, 3) or (3,), got {a.shape}")
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _round_outwards(lo: np.ndarray, hi: np.ndarray, dt: np.dtype):
+    """float64 query boxes in dtype dt, never smaller than the given boxes."""
+    lo_t = np.ascontiguousarray(lo.astype(dt))
+    hi_t = np.ascontiguousarray(hi.astype(dt))
+    if dt != np.float64:
+        down = lo_t.astype(np.float64) > lo
+        lo_t[down] = np.nextafter(lo_t[down], dt.type(-np.inf))
+        up = hi_t.astype(np.float64) < hi
+        hi_t[up] = np.nextafter(hi_t[up], dt.type(np.inf))
+    return lo_t, hi_t

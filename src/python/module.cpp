@@ -120,6 +120,22 @@ PyBVH build_points(coords_in<T> points, int morton_bits, int threads) {
   return PyBVH{zorder::build_bvh(exec, src, opt), "points"};
 }
 
+// Primitives overlapping each query box; the boxes must be in the tree's dtype.
+template <class T>
+nb::object query_boxes(const PyBVH& s, coords_in<T> lower, coords_in<T> upper, bool sorted, int threads) {
+  const auto* tree = std::get_if<zorder::bvh<T>>(&s.tree);
+  if (!tree) throw std::invalid_argument("lower: query boxes must have the tree's dtype");
+  if (lower.shape(0) != upper.shape(0)) throw std::invalid_argument("upper: must have as many rows as lower");
+  const auto exec = make_exec(threads);
+  const std::int64_t nq = std::int64_t(lower.shape(0));
+  zorder::neighbor_lists l = [&] {
+    nb::gil_scoped_release release;
+    return zorder::boxes_fill(exec, *tree, lower.data(), upper.data(), nq, sorted);
+  }();
+  const std::size_t total = l.indices.size();
+  return nb::make_tuple(owned(std::move(l.offsets), std::size_t(nq + 1), 0), owned(std::move(l.indices), total, 0));
+}
+
 template <class T>
 PyOctree build_octree(coords_in<T> points, int max_level, int morton_bits, int threads) {
   const zorder::point_source<T> src{points.data(), std::int64_t(points.shape(0))};
@@ -166,6 +182,27 @@ NB_MODULE(_core, m) {
   m.doc() = "zorder native core (see the zorder package for the documented API)";
 
   nb::class_<PyBVH>(m, "BVHCore")
+      .def("overlap_pairs",
+           [](const PyBVH& s, int threads) {
+             const auto exec = make_exec(threads);
+             zorder::buffer<zorder::index_t> p = [&] {
+               nb::gil_scoped_release release;
+               return s.visit([&](auto& t) { return zorder::overlap_pairs(exec, t); });
+             }();
+             const std::size_t rows = p.size() / 2;
+             return owned(std::move(p), rows, 2);
+           },
+           "threads"_a)
+      .def("query_boxes_f32",
+           [](const PyBVH& s, coords_in<float> lower, coords_in<float> upper, bool sorted, int threads) {
+             return query_boxes(s, lower, upper, sorted, threads);
+           },
+           "lower"_a, "upper"_a, "sorted"_a, "threads"_a)
+      .def("query_boxes_f64",
+           [](const PyBVH& s, coords_in<double> lower, coords_in<double> upper, bool sorted, int threads) {
+             return query_boxes(s, lower, upper, sorted, threads);
+           },
+           "lower"_a, "upper"_a, "sorted"_a, "threads"_a)
       .def("__len__", [](const PyBVH& s) { return s.visit([](auto& t) { return t.n; }); })
       .def_prop_ro("kind", [](const PyBVH& s) { return s.kind; })
       .def_prop_ro("dtype", [](const PyBVH& s) {

@@ -475,3 +475,79 @@ TEST(QueryErrors, BadInputThrowsNamingTheArgument) {
   bvh<float> empty;
   expect_invalid([&] { knn(cpu{1}, empty, q.data(), 1, 1); }, "tree:");
 }
+
+// --- broad phase: overlapping boxes ------------------------------------------
+
+namespace {
+
+template <class T>
+std::vector<T> random_boxes(std::int64_t n, unsigned seed, std::vector<T>& hi, double size) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  std::vector<T> lo(static_cast<std::size_t>(3 * n));
+  hi.assign(static_cast<std::size_t>(3 * n), T(0));
+  for (std::int64_t i = 0; i < n; ++i)
+    for (int a = 0; a < 3; ++a) {
+      // coarse grid so that many boxes touch exactly; some degenerate (zero extent)
+      const double c = std::floor(u(rng) * 64) / 64;
+      const double e = (i % 7 == 0) ? 0.0 : std::floor(u(rng) * 4) / 64 * size;
+      lo[std::size_t(3 * i + a)] = T(c);
+      hi[std::size_t(3 * i + a)] = T(c + e);
+    }
+  return lo;
+}
+
+template <class T>
+bool boxes_touch(const std::vector<T>& lo, const std::vector<T>& hi, std::size_t i, std::size_t j) {
+  for (int a = 0; a < 3; ++a)
+    if (lo[3 * i + a] > hi[3 * j + a] || lo[3 * j + a] > hi[3 * i + a]) return false;
+  return true;
+}
+
+}  // namespace
+
+TEST(QueryOverlap, PairsMatchBruteForce) {
+  for (std::int64_t n : {1, 2, 3, 50, 1000, 3000})
+    for (double size : {0.0, 1.0, 8.0}) {
+      std::vector<float> hi;
+      const auto lo = random_boxes<float>(n, unsigned(n) + 5, hi, size);
+      const auto tree = build_bvh(cpu{1}, box_source<float>{lo.data(), hi.data(), n});
+      std::vector<std::pair<index_t, index_t>> expect;
+      for (std::size_t i = 0; i < std::size_t(n); ++i)
+        for (std::size_t j = i + 1; j < std::size_t(n); ++j)
+          if (boxes_touch(lo, hi, i, j)) expect.push_back({index_t(i), index_t(j)});
+      for (int threads : {1, 2}) {
+        const auto got = overlap_pairs(cpu{threads}, tree);
+        ASSERT_EQ(got.size(), 2 * expect.size()) << "n=" << n << " size=" << size;
+        for (std::size_t p = 0; p < expect.size(); ++p) {
+          ASSERT_EQ(got[2 * p], expect[p].first);
+          ASSERT_EQ(got[2 * p + 1], expect[p].second);
+        }
+      }
+    }
+}
+
+TEST(QueryOverlap, QueryBoxesMatchBruteForce) {
+  const std::int64_t n = 4000, nq = 300;
+  std::vector<double> hi, qhi;
+  const auto lo = random_boxes<double>(n, 11, hi, 2.0);
+  const auto qlo = random_boxes<double>(nq, 12, qhi, 6.0);
+  const auto tree = build_bvh(cpu{2}, box_source<double>{lo.data(), hi.data(), n});
+  const auto got = boxes_fill(cpu{2}, tree, qlo.data(), qhi.data(), nq, true);
+  for (std::int64_t q = 0; q < nq; ++q) {
+    std::vector<index_t> expect;
+    for (std::int64_t i = 0; i < n; ++i) {
+      bool touch = true;
+      for (int a = 0; a < 3; ++a)
+        touch = touch && lo[std::size_t(3 * i + a)] <= qhi[std::size_t(3 * q + a)] &&
+                qlo[std::size_t(3 * q + a)] <= hi[std::size_t(3 * i + a)];
+      if (touch) expect.push_back(index_t(i));
+    }
+    ASSERT_EQ(std::vector<index_t>(got.indices.begin() + got.offsets[q], got.indices.begin() + got.offsets[q + 1]),
+              expect)
+        << "query " << q;
+  }
+  std::vector<double> bad_lo(qlo.begin(), qlo.begin() + 3), bad_hi(qhi.begin(), qhi.begin() + 3);
+  bad_lo[1] = bad_hi[1] + 1;
+  EXPECT_THROW(boxes_fill(cpu{}, tree, bad_lo.data(), bad_hi.data(), 1), std::invalid_argument);
+}

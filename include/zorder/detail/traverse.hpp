@@ -1,5 +1,6 @@
-// zorder — top-down traversal of a BVH over points: exact k-nearest-neighbour
-// and fixed-radius queries, one query per call. These are element functions
+// zorder — top-down traversal of a BVH: exact k-nearest-neighbour and
+// fixed-radius queries over point BVHs, box-overlap queries and the broad
+// phase over any BVH, one query per call. These are element functions
 // (ZORDER_HD, plain pointers, no allocation, no exceptions, no recursion), so
 // the CPU backend (query.hpp) and a CUDA backend launch the very same code.
 //
@@ -392,6 +393,87 @@ template <class T>
 ZORDER_HD std::int64_t pair_fill_one(const tree_view<T>& t, std::int64_t pos, double r2, index_t* out) {
   detail::pair_fill v{t.order, t.order[pos], out, 0};
   ball_search(t, detail::leaf_point(t, pos), r2, v);
+  return v.count;
+}
+
+// ---------------------------------------------------------------------------
+// Box overlap (the broad phase): closed boxes, so boxes that touch overlap.
+
+namespace detail {
+
+// Does the box of `node` overlap [lo, hi]? Compared in the tree's precision.
+template <class T>
+ZORDER_HD bool box_overlaps(const tree_view<T>& t, std::int64_t node, const T* lo, const T* hi) {
+  const T* l = t.lower + 3 * node;
+  const T* u = t.upper + 3 * node;
+  return l[0] <= hi[0] && lo[0] <= u[0] && l[1] <= hi[1] && lo[1] <= u[1] && l[2] <= hi[2] && lo[2] <= u[2];
+}
+
+// Is the box of `node` inside [lo, hi]? Then every leaf below overlaps it.
+template <class T>
+ZORDER_HD bool box_inside(const tree_view<T>& t, std::int64_t node, const T* lo, const T* hi) {
+  const T* l = t.lower + 3 * node;
+  const T* u = t.upper + 3 * node;
+  return lo[0] <= l[0] && u[0] <= hi[0] && lo[1] <= l[1] && u[1] <= hi[1] && lo[2] <= l[2] && u[2] <= hi[2];
+}
+
+}  // namespace detail
+
+// Element function: every leaf whose box overlaps the query box [lo, hi].
+// Calls visit(first, last) for runs of sorted leaf positions — a whole subtree
+// when its box lies inside the query box, else single leaves — in ascending
+// order (left child first), so the output order is deterministic. Same stack
+// bound as ball_search.
+template <class T, class Visit>
+ZORDER_HD void box_search(const tree_view<T>& t, const T* lo, const T* hi, Visit& visit) {
+  index_t stack[traverse_stack_size];
+  int sp = 0;
+  stack[sp++] = 0;  // the root (the single leaf when n == 1)
+  while (sp > 0) {
+    const std::int64_t node = stack[--sp];
+    if (!detail::box_overlaps(t, node, lo, hi)) continue;
+    if (t.is_leaf(node)) {
+      visit(t.leaf_position(node), t.leaf_position(node));
+      continue;
+    }
+    if (detail::box_inside(t, node, lo, hi)) {
+      visit(detail::first_leaf(t, node), detail::last_leaf(t, node));
+      continue;
+    }
+    stack[sp++] = t.children[2 * node + 1];
+    stack[sp++] = t.children[2 * node];
+  }
+}
+
+// Count / write the input indices of the leaves overlapping [lo, hi].
+template <class T>
+ZORDER_HD std::int64_t box_count_one(const tree_view<T>& t, const T* lo, const T* hi) {
+  detail::ball_count v;
+  box_search(t, lo, hi, v);
+  return v.count;
+}
+template <class T>
+ZORDER_HD std::int64_t box_fill_one(const tree_view<T>& t, const T* lo, const T* hi, index_t* out) {
+  detail::ball_fill v{t.order, out, 0};
+  box_search(t, lo, hi, v);
+  return v.count;
+}
+
+// Broad-phase pairs, the query being the tree's own leaf at sorted position
+// pos (input index i = order[pos]): count / write the j > i whose boxes
+// overlap leaf pos's box.
+template <class T>
+ZORDER_HD std::int64_t overlap_count_one(const tree_view<T>& t, std::int64_t pos) {
+  const std::int64_t leaf = t.n - 1 + pos;
+  detail::pair_count v{t.order, t.order[pos], 0};
+  box_search(t, t.lower + 3 * leaf, t.upper + 3 * leaf, v);
+  return v.count;
+}
+template <class T>
+ZORDER_HD std::int64_t overlap_fill_one(const tree_view<T>& t, std::int64_t pos, index_t* out) {
+  const std::int64_t leaf = t.n - 1 + pos;
+  detail::pair_fill v{t.order, t.order[pos], out, 0};
+  box_search(t, t.lower + 3 * leaf, t.upper + 3 * leaf, v);
   return v.count;
 }
 
