@@ -57,7 +57,7 @@ __global__ void queries(zorder::tree_view<T> t, const double* q, std::int64_t nq
   if (j >= nq) return;
   const zorder::vec3<double> x{q[3 * j], q[3 * j + 1], q[3 * j + 2]};
   zorder::knn_row(t, x, 8, 1e300, d + 8 * j, idx + 8 * j);
-  counts[j] = zorder::ball_count_one(t, x, 0.01);
+  counts[j] = zorder::ball_count_one(t, x, 0.01) + zorder::overlap_count_one(t, j);
 }
 
 template __global__ void trees<30, float>(const std::uint32_t*, std::int64_t, std::int32_t*, const zorder::index_t*,
