@@ -3,4 +3,8 @@
 
 #include "zorder/bvh.hpp"
 #include "zorder/exec.hpp"
+#include "zorder/kdtree.hpp"
+#include "zorder/octree.hpp"
+#include "zorder/query.hpp"
+#include "zorder/refit.hpp"
 #include "zorder/buffer.hpp"

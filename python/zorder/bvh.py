@@ -90,6 +90,47 @@ class BVH:
         f = self._core.query_boxes_f32 if dt == np.float32 else self._core.query_boxes_f64
         return f(lo, hi, bool(return_sorted), _validate.threads(threads))
 
+    # -- refit and quality ---------------------------------------------------
+    def _refit_arg(self, name: str, a, kind: str) -> np.ndarray:
+        if self.kind != kind:
+            raise ValueError(f"{name}: this BVH was built from {self.kind}; use the refit for {self.kind}")
+        a = _validate.coords(name, a)
+        if a.dtype != self.dtype:
+            raise TypeError(f"{name}: dtype {a.dtype} differs from the tree's {self.dtype}")
+        return a
+
+    def refit(self, lower, upper, *, threads: int | None = None) -> None:
+        """Recompute every box bottom-up for moved boxes, keeping the topology
+        (a physics time step): O(n), parallel, the build's own box pass. The
+        arrays ``lower``/``upper`` of the tree change in place; ``order``,
+        ``morton`` and ``domain`` still describe the build. Not thread-safe
+        with queries of the same tree running at the same time."""
+        lo = self._refit_arg("lower", lower, "boxes")
+        hi = self._refit_arg("upper", upper, "boxes")
+        if hi.shape != lo.shape or lo.shape[0] != len(self):
+            raise ValueError(f"lower/upper: expected shape ({len(self)}, 3) each, got {lo.shape} and {hi.shape}")
+        self._core.refit_boxes(lo, hi, _validate.threads(threads))
+
+    def refit_triangles(self, vertices, *, threads: int | None = None) -> None:
+        """refit() for a triangle BVH: new vertex positions, the build's faces."""
+        v = self._refit_arg("vertices", vertices, "triangles")
+        self._core.refit_triangles(v, _validate.threads(threads))
+
+    def refit_points(self, points, *, threads: int | None = None) -> None:
+        """refit() for a point BVH."""
+        p = self._refit_arg("points", points, "points")
+        if p.shape[0] != len(self):
+            raise ValueError(f"points: expected shape ({len(self)}, 3), got {p.shape}")
+        self._core.refit_points(p, _validate.threads(threads))
+
+    def sah_cost(self, *, threads: int | None = None) -> float:
+        """Surface area heuristic cost with C_trav = C_isect = 1 and one
+        primitive per leaf: sum over every node of SA(node) / SA(root)
+        (SA = 2(dx dy + dy dz + dz dx)); 2n - 1 when the root has zero area.
+        Compare a refitted tree's cost with a fresh build's to know when to
+        rebuild. The same value for every thread count."""
+        return self._core.sah_cost(_validate.threads(threads))
+
     # -- arrays ----------------------------------------------------------
     @property
     def children(self) -> np.ndarray:

@@ -31,6 +31,7 @@ using faces_in = nb::ndarray<const std::int32_t, nb::ndim<2>, nb::c_contig, nb::
 struct PyBVH {
   std::variant<zorder::bvh<float>, zorder::bvh<double>> tree;
   std::string kind;  // "boxes", "triangles" or "points"
+  zorder::buffer<zorder::index_t> faces;  // triangle BVHs keep their faces, for refit_triangles
 
   template <class F>
   decltype(auto) visit(F&& f) const {
@@ -98,7 +99,7 @@ PyBVH build_boxes(coords_in<T> lower, coords_in<T> upper, int morton_bits, int t
   const auto exec = make_exec(threads);
   const auto opt = make_options(morton_bits);
   nb::gil_scoped_release release;
-  return PyBVH{zorder::build_bvh(exec, src, opt), "boxes"};
+  return PyBVH{zorder::build_bvh(exec, src, opt), "boxes", {}};
 }
 
 template <class T>
@@ -108,7 +109,20 @@ PyBVH build_triangles(coords_in<T> vertices, faces_in faces, int morton_bits, in
   const auto exec = make_exec(threads);
   const auto opt = make_options(morton_bits);
   nb::gil_scoped_release release;
-  return PyBVH{zorder::build_bvh(exec, src, opt), "triangles"};
+  PyBVH b{zorder::build_bvh(exec, src, opt), "triangles", zorder::buffer<zorder::index_t>(3 * faces.shape(0))};
+  std::copy(faces.data(), faces.data() + 3 * faces.shape(0), b.faces.data());
+  return b;
+}
+
+// Refit for moved primitives (see zorder/refit.hpp); the arrays must have the
+// tree's dtype, which the Python layer checks.
+template <class T, class Source>
+void refit_with(PyBVH& s, const Source& src, int threads) {
+  auto* tree = std::get_if<zorder::bvh<T>>(&s.tree);
+  if (!tree) throw std::invalid_argument("refit: the coordinates must have the tree's dtype");
+  const auto exec = make_exec(threads);
+  nb::gil_scoped_release release;
+  zorder::refit(exec, *tree, src);
 }
 
 template <class T>
@@ -117,7 +131,7 @@ PyBVH build_points(coords_in<T> points, int morton_bits, int threads) {
   const auto exec = make_exec(threads);
   const auto opt = make_options(morton_bits);
   nb::gil_scoped_release release;
-  return PyBVH{zorder::build_bvh(exec, src, opt), "points"};
+  return PyBVH{zorder::build_bvh(exec, src, opt), "points", {}};
 }
 
 // Primitives overlapping each query box; the boxes must be in the tree's dtype.
@@ -182,6 +196,48 @@ NB_MODULE(_core, m) {
   m.doc() = "zorder native core (see the zorder package for the documented API)";
 
   nb::class_<PyBVH>(m, "BVHCore")
+      .def("refit_boxes",
+           [](PyBVH& s, coords_in<float> lo, coords_in<float> hi, int threads) {
+             refit_with<float>(s, zorder::box_source<float>{lo.data(), hi.data(), std::int64_t(lo.shape(0))}, threads);
+           },
+           "lower"_a, "upper"_a, "threads"_a)
+      .def("refit_boxes",
+           [](PyBVH& s, coords_in<double> lo, coords_in<double> hi, int threads) {
+             refit_with<double>(s, zorder::box_source<double>{lo.data(), hi.data(), std::int64_t(lo.shape(0))},
+                                threads);
+           },
+           "lower"_a, "upper"_a, "threads"_a)
+      .def("refit_points",
+           [](PyBVH& s, coords_in<float> p, int threads) {
+             refit_with<float>(s, zorder::point_source<float>{p.data(), std::int64_t(p.shape(0))}, threads);
+           },
+           "points"_a, "threads"_a)
+      .def("refit_points",
+           [](PyBVH& s, coords_in<double> p, int threads) {
+             refit_with<double>(s, zorder::point_source<double>{p.data(), std::int64_t(p.shape(0))}, threads);
+           },
+           "points"_a, "threads"_a)
+      .def("refit_triangles",
+           [](PyBVH& s, coords_in<float> v, int threads) {
+             refit_with<float>(s, zorder::triangle_source<float>{v.data(), s.faces.data(),
+                                                                 std::int64_t(s.faces.size() / 3), std::int64_t(v.shape(0))},
+                               threads);
+           },
+           "vertices"_a, "threads"_a)
+      .def("refit_triangles",
+           [](PyBVH& s, coords_in<double> v, int threads) {
+             refit_with<double>(s, zorder::triangle_source<double>{v.data(), s.faces.data(),
+                                                                   std::int64_t(s.faces.size() / 3), std::int64_t(v.shape(0))},
+                                threads);
+           },
+           "vertices"_a, "threads"_a)
+      .def("sah_cost",
+           [](const PyBVH& s, int threads) {
+             const auto exec = make_exec(threads);
+             nb::gil_scoped_release release;
+             return s.visit([&](auto& t) { return zorder::sah_cost(exec, t); });
+           },
+           "threads"_a)
       .def("overlap_pairs",
            [](const PyBVH& s, int threads) {
              const auto exec = make_exec(threads);
