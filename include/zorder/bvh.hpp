@@ -17,6 +17,7 @@
 #include <cstring>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
 
 #include "zorder/buffer.hpp"
 #include "zorder/config.hpp"
@@ -46,6 +47,7 @@ struct bvh_timings {
 template <class T>
 struct bvh {
   std::int64_t n = 0;                 // primitives
+  bool point_leaves = false;          // built over points: every leaf box is a point
   int morton_bits = 63;
   buffer<index_t> children;           // (n-1, 2): left, right node numbers
   buffer<index_t> parent;             // (2n-1,): -1 for the root
@@ -272,6 +274,7 @@ bvh<T> build_bvh(const cpu& exec, const Source<T>& prims, const bvh_options& opt
 
   bvh<T> t;
   t.n = n;
+  t.point_leaves = std::is_same_v<Source<T>, point_source<T>>;
   t.morton_bits = opt.morton_bits;
   const auto start = std::chrono::steady_clock::now();
   auto clock = start;

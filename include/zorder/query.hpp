@@ -1,6 +1,8 @@
-// zorder — nearest-neighbour and fixed-radius queries over a BVH built over
-// points (build_bvh(cpu{}, point_source<T>{pts, n})), the basis of a
-// scipy.spatial.cKDTree-like API:
+// zorder — queries over a BVH. knn works on any BVH (the distance to a leaf
+// is the exact distance to its box, to its point for point BVHs); radius and
+// pair queries take the leaves as points (build_bvh(cpu{}, point_source...)),
+// the basis of a scipy.spatial.cKDTree-like API; overlap and box queries take
+// any BVH:
 //
 //   knn(exec, tree, x, nq, k, distance_upper_bound)   ~ cKDTree.query
 //   radius_count(exec, tree, x, nq, r)                ~ query_ball_point(return_length=True)
@@ -56,7 +58,7 @@ template <class T>
 tree_view<T> view_of(const bvh<T>& t) {
   const bool ranges = !t.range_first.empty();
   return {t.lower.data(), t.upper.data(), t.children.data(), t.order.data(), t.n,
-          ranges ? t.range_first.data() : nullptr, ranges ? t.range_last.data() : nullptr};
+          ranges ? t.range_first.data() : nullptr, ranges ? t.range_last.data() : nullptr, t.point_leaves};
 }
 
 template <class T, class Q>
@@ -233,6 +235,7 @@ buffer<index_t> self_join(const cpu& exec, const bvh<T>& tree, Count count, Fill
 template <class T>
 buffer<index_t> pairs_within(const cpu& exec, const bvh<T>& tree, double r) {
   detail::check_query_common<T, T>(exec, tree, nullptr, 0);
+  if (!tree.point_leaves) throw std::invalid_argument("tree: pairs_within needs a BVH over points");
   detail::check_radii(&r, 1, 1);
   const double r2 = r * r;
   const tree_view<T> t = detail::view_of(tree);

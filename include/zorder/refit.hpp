@@ -22,6 +22,7 @@
 #include <cstdint>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
 
 #include "zorder/buffer.hpp"
 #include "zorder/bvh.hpp"
@@ -53,6 +54,7 @@ void refit(const cpu& exec, bvh<T>& tree, const Source<T>& prims) {
       detail::checked_box(prims, i, f);
       if (f) throw std::invalid_argument(detail::describe(prims, i, f));
     }
+  tree.point_leaves = std::is_same_v<Source<T>, point_source<T>>;
   buffer<std::uint32_t> visits(static_cast<std::size_t>(n - 1));
   std::uint32_t* vis = visits.data();
   T* lo = tree.lower.data();

@@ -551,3 +551,40 @@ TEST(QueryOverlap, QueryBoxesMatchBruteForce) {
   bad_lo[1] = bad_hi[1] + 1;
   EXPECT_THROW(boxes_fill(cpu{}, tree, bad_lo.data(), bad_hi.data(), 1), std::invalid_argument);
 }
+
+// k-NN over a BVH of boxes: the distance to a leaf is the distance to its box.
+TEST(QueryKnn, BoxLeavesUseTheDistanceToTheBox) {
+  const std::int64_t n = 2000, nq = 200, k = 5;
+  std::vector<double> hi;
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  std::vector<double> lo(3 * n);
+  hi.resize(3 * n);
+  for (std::int64_t i = 0; i < 3 * n; ++i) lo[i] = u(rng), hi[i] = lo[i] + 0.05 * u(rng);
+  std::vector<double> q(3 * nq);
+  for (auto& x : q) x = 1.2 * u(rng) - 0.1;
+  for (bool ranges : {false, true}) {
+    bvh_options o;
+    o.keep_ranges = ranges;
+    const auto tree = build_bvh(cpu{2}, box_source<double>{lo.data(), hi.data(), n}, o);
+    EXPECT_FALSE(tree.point_leaves);
+    const auto r = knn(cpu{2}, tree, q.data(), nq, k);
+    for (std::int64_t j = 0; j < nq; ++j) {
+      std::vector<std::pair<double, index_t>> all;
+      for (std::int64_t i = 0; i < n; ++i) {
+        double d2 = 0;
+        for (int a = 0; a < 3; ++a) {
+          const double d = std::max({lo[3 * i + a] - q[3 * j + a], q[3 * j + a] - hi[3 * i + a], 0.0});
+          d2 += d * d;
+        }
+        all.push_back({d2, index_t(i)});
+      }
+      std::sort(all.begin(), all.end());
+      for (std::int64_t m = 0; m < k; ++m) {
+        ASSERT_EQ(r.indices[j * k + m], all[m].second) << "query " << j << " rank " << m;
+        ASSERT_DOUBLE_EQ(r.distances[j * k + m], std::sqrt(all[m].first));
+      }
+    }
+    EXPECT_THROW(pairs_within(cpu{}, tree, 0.1), std::invalid_argument);
+  }
+}

@@ -55,6 +55,12 @@ struct tree_view {
   // small subtree can be scanned as one contiguous run of leaves (a bucket).
   const index_t* range_first = nullptr;
   const index_t* range_last = nullptr;
+  // True when every leaf box is a point (a BVH over points): leaf distances
+  // may then use point_dist2. Otherwise leaves are boxes and the distance to
+  // a leaf is the exact distance to its box.
+  bool point_leaves = false;
+
+  ZORDER_HD double leaf_dist2(std::int64_t leaf, const vec3<double>& q) const;
 
   ZORDER_HD bool is_leaf(std::int64_t node) const { return node >= n - 1; }
   ZORDER_HD std::int64_t leaf_position(std::int64_t node) const { return node - (n - 1); }
@@ -91,6 +97,15 @@ ZORDER_HD double point_dist2(const tree_view<T>& t, std::int64_t node, const vec
   const double dx = double(p[0]) - q.x, dy = double(p[1]) - q.y, dz = double(p[2]) - q.z;
   return dx * dx + dy * dy + dz * dz;
 }
+
+}  // namespace detail
+
+template <class T>
+ZORDER_HD double tree_view<T>::leaf_dist2(std::int64_t leaf, const vec3<double>& q) const {
+  return point_leaves ? detail::point_dist2(*this, leaf, q) : detail::box_dist2(*this, leaf, q);
+}
+
+namespace detail {
 
 // Squared distance from q to the farthest corner of the box: an upper bound
 // (again in the computed values) on d2 of every point in it.
@@ -242,13 +257,13 @@ ZORDER_HD std::int64_t knn_search(const tree_view<T>& t, const vec3<double>& q, 
     // beats descending through up to knn_bucket - 1 more boxes.
     if (t.range_first && t.range_last[node] - t.range_first[node] < knn_bucket) {
       for (std::int64_t p = t.range_first[node]; p <= t.range_last[node]; ++p)
-        h.offer(detail::point_dist2(t, n - 1 + p, q), t.order[p]);
+        h.offer(t.leaf_dist2(n - 1 + p, q), t.order[p]);
       if (!pop()) break;
       continue;
     }
     const std::int64_t c[2] = {t.children[2 * node], t.children[2 * node + 1]};
     auto dist2 = [&](std::int64_t v) {
-      return t.is_leaf(v) ? detail::point_dist2(t, v, q) : detail::box_dist2(t, v, q);
+      return t.is_leaf(v) ? t.leaf_dist2(v, q) : detail::box_dist2(t, v, q);
     };
     const double dc[2] = {dist2(c[0]), dist2(c[1])};
     bool go[2];
