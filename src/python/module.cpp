@@ -28,16 +28,27 @@ using coords_in = nb::ndarray<const T, nb::ndim<2>, nb::c_contig, nb::device::cp
 using faces_in = nb::ndarray<const std::int32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 
 // A built tree of either precision, with its primitive kind.
-struct PyBVH {
-  std::variant<zorder::bvh<float>, zorder::bvh<double>> tree;
-  std::string kind;  // "boxes", "triangles" or "points"
-  zorder::buffer<zorder::index_t> faces;  // triangle BVHs keep their faces, for refit_triangles
+// A tree of either precision: the one shape behind every bound class.
+template <template <class> class Tree>
+struct either_precision {
+  std::variant<Tree<float>, Tree<double>> tree;
 
   template <class F>
   decltype(auto) visit(F&& f) const {
     return std::visit(std::forward<F>(f), tree);
   }
+  std::string dtype() const { return std::holds_alternative<Tree<float>>(tree) ? "float32" : "float64"; }
 };
+
+struct PyBVH : either_precision<zorder::bvh> {
+  std::string kind;  // "boxes", "triangles" or "points"
+  zorder::buffer<zorder::index_t> faces;  // triangle BVHs keep their faces, for refit_triangles
+};
+
+template <class T>
+nb::tuple domain_tuple(const zorder::morton_domain<T>& d) {
+  return nb::make_tuple(double(d.lo.x), double(d.lo.y), double(d.lo.z), double(d.side));
+}
 
 // A numpy array that owns a buffer moved out of C++ (query results).
 template <class V>
@@ -61,21 +72,8 @@ nb::object view_of(const Owner& self, const V* data, std::size_t rows, std::size
   return nb::cast(nb::ndarray<nb::numpy, const V>(data, 2, shape2, owner));
 }
 
-struct PyOctree {
-  std::variant<zorder::octree<float>, zorder::octree<double>> tree;
-  template <class F>
-  decltype(auto) visit(F&& f) const {
-    return std::visit(std::forward<F>(f), tree);
-  }
-};
-
-struct PyKDTree {
-  std::variant<zorder::kdtree<float>, zorder::kdtree<double>> tree;
-  template <class F>
-  decltype(auto) visit(F&& f) const {
-    return std::visit(std::forward<F>(f), tree);
-  }
-};
+struct PyOctree : either_precision<zorder::octree> {};
+struct PyKDTree : either_precision<zorder::kdtree> {};
 
 using queries_in = nb::ndarray<const double, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 using radii_in = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
@@ -99,7 +97,7 @@ PyBVH build_boxes(coords_in<T> lower, coords_in<T> upper, int morton_bits, int t
   const auto exec = make_exec(threads);
   const auto opt = make_options(morton_bits);
   nb::gil_scoped_release release;
-  return PyBVH{zorder::build_bvh(exec, src, opt), "boxes", {}};
+  return PyBVH{{zorder::build_bvh(exec, src, opt)}, "boxes", {}};
 }
 
 template <class T>
@@ -109,7 +107,7 @@ PyBVH build_triangles(coords_in<T> vertices, faces_in faces, int morton_bits, in
   const auto exec = make_exec(threads);
   const auto opt = make_options(morton_bits);
   nb::gil_scoped_release release;
-  PyBVH b{zorder::build_bvh(exec, src, opt), "triangles", zorder::buffer<zorder::index_t>(3 * faces.shape(0))};
+  PyBVH b{{zorder::build_bvh(exec, src, opt)}, "triangles", zorder::buffer<zorder::index_t>(3 * faces.shape(0))};
   std::copy(faces.data(), faces.data() + 3 * faces.shape(0), b.faces.data());
   return b;
 }
@@ -131,7 +129,7 @@ PyBVH build_points(coords_in<T> points, int morton_bits, int threads) {
   const auto exec = make_exec(threads);
   const auto opt = make_options(morton_bits);
   nb::gil_scoped_release release;
-  return PyBVH{zorder::build_bvh(exec, src, opt), "points", {}};
+  return PyBVH{{zorder::build_bvh(exec, src, opt)}, "points", {}};
 }
 
 // Primitives overlapping each query box; the boxes must be in the tree's dtype.
@@ -158,7 +156,7 @@ PyOctree build_octree(coords_in<T> points, int max_level, int morton_bits, int t
   o.morton_bits = morton_bits;
   o.max_level = max_level;
   nb::gil_scoped_release release;
-  return PyOctree{zorder::build_octree(exec, src, o)};
+  return PyOctree{{zorder::build_octree(exec, src, o)}};
 }
 
 template <class T>
@@ -168,7 +166,7 @@ PyKDTree build_kdtree(coords_in<T> points, int morton_bits, int threads) {
   zorder::kdtree_options o;
   o.morton_bits = morton_bits;
   nb::gil_scoped_release release;
-  return PyKDTree{zorder::build_kdtree(exec, src, o)};
+  return PyKDTree{{zorder::build_kdtree(exec, src, o)}};
 }
 
 // The sort stage alone on given codes, best of `repeats` (milliseconds): the
@@ -261,9 +259,7 @@ NB_MODULE(_core, m) {
            "lower"_a, "upper"_a, "sorted"_a, "threads"_a)
       .def("__len__", [](const PyBVH& s) { return s.visit([](auto& t) { return t.n; }); })
       .def_prop_ro("kind", [](const PyBVH& s) { return s.kind; })
-      .def_prop_ro("dtype", [](const PyBVH& s) {
-        return std::string(std::holds_alternative<zorder::bvh<float>>(s.tree) ? "float32" : "float64");
-      })
+      .def_prop_ro("dtype", [](const PyBVH& s) { return s.dtype(); })
       .def_prop_ro("morton_bits", [](const PyBVH& s) { return s.visit([](auto& t) { return t.morton_bits; }); })
       .def_prop_ro("children", [](const PyBVH& s) {
         return s.visit([&](auto& t) { return view_of(s, t.children.data(), std::size_t(t.n - 1), 2); });
@@ -286,12 +282,8 @@ NB_MODULE(_core, m) {
                                      : view_of(s, t.morton63.data(), std::size_t(t.n), 0);
         });
       })
-      .def_prop_ro("domain_lo_side", [](const PyBVH& s) {
-        return s.visit([](auto& t) {
-          const auto& d = t.domain;
-          return nb::make_tuple(double(d.lo.x), double(d.lo.y), double(d.lo.z), double(d.side));
-        });
-      })
+      .def_prop_ro("domain_lo_side",
+                   [](const PyBVH& s) { return s.visit([](auto& t) { return domain_tuple(t.domain); }); })
       .def_prop_ro("timings", [](const PyBVH& s) {
         return s.visit([](auto& t) {
           nb::dict d;
@@ -308,9 +300,7 @@ NB_MODULE(_core, m) {
   nb::class_<PyOctree>(m, "OctreeCore")
       .def("__len__", [](const PyOctree& s) { return s.visit([](auto& t) { return t.num_nodes; }); })
       .def_prop_ro("n", [](const PyOctree& s) { return s.visit([](auto& t) { return t.n; }); })
-      .def_prop_ro("dtype", [](const PyOctree& s) {
-        return std::string(std::holds_alternative<zorder::octree<float>>(s.tree) ? "float32" : "float64");
-      })
+      .def_prop_ro("dtype", [](const PyOctree& s) { return s.dtype(); })
       .def_prop_ro("max_level", [](const PyOctree& s) { return s.visit([](auto& t) { return t.max_level; }); })
       .def_prop_ro("morton_bits", [](const PyOctree& s) { return s.visit([](auto& t) { return t.morton_bits; }); })
       .def_prop_ro("level", [](const PyOctree& s) {
@@ -348,12 +338,8 @@ NB_MODULE(_core, m) {
       .def_prop_ro("point_leaf", [](const PyOctree& s) {
         return s.visit([&](auto& t) { return view_of(s, t.point_leaf.data(), std::size_t(t.n), 0); });
       })
-      .def_prop_ro("domain_lo_side", [](const PyOctree& s) {
-        return s.visit([](auto& t) {
-          const auto& d = t.domain;
-          return nb::make_tuple(double(d.lo.x), double(d.lo.y), double(d.lo.z), double(d.side));
-        });
-      })
+      .def_prop_ro("domain_lo_side",
+                   [](const PyOctree& s) { return s.visit([](auto& t) { return domain_tuple(t.domain); }); })
       .def_prop_ro("timings", [](const PyOctree& s) {
         return s.visit([](auto& t) {
           nb::dict d;
@@ -370,9 +356,7 @@ NB_MODULE(_core, m) {
 
   nb::class_<PyKDTree>(m, "KDTreeCore")
       .def("__len__", [](const PyKDTree& s) { return s.visit([](auto& k) { return k.tree.n; }); })
-      .def_prop_ro("dtype", [](const PyKDTree& s) {
-        return std::string(std::holds_alternative<zorder::kdtree<float>>(s.tree) ? "float32" : "float64");
-      })
+      .def_prop_ro("dtype", [](const PyKDTree& s) { return s.dtype(); })
       .def_prop_ro("morton_bits", [](const PyKDTree& s) { return s.visit([](auto& k) { return k.tree.morton_bits; }); })
       .def_prop_ro("split_axis", [](const PyKDTree& s) {
         return s.visit([&](auto& k) { return view_of(s, k.split_axis.data(), std::size_t(k.tree.n - 1), 0); });
@@ -402,12 +386,8 @@ NB_MODULE(_core, m) {
                                      : view_of(s, t.morton63.data(), std::size_t(t.n), 0);
         });
       })
-      .def_prop_ro("domain_lo_side", [](const PyKDTree& s) {
-        return s.visit([](auto& k) {
-          const auto& d = k.tree.domain;
-          return nb::make_tuple(double(d.lo.x), double(d.lo.y), double(d.lo.z), double(d.side));
-        });
-      })
+      .def_prop_ro("domain_lo_side",
+                   [](const PyKDTree& s) { return s.visit([](auto& k) { return domain_tuple(k.tree.domain); }); })
       .def_prop_ro("timings", [](const PyKDTree& s) {
         return s.visit([](auto& k) {
           const auto& tm = k.tree.timings;
