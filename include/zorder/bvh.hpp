@@ -137,6 +137,18 @@ std::string describe(const point_source<T>&, std::int64_t i, std::uint32_t) {
   return "points: point " + std::to_string(i) + " has a NaN or infinite coordinate";
 }
 
+// The error path once a pass has flagged bad input: throw for the first bad
+// primitive, with a message naming the argument.
+template <class Source>
+[[noreturn]] void throw_first_bad(const Source& prims) {
+  for (std::int64_t i = 0; i < prims.size(); ++i) {
+    std::uint32_t f;
+    checked_box(prims, i, f);
+    if (f) throw std::invalid_argument(describe(prims, i, f));
+  }
+  throw std::invalid_argument("primitives: invalid input");  // unreachable: a flag names a primitive
+}
+
 template <class T>
 struct bounds_acc {
   aabb<T> keys;
@@ -184,13 +196,7 @@ morton_domain<T> reduce_domain(const cpu& exec, const Source& prims) {
       [](const bounds_acc<T>& a, const bounds_acc<T>& b) {
         return bounds_acc<T>{merge(a.keys, b.keys), a.flags | b.flags};
       });
-  if (acc.flags) {  // error path: find the first bad primitive for the message
-    for (std::int64_t i = 0; i < prims.size(); ++i) {
-      std::uint32_t f;
-      checked_box(prims, i, f);
-      if (f) throw std::invalid_argument(describe(prims, i, f));
-    }
-  }
+  if (acc.flags) throw_first_bad(prims);
   return make_domain(acc.keys);
 }
 

@@ -48,12 +48,7 @@ void refit(const cpu& exec, bvh<T>& tree, const Source<T>& prims) {
         return f;
       },
       [](std::uint32_t a, std::uint32_t b) { return a | b; });
-  if (flags)
-    for (std::int64_t i = 0; i < n; ++i) {
-      std::uint32_t f;
-      detail::checked_box(prims, i, f);
-      if (f) throw std::invalid_argument(detail::describe(prims, i, f));
-    }
+  if (flags) detail::throw_first_bad(prims);
   tree.point_leaves = std::is_same_v<Source<T>, point_source<T>>;
   buffer<std::uint32_t> visits(static_cast<std::size_t>(n - 1));
   std::uint32_t* vis = visits.data();

@@ -81,3 +81,17 @@ def threads(t) -> int:
     if t > MAX_THREADS:
         raise ValueError(f"threads: at most {MAX_THREADS}, got {t}")
     return int(t)
+
+
+def query_points(name: str, x) -> tuple[np.ndarray, bool]:
+    """Query coordinates as a C-contiguous (m, 3) float64 array (m may be 0),
+    and whether x was a single (3,) point."""
+    a = np.asarray(x)
+    if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise TypeError(f"{name}: expected real coordinates, got dtype {a.dtype}")
+    single = a.ndim == 1
+    if single:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (3,) or (m, 3), got {np.shape(x)}")
+    return np.ascontiguousarray(a, dtype=np.float64), single

@@ -78,8 +78,8 @@ class BVH:
         outwards, so a float32 tree never misses a primitive that touches a
         float64 query box (it may include one that is within an ulp)."""
         dt = self.dtype
-        lo = _query_boxes_array("lower", lower)
-        hi = _query_boxes_array("upper", upper)
+        lo, _ = _validate.query_points("lower", lower)
+        hi, _ = _validate.query_points("upper", upper)
         if lo.shape != hi.shape:
             raise ValueError(f"upper: shape {hi.shape} differs from lower's {lo.shape}")
         if np.isnan(lo).any() or np.isnan(hi).any():
@@ -186,17 +186,6 @@ class BVH:
             f"<zorder.BVH of {len(self)} {self.kind}, {self.dtype}, {self.morton_bits}-bit Morton codes, "
             f"built in {self.timings['total']:.3f} ms>"
         )
-
-
-def _query_boxes_array(name: str, a) -> np.ndarray:
-    a = np.asarray(a)
-    if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
-        raise TypeError(f"{name}: expected real coordinates, got dtype {a.dtype}")
-    if a.ndim == 1 and a.shape[0] == 3:
-        a = a[None, :]
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"{name}: expected shape (m, 3) or (3,), got {a.shape}")
-    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def _round_outwards(lo: np.ndarray, hi: np.ndarray, dt: np.dtype):

@@ -20,19 +20,6 @@ def _workers(w) -> int:
     return _validate.threads(w)
 
 
-def _queries(x) -> tuple[np.ndarray, bool]:
-    """Queries as a C-contiguous (m, 3) float64 array, and whether x was one point."""
-    a = np.asarray(x)
-    if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
-        raise TypeError(f"x: expected real coordinates, got dtype {a.dtype}")
-    single = a.ndim == 1
-    if single:
-        a = a[None, :]
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"x: expected shape (3,) or (m, 3), got {np.shape(x)}")
-    return np.ascontiguousarray(a, dtype=np.float64), single
-
-
 class KDTree:
     """A k-d tree over points, read off the binary radix tree (Karras 2012, section 4).
 
@@ -92,7 +79,7 @@ class KDTree:
         ones are reported as distance ``inf`` and index ``n``. Ties go to the
         lower index, so results are identical for every thread count.
         """
-        q, single = _queries(x)
+        q, single = _validate.query_points("x", x)
         if isinstance(k, bool) or not isinstance(k, numbers.Integral):
             raise TypeError(f"k: expected an int >= 1, got {k!r}")
         if k < 1:
@@ -119,7 +106,7 @@ class KDTree:
         radius per query. ``return_sorted`` sorts each query's indices
         (otherwise they come in Morton order, which is deterministic).
         """
-        q, single = _queries(x)
+        q, single = _validate.query_points("x", x)
         rr = np.ascontiguousarray(np.atleast_1d(np.asarray(r, dtype=np.float64)))
         if rr.ndim != 1 or (rr.shape[0] != 1 and rr.shape[0] != q.shape[0]):
             raise ValueError(f"r: expected a scalar or one radius per query ({q.shape[0]}), got shape {np.shape(r)}")
