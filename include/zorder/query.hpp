@@ -10,6 +10,12 @@
 //   pairs_within(exec, tree, r)                       ~ query_pairs (sorted (P, 2))
 //   overlap_pairs(exec, tree)                         the broad phase: overlapping boxes (P, 2)
 //   boxes_fill(exec, tree, lower, upper, nq, sorted)  primitives overlapping each query box (CSR)
+//   raycast(exec, tree, mesh, o, d, nr, tmin, tmax)   closest ray hits on a triangle BVH
+//   occluded(exec, tree, mesh, o, d, nr, tmin, tmax)  any hit (shadow rays)
+//
+// knn, radius_count and radius_fill also take the tree's triangle_source
+// (mesh) for triangle BVHs: distances are then exact distances to the
+// triangles, not to their boxes.
 //
 // Each runs one element function of detail/traverse.hpp per query through
 // exec::for_each; every query is independent, so results are identical for
@@ -98,14 +104,14 @@ vec3<double> query_point(const Q* x, std::int64_t q) {
 
 }  // namespace detail
 
-// The k nearest points of the tree to each of the nq queries x (nq, 3).
-// distance_upper_bound: only neighbours at distance < distance_upper_bound
-// (strictly, as scipy) are reported. Exact; k may exceed n. The output rows
-// themselves serve as each query's candidate heap, so there is no scratch.
-template <class T, class Q>
-knn_result knn(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq, std::int64_t k,
-               double distance_upper_bound = std::numeric_limits<double>::infinity()) {
-  detail::check_query_common(exec, tree, x, nq);
+namespace detail {
+
+// The shared body of every k-NN query; leaf_for(t, q) makes the leaf
+// distance of query point q (leaf_box_dist or leaf_triangle_dist).
+template <class T, class Q, class LeafFor>
+knn_result knn_with(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq, std::int64_t k,
+                    double distance_upper_bound, LeafFor leaf_for) {
+  check_query_common(exec, tree, x, nq);
   if (k < 1) throw std::invalid_argument("k: must be >= 1, got " + std::to_string(k));
   if (nq > 0 && k > std::numeric_limits<std::int64_t>::max() / 16 / nq)
     throw std::invalid_argument("k: " + std::to_string(k) + " neighbours for " + std::to_string(nq) +
@@ -119,31 +125,118 @@ knn_result knn(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq,
   res.k = k;
   res.distances = buffer<double>(std::size_t(nq * k));
   res.indices = buffer<index_t>(std::size_t(nq * k));
-  const tree_view<T> t = detail::view_of(tree);
+  const tree_view<T> t = view_of(tree);
   double* dist = res.distances.data();
   index_t* idx = res.indices.data();
   exec::for_each(exec, nq, [=](std::int64_t q) {
-    knn_row(t, detail::query_point(x, q), k, bound2, dist + q * k, idx + q * k);
+    const vec3<double> p = query_point(x, q);
+    knn_row(t, p, k, bound2, dist + q * k, idx + q * k, leaf_for(&t, p));
   });
   return res;
 }
 
-// Number of points within distance r (<= r) of each query: (nq,) counts.
-// r has nr == 1 (shared) or nr == nq (per-query) entries.
+template <class T>
+struct box_leaves {
+  ZORDER_HD leaf_box_dist<T> operator()(const tree_view<T>* t, const vec3<double>& q) const { return {t, q}; }
+};
+template <class T>
+struct triangle_leaves {
+  triangle_source<T> mesh;
+  ZORDER_HD leaf_triangle_dist<T> operator()(const tree_view<T>* t, const vec3<double>& q) const {
+    return {t, mesh, q};
+  }
+};
+
+// The mesh of a triangle query must be the tree's: as many triangles, and
+// faces within its vertices (refit keeps the face array, moves the vertices).
+template <class T>
+void check_mesh(const bvh<T>& tree, const triangle_source<T>& mesh) {
+  if (tree.point_leaves) throw std::invalid_argument("tree: was built over points, not triangles");
+  if (mesh.n != tree.n)
+    throw std::invalid_argument("mesh: has " + std::to_string(mesh.n) + " triangles, the tree " +
+                                std::to_string(tree.n));
+  if (!mesh.vertices || !mesh.faces) throw std::invalid_argument("mesh: vertices or faces is null");
+}
+
+}  // namespace detail
+
+// The k nearest primitives of the tree to each of the nq queries x (nq, 3):
+// points for a point BVH, boxes (distance 0 inside) otherwise.
+// distance_upper_bound: only neighbours at distance < distance_upper_bound
+// (strictly, as scipy) are reported. Exact; k may exceed n. The output rows
+// themselves serve as each query's candidate heap, so there is no scratch.
 template <class T, class Q>
-buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq,
-                                  const double* r, std::int64_t nr) {
-  detail::check_query_common(exec, tree, x, nq);
-  detail::check_radii(r, nr, nq);
+knn_result knn(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq, std::int64_t k,
+               double distance_upper_bound = std::numeric_limits<double>::infinity()) {
+  return detail::knn_with(exec, tree, x, nq, k, distance_upper_bound, detail::box_leaves<T>{});
+}
+
+// The k nearest triangles of a triangle BVH, by the exact distance to the
+// closest point of each triangle. mesh: the triangles the tree was built
+// over (or refitted to).
+template <class T, class Q>
+knn_result knn(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const Q* x, std::int64_t nq,
+               std::int64_t k, double distance_upper_bound = std::numeric_limits<double>::infinity()) {
+  detail::check_mesh(tree, mesh);
+  return detail::knn_with(exec, tree, x, nq, k, distance_upper_bound, detail::triangle_leaves<T>{mesh});
+}
+
+namespace detail {
+
+template <class T, class Q, class LeafFor>
+buffer<std::int64_t> radius_count_with(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq,
+                                       const double* r, std::int64_t nr, LeafFor leaf_for) {
+  check_query_common(exec, tree, x, nq);
+  check_radii(r, nr, nq);
   buffer<std::int64_t> counts(static_cast<std::size_t>(nq));
-  const tree_view<T> t = detail::view_of(tree);
+  const tree_view<T> t = view_of(tree);
   std::int64_t* c = counts.data();
   const std::int64_t step = nr == 1 ? 0 : 1;
   exec::for_each(exec, nq, [=](std::int64_t q) {
     const double rq = r[q * step];
-    c[q] = ball_count_one(t, detail::query_point(x, q), rq * rq);
+    const vec3<double> p = query_point(x, q);
+    c[q] = ball_count_one(t, p, rq * rq, leaf_for(&t, p));
   });
   return counts;
+}
+
+template <class T, class Q, class LeafFor>
+neighbor_lists radius_fill_with(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq,
+                                const double* r, std::int64_t nr, bool sorted, LeafFor leaf_for) {
+  check_query_common(exec, tree, x, nq);
+  check_radii(r, nr, nq);
+  neighbor_lists res;
+  res.offsets = buffer<std::int64_t>(static_cast<std::size_t>(nq + 1));
+  const tree_view<T> t = view_of(tree);
+  std::int64_t* off = res.offsets.data();
+  const std::int64_t step = nr == 1 ? 0 : 1;
+  exec::for_each(exec, nq, [=](std::int64_t q) {
+    const double rq = r[q * step];
+    const vec3<double> p = query_point(x, q);
+    off[q] = ball_count_one(t, p, rq * rq, leaf_for(&t, p));
+  });
+  off[nq] = exec::exclusive_scan(exec, off, off, nq);
+  res.indices = buffer<index_t>(static_cast<std::size_t>(off[nq]));
+  index_t* out = res.indices.data();
+  exec::for_each(exec, nq, [=](std::int64_t q) {
+    const double rq = r[q * step];
+    const vec3<double> p = query_point(x, q);
+    index_t* row = out + off[q];
+    const std::int64_t m = ball_fill_one(t, p, rq * rq, row, leaf_for(&t, p));
+    if (sorted) std::sort(row, row + m);
+  });
+  return res;
+}
+
+}  // namespace detail
+
+// Number of primitives within distance r (<= r) of each query: (nq,)
+// counts — points for a point BVH, boxes otherwise (distance 0 inside).
+// r has nr == 1 (shared) or nr == nq (per-query) entries.
+template <class T, class Q>
+buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq,
+                                  const double* r, std::int64_t nr) {
+  return detail::radius_count_with(exec, tree, x, nq, r, nr, detail::box_leaves<T>{});
 }
 
 template <class T, class Q>
@@ -151,40 +244,36 @@ buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const Q* 
   return radius_count(exec, tree, x, nq, &r, 1);
 }
 
-// The points within distance r (<= r) of each query, never truncated, as
+// The primitives within distance r (<= r) of each query, never truncated, as
 // CSR: count, exclusive scan, fill. sorted = true: each query's indices in
 // ascending input index order; false: the traversal order (ascending Morton
-// order of the points, deterministic).
+// order of the primitives, deterministic).
 template <class T, class Q>
 neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq, const double* r,
                            std::int64_t nr, bool sorted = true) {
-  detail::check_query_common(exec, tree, x, nq);
-  detail::check_radii(r, nr, nq);
-  neighbor_lists res;
-  res.offsets = buffer<std::int64_t>(static_cast<std::size_t>(nq + 1));
-  const tree_view<T> t = detail::view_of(tree);
-  std::int64_t* off = res.offsets.data();
-  const std::int64_t step = nr == 1 ? 0 : 1;
-  exec::for_each(exec, nq, [=](std::int64_t q) {
-    const double rq = r[q * step];
-    off[q] = ball_count_one(t, detail::query_point(x, q), rq * rq);
-  });
-  off[nq] = exec::exclusive_scan(exec, off, off, nq);
-  res.indices = buffer<index_t>(static_cast<std::size_t>(off[nq]));
-  index_t* out = res.indices.data();
-  exec::for_each(exec, nq, [=](std::int64_t q) {
-    const double rq = r[q * step];
-    index_t* row = out + off[q];
-    const std::int64_t m = ball_fill_one(t, detail::query_point(x, q), rq * rq, row);
-    if (sorted) std::sort(row, row + m);
-  });
-  return res;
+  return detail::radius_fill_with(exec, tree, x, nq, r, nr, sorted, detail::box_leaves<T>{});
 }
 
 template <class T, class Q>
 neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq, double r,
                            bool sorted = true) {
   return radius_fill(exec, tree, x, nq, &r, 1, sorted);
+}
+
+// radius_count / radius_fill for a triangle BVH: the exact distance to the
+// closest point of each triangle. mesh: the tree's triangles.
+template <class T, class Q>
+buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const Q* x,
+                                  std::int64_t nq, const double* r, std::int64_t nr) {
+  detail::check_mesh(tree, mesh);
+  return detail::radius_count_with(exec, tree, x, nq, r, nr, detail::triangle_leaves<T>{mesh});
+}
+
+template <class T, class Q>
+neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const Q* x,
+                           std::int64_t nq, const double* r, std::int64_t nr, bool sorted = true) {
+  detail::check_mesh(tree, mesh);
+  return detail::radius_fill_with(exec, tree, x, nq, r, nr, sorted, detail::triangle_leaves<T>{mesh});
 }
 
 // All pairs (i, j), i < j, of the tree's points at distance <= r, each once,
@@ -289,6 +378,99 @@ neighbor_lists boxes_fill(const cpu& exec, const bvh<T>& tree, const T* lower, c
     if (sorted) std::sort(row, row + m);
   });
   return out;
+}
+
+// ---------------------------------------------------------------------------
+// Rays (triangle BVHs).
+
+// Closest hits of nr rays: t (inf on a miss), prim (input triangle index, -1
+// on a miss) and Embree's barycentrics u, v (hit = (1-u-v) a + u b + v c).
+template <class T>
+struct ray_hits {
+  std::int64_t nr = 0;
+  buffer<T> t;
+  buffer<index_t> prim;
+  buffer<T> u, v;
+};
+
+namespace detail {
+
+// Rays must be finite with a non-zero direction; [tmin, tmax] a real
+// interval (tmax may be inf). NaN rays are refused rather than reported as
+// misses: a NaN ray is a bug upstream, and a silent miss would hide it.
+template <class T>
+void check_rays(const cpu& exec, const T* origins, const T* directions, std::int64_t nr, T tmin, T tmax) {
+  if (exec.threads < 0)
+    throw std::invalid_argument("threads: must be >= 1, got " + std::to_string(exec.threads));
+  if (nr < 0) throw std::invalid_argument("origins: number of rays must be >= 0, got " + std::to_string(nr));
+  if (nr > 0 && (!origins || !directions)) throw std::invalid_argument("origins: is null");
+  if (std::isnan(tmin) || std::isinf(tmin)) throw std::invalid_argument("tmin: must be finite");
+  if (std::isnan(tmax)) throw std::invalid_argument("tmax: must not be NaN");
+  if (tmin > tmax) throw std::invalid_argument("tmin: must be <= tmax");
+  for (std::int64_t i = 0; i < nr; ++i) {
+    const T* o = origins + 3 * i;
+    const T* d = directions + 3 * i;
+    for (int a = 0; a < 3; ++a) {
+      if (!std::isfinite(o[a]))
+        throw std::invalid_argument("origins: ray " + std::to_string(i) + " has a NaN or infinite coordinate");
+      if (!std::isfinite(d[a]))
+        throw std::invalid_argument("directions: ray " + std::to_string(i) + " has a NaN or infinite coordinate");
+    }
+    if (d[0] == T(0) && d[1] == T(0) && d[2] == T(0))
+      throw std::invalid_argument("directions: ray " + std::to_string(i) + " has a zero direction");
+  }
+}
+
+}  // namespace detail
+
+// The closest hit of each ray origins[i] + t directions[i], t in [tmin, tmax]
+// (both (nr, 3) row-major), on the triangles of a triangle BVH, ties in t by
+// lower triangle index. Watertight (detail/geometry.hpp); both faces hit;
+// degenerate triangles are never hit. mesh: the tree's triangles.
+template <class T>
+ray_hits<T> raycast(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const T* origins,
+                    const T* directions, std::int64_t nr, T tmin = T(0), T tmax = T(INFINITY)) {
+  detail::check_query_common<T, T>(exec, tree, nullptr, 0);
+  detail::check_mesh(tree, mesh);
+  detail::check_rays(exec, origins, directions, nr, tmin, tmax);
+  ray_hits<T> res;
+  res.nr = nr;
+  res.t = buffer<T>(static_cast<std::size_t>(nr));
+  res.prim = buffer<index_t>(static_cast<std::size_t>(nr));
+  res.u = buffer<T>(static_cast<std::size_t>(nr));
+  res.v = buffer<T>(static_cast<std::size_t>(nr));
+  const tree_view<T> t = detail::view_of(tree);
+  T* ot = res.t.data();
+  index_t* op = res.prim.data();
+  T* ou = res.u.data();
+  T* ov = res.v.data();
+  exec::for_each(exec, nr, [=](std::int64_t i) {
+    const detail::ray_data<T> r = detail::make_ray(origins + 3 * i, directions + 3 * i, tmin);
+    const ray_hit<T> h = ray_search(t, mesh, r, tmax, false);
+    ot[i] = h.t;
+    op[i] = h.prim;
+    ou[i] = h.u;
+    ov[i] = h.v;
+  });
+  return res;
+}
+
+// Whether each ray hits any triangle with t in [tmin, tmax] (shadow rays):
+// 1 or 0 per ray. Stops at the first hit found.
+template <class T>
+buffer<std::uint8_t> occluded(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const T* origins,
+                              const T* directions, std::int64_t nr, T tmin = T(0), T tmax = T(INFINITY)) {
+  detail::check_query_common<T, T>(exec, tree, nullptr, 0);
+  detail::check_mesh(tree, mesh);
+  detail::check_rays(exec, origins, directions, nr, tmin, tmax);
+  buffer<std::uint8_t> hit(static_cast<std::size_t>(nr));
+  const tree_view<T> t = detail::view_of(tree);
+  std::uint8_t* out = hit.data();
+  exec::for_each(exec, nr, [=](std::int64_t i) {
+    const detail::ray_data<T> r = detail::make_ray(origins + 3 * i, directions + 3 * i, tmin);
+    out[i] = ray_search(t, mesh, r, tmax, true).prim >= 0 ? 1 : 0;
+  });
+  return hit;
 }
 
 }  // namespace zorder

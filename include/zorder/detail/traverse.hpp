@@ -23,6 +23,8 @@
 #include <cstdint>
 
 #include "zorder/config.hpp"
+#include "zorder/detail/geometry.hpp"
+#include "zorder/detail/primitives.hpp"
 #include "zorder/types.hpp"
 
 namespace zorder {
@@ -212,6 +214,35 @@ struct knn_heap {
 
 }  // namespace detail
 
+// Leaf distances for knn_search / ball_search: the squared distance from the
+// query to the primitive of the leaf at a sorted position.
+//
+// The tree's own leaves: the point (point BVHs) or the box.
+template <class T>
+struct leaf_box_dist {
+  const tree_view<T>* t;
+  vec3<double> q;
+  ZORDER_HD double operator()(std::int64_t pos) const { return t->leaf_dist2(t->n - 1 + pos, q); }
+};
+
+// Triangles: the exact distance to the closest point of the triangle, clamped
+// from below by the distance to the leaf's box. The clamp changes a value
+// only by rounding (the triangle lies in its box), and keeps the invariant
+// that no leaf is nearer than any box above it in the computed values, so
+// pruning stays exact for the reported distances.
+template <class T>
+struct leaf_triangle_dist {
+  const tree_view<T>* t;
+  triangle_source<T> mesh;
+  vec3<double> q;
+  ZORDER_HD double operator()(std::int64_t pos) const {
+    const index_t* f = mesh.faces + 3 * t->order[pos];
+    const double d = detail::point_triangle_dist2(q, mesh.vertex(f[0]), mesh.vertex(f[1]), mesh.vertex(f[2]));
+    const double b = detail::box_dist2(*t, t->n - 1 + pos, q);
+    return d > b ? d : b;
+  }
+};
+
 // Subtrees of at most this many points are scanned, not descended (needs the
 // tree's node ranges; see tree_view).
 inline constexpr std::int64_t knn_bucket = 16;
@@ -223,14 +254,19 @@ inline constexpr std::int64_t knn_bucket = 16;
 // (the CPU backend passes the output row itself). Depth-first, nearer child
 // first, a node pruned when its box is farther than the current k-th
 // candidate (strictly) or not nearer than bound2.
-template <class T>
+//
+// leaf(pos) is the squared distance from q to the primitive of the leaf at
+// sorted position pos; it must never be below the box distance of that leaf
+// (true of points, boxes and, by a clamp, triangles: see leaf distances
+// below), which is what makes pruning on box_dist2 exact.
+template <class T, class LeafDist>
 ZORDER_HD std::int64_t knn_search(const tree_view<T>& t, const vec3<double>& q, std::int64_t k,
-                                  double bound2, double* d2, index_t* idx) {
+                                  double bound2, double* d2, index_t* idx, const LeafDist& leaf) {
   const std::int64_t n = t.n;
   detail::knn_heap h{d2, idx, k < n ? k : n, 0, bound2};
   if (h.capacity <= 0) return 0;
   if (n == 1) {
-    h.offer(detail::box_dist2(t, 0, q), t.order[0]);
+    h.offer(leaf(0), t.order[0]);
     return h.m;
   }
   if (!h.viable(detail::box_dist2(t, 0, q))) return 0;
@@ -257,13 +293,13 @@ ZORDER_HD std::int64_t knn_search(const tree_view<T>& t, const vec3<double>& q, 
     // beats descending through up to knn_bucket - 1 more boxes.
     if (t.range_first && t.range_last[node] - t.range_first[node] < knn_bucket) {
       for (std::int64_t p = t.range_first[node]; p <= t.range_last[node]; ++p)
-        h.offer(t.leaf_dist2(n - 1 + p, q), t.order[p]);
+        h.offer(leaf(p), t.order[p]);
       if (!pop()) break;
       continue;
     }
     const std::int64_t c[2] = {t.children[2 * node], t.children[2 * node + 1]};
     auto dist2 = [&](std::int64_t v) {
-      return t.is_leaf(v) ? t.leaf_dist2(v, q) : detail::box_dist2(t, v, q);
+      return t.is_leaf(v) ? leaf(t.leaf_position(v)) : detail::box_dist2(t, v, q);
     };
     const double dc[2] = {dist2(c[0]), dist2(c[1])};
     bool go[2];
@@ -294,10 +330,10 @@ ZORDER_HD std::int64_t knn_search(const tree_view<T>& t, const vec3<double>& q, 
 // dist[0..k) Euclidean distances ascending, idx[0..k) input indices; missing
 // neighbours (fewer than k points with distance < distance_upper_bound, or
 // k > n) are distance inf, index n. `bound2` is distance_upper_bound squared.
-template <class T>
+template <class T, class LeafDist>
 ZORDER_HD void knn_row(const tree_view<T>& t, const vec3<double>& q, std::int64_t k, double bound2,
-                       double* dist, index_t* idx) {
-  const std::int64_t m = knn_search(t, q, k, bound2, dist, idx);
+                       double* dist, index_t* idx, const LeafDist& leaf) {
+  const std::int64_t m = knn_search(t, q, k, bound2, dist, idx, leaf);
   for (std::int64_t j = 0; j < m; ++j) dist[j] = std::sqrt(dist[j]);
   for (std::int64_t j = m; j < k; ++j) {
     dist[j] = detail::inf_double();
@@ -310,18 +346,24 @@ ZORDER_HD void knn_row(const tree_view<T>& t, const vec3<double>& q, std::int64_
 // leaf positions lying wholly inside the ball — a whole subtree when its box's
 // farthest corner is within r, else single leaves — in ascending sorted
 // position order (left child first), so the output order is deterministic.
-template <class T, class Visit>
-ZORDER_HD void ball_search(const tree_view<T>& t, const vec3<double>& q, double r2, Visit& visit) {
+//
+// A leaf is inside when leaf(pos) <= r2 (leaf_box_dist: its point or box;
+// leaf_triangle_dist: its triangle). A subtree whose box lies wholly inside
+// the ball is taken whole: every primitive lies in its box.
+template <class T, class Visit, class LeafDist>
+ZORDER_HD void ball_search(const tree_view<T>& t, const vec3<double>& q, double r2, Visit& visit,
+                           const LeafDist& leaf) {
   index_t stack[traverse_stack_size];
   int sp = 0;
   stack[sp++] = 0;  // the root (the single leaf when n == 1)
   while (sp > 0) {
     const std::int64_t node = stack[--sp];
-    if (detail::box_dist2(t, node, q) > r2) continue;
     if (t.is_leaf(node)) {
-      visit(t.leaf_position(node), t.leaf_position(node));
+      const std::int64_t pos = t.leaf_position(node);
+      if (leaf(pos) <= r2) visit(pos, pos);
       continue;
     }
+    if (detail::box_dist2(t, node, q) > r2) continue;
     if (detail::box_max_dist2(t, node, q) <= r2) {
       visit(detail::first_leaf(t, node), detail::last_leaf(t, node));
       continue;
@@ -378,20 +420,23 @@ ZORDER_HD vec3<double> leaf_point(const tree_view<T>& t, std::int64_t pos) {
 
 }  // namespace detail
 
-// Element functions of the two-phase (count, then fill) radius query.
-template <class T>
-ZORDER_HD std::int64_t ball_count_one(const tree_view<T>& t, const vec3<double>& q, double r2) {
+// Element functions of the two-phase (count, then fill) radius query. leaf:
+// leaf_box_dist (points, boxes) or leaf_triangle_dist (triangles) for q.
+template <class T, class LeafDist>
+ZORDER_HD std::int64_t ball_count_one(const tree_view<T>& t, const vec3<double>& q, double r2,
+                                      const LeafDist& leaf) {
   detail::ball_count v;
-  ball_search(t, q, r2, v);
+  ball_search(t, q, r2, v, leaf);
   return v.count;
 }
 
-// Writes the input indices of the points within the ball to out (exactly
+// Writes the input indices of the primitives within the ball to out (exactly
 // ball_count_one entries), in the tree's traversal order; returns the count.
-template <class T>
-ZORDER_HD std::int64_t ball_fill_one(const tree_view<T>& t, const vec3<double>& q, double r2, index_t* out) {
+template <class T, class LeafDist>
+ZORDER_HD std::int64_t ball_fill_one(const tree_view<T>& t, const vec3<double>& q, double r2, index_t* out,
+                                     const LeafDist& leaf) {
   detail::ball_fill v{t.order, out, 0};
-  ball_search(t, q, r2, v);
+  ball_search(t, q, r2, v, leaf);
   return v.count;
 }
 
@@ -400,14 +445,16 @@ ZORDER_HD std::int64_t ball_fill_one(const tree_view<T>& t, const vec3<double>& 
 template <class T>
 ZORDER_HD std::int64_t pair_count_one(const tree_view<T>& t, std::int64_t pos, double r2) {
   detail::pair_count v{t.order, t.order[pos], 0};
-  ball_search(t, detail::leaf_point(t, pos), r2, v);
+  const vec3<double> q = detail::leaf_point(t, pos);
+  ball_search(t, q, r2, v, leaf_box_dist<T>{&t, q});
   return v.count;
 }
 
 template <class T>
 ZORDER_HD std::int64_t pair_fill_one(const tree_view<T>& t, std::int64_t pos, double r2, index_t* out) {
   detail::pair_fill v{t.order, t.order[pos], out, 0};
-  ball_search(t, detail::leaf_point(t, pos), r2, v);
+  const vec3<double> q = detail::leaf_point(t, pos);
+  ball_search(t, q, r2, v, leaf_box_dist<T>{&t, q});
   return v.count;
 }
 
@@ -490,6 +537,107 @@ ZORDER_HD std::int64_t overlap_fill_one(const tree_view<T>& t, std::int64_t pos,
   detail::pair_fill v{t.order, t.order[pos], out, 0};
   box_search(t, t.lower + 3 * leaf, t.upper + 3 * leaf, v);
   return v.count;
+}
+
+// ---------------------------------------------------------------------------
+// Rays against a triangle BVH: closest hit and any hit.
+
+// The result of one ray: t = inf and prim = -1 on a miss.
+template <class T>
+struct ray_hit {
+  T t;
+  index_t prim;
+  T u, v;
+};
+
+namespace detail {
+
+// The triangle of the leaf at sorted position pos.
+template <class T>
+ZORDER_HD bool ray_leaf(const tree_view<T>& t, const triangle_source<T>& mesh, const ray_data<T>& r,
+                        std::int64_t pos, T tmax, tri_hit<T>& h) {
+  const index_t* f = mesh.faces + 3 * t.order[pos];
+  return ray_triangle(r, mesh.vertex(f[0]), mesh.vertex(f[1]), mesh.vertex(f[2]), tmax, h);
+}
+
+// A box may hold a hit at t = best only if it is entered by best: pruning
+// compares with best widened by the slab test's own rounding bound, so a
+// triangle whose computed t rounds just below its box's computed entry is
+// never lost.
+template <class T>
+ZORDER_HD T widen(T best) {
+  return best + abs_(best) * (slab_far_scale<T>() - T(1));
+}
+
+}  // namespace detail
+
+// Element function: the ray r's hit on the mesh's triangles in [r.tmin, tmax]
+// — the closest one (ties in t by lower input index, so the answer does not
+// depend on the traversal), or with any_hit = true the first one found (only
+// whether there is one is then meaningful). Depth-first, nearer child first
+// (by box entry distance), a box pruned when its entry lies beyond the
+// closest hit so far. Same stack bound as knn_search: one pending entry per
+// internal node on the current path, plus one.
+template <class T>
+ZORDER_HD ray_hit<T> ray_search(const tree_view<T>& t, const triangle_source<T>& mesh,
+                                const detail::ray_data<T>& r, T tmax, bool any_hit) {
+  ray_hit<T> best{T(INFINITY), -1, T(0), T(0)};
+  T best_t = tmax;  // hits are accepted up to best_t (ties resolved by index)
+  detail::tri_hit<T> h;
+  auto offer = [&](std::int64_t pos) {
+    if (!detail::ray_leaf(t, mesh, r, pos, best_t, h)) return false;
+    const index_t prim = t.order[pos];
+    if (best.prim >= 0 && !(h.t < best.t || prim < best.prim)) return false;  // h.t <= best_t == best.t here
+    best = {h.t, prim, h.u, h.v};
+    best_t = h.t;
+    return true;
+  };
+  T tn;
+  if (t.n == 1) {
+    offer(0);
+    return best;
+  }
+  if (!detail::ray_box(r, t.lower, t.upper, tmax, tn)) return best;
+
+  index_t stack_node[traverse_stack_size];
+  T stack_t[traverse_stack_size];
+  int sp = 0;
+  std::int64_t node = 0;  // invariant: an internal node whose box the ray enters by best_t
+  for (;;) {
+    const std::int64_t c[2] = {t.children[2 * node], t.children[2 * node + 1]};
+    bool go[2] = {false, false};
+    T tc[2] = {T(0), T(0)};
+    for (int s = 0; s < 2; ++s) {
+      if (t.is_leaf(c[s])) {
+        if (offer(t.leaf_position(c[s])) && any_hit) return best;
+      } else {
+        go[s] = detail::ray_box(r, t.lower + 3 * c[s], t.upper + 3 * c[s], detail::widen(best_t), tc[s]);
+      }
+    }
+    if (go[0] && go[1]) {
+      const int near = tc[1] < tc[0] ? 1 : 0;  // equal: left first
+      stack_node[sp] = index_t(c[1 - near]);
+      stack_t[sp] = tc[1 - near];
+      ++sp;
+      node = c[near];
+      continue;
+    }
+    if (go[0] || go[1]) {
+      node = c[go[0] ? 0 : 1];
+      continue;
+    }
+    bool found = false;
+    while (sp > 0) {
+      --sp;
+      if (stack_t[sp] <= detail::widen(best_t)) {
+        node = stack_node[sp];
+        found = true;
+        break;
+      }
+    }
+    if (!found) break;
+  }
+  return best;
 }
 
 }  // namespace zorder

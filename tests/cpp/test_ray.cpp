@@ -1,0 +1,453 @@
+// Rays and triangle distances (query.hpp raycast / occluded, knn and
+// radius_fill on triangle BVHs) against brute force over every triangle:
+// the same watertight test applied to all triangles must give bit-identical
+// hits (the traversal loses nothing), an independent Moller-Trumbore test in
+// double must agree on the geometry, and a closed mesh must not leak rays
+// through its edges and vertices.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <cstring>
+#include <random>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "zorder/query.hpp"
+#include "zorder/zorder.hpp"
+
+using namespace zorder;
+
+namespace {
+
+const double inf = std::numeric_limits<double>::infinity();
+
+template <class T>
+struct mesh {
+  std::vector<T> v;
+  std::vector<index_t> f;
+  triangle_source<T> source() const {
+    return {v.data(), f.data(), std::int64_t(f.size() / 3), std::int64_t(v.size() / 3)};
+  }
+  std::int64_t size() const { return std::int64_t(f.size() / 3); }
+};
+
+// Random triangles in the unit cube, some tiny, some long and thin, a few
+// degenerate (repeated or collinear vertices).
+template <class T>
+mesh<T> random_soup(std::int64_t n, unsigned seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  mesh<T> m;
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double c[3] = {u(rng), u(rng), u(rng)};
+    const double s = (i % 7 == 0) ? 0.3 : 0.05;
+    double p[3][3];
+    for (auto& q : p)
+      for (int a = 0; a < 3; ++a) q[a] = c[a] + s * (u(rng) - 0.5);
+    if (i % 37 == 0)
+      for (int a = 0; a < 3; ++a) p[2][a] = p[1][a];  // zero area: repeated vertex
+    if (i % 41 == 0)
+      for (int a = 0; a < 3; ++a) p[2][a] = 0.5 * (p[0][a] + p[1][a]);  // zero area: collinear
+    for (auto& q : p)
+      for (int a = 0; a < 3; ++a) m.v.push_back(T(q[a]));
+    for (int k = 0; k < 3; ++k) m.f.push_back(index_t(3 * i + k));
+  }
+  return m;
+}
+
+// The unit square at z = 0 as a closed sheet of g x g cells, two triangles
+// each, sharing vertices (indexed mesh).
+template <class T>
+mesh<T> grid_sheet(int g) {
+  mesh<T> m;
+  for (int j = 0; j <= g; ++j)
+    for (int i = 0; i <= g; ++i) {
+      m.v.push_back(T(i) / T(g));
+      m.v.push_back(T(j) / T(g));
+      m.v.push_back(T(0));
+    }
+  auto id = [&](int i, int j) { return index_t(j * (g + 1) + i); };
+  for (int j = 0; j < g; ++j)
+    for (int i = 0; i < g; ++i) {
+      const index_t a = id(i, j), b = id(i + 1, j), c = id(i + 1, j + 1), d = id(i, j + 1);
+      m.f.insert(m.f.end(), {a, b, c});
+      m.f.insert(m.f.end(), {a, c, d});
+    }
+  return m;
+}
+
+template <class T>
+struct ray_set {
+  std::vector<T> o, d;
+  std::int64_t size() const { return std::int64_t(o.size() / 3); }
+  void add(double ox, double oy, double oz, double dx, double dy, double dz) {
+    o.insert(o.end(), {T(ox), T(oy), T(oz)});
+    d.insert(d.end(), {T(dx), T(dy), T(dz)});
+  }
+};
+
+// Rays from outside toward the cube, rays starting inside it, and rays with
+// zero direction components (parallel to box faces).
+template <class T>
+ray_set<T> random_rays(std::int64_t nr, unsigned seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  std::normal_distribution<double> g(0.0, 1.0);
+  ray_set<T> r;
+  for (std::int64_t i = 0; i < nr; ++i) {
+    const int kind = int(i % 4);
+    double o[3], d[3];
+    if (kind == 0) {  // from a sphere around the cube toward a point inside
+      double s[3] = {g(rng), g(rng), g(rng)};
+      const double len = std::sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2]);
+      for (int a = 0; a < 3; ++a) {
+        o[a] = 0.5 + 2.0 * s[a] / len;
+        d[a] = u(rng) - o[a];
+      }
+    } else if (kind == 1) {  // from inside, any direction
+      for (int a = 0; a < 3; ++a) {
+        o[a] = u(rng);
+        d[a] = g(rng);
+      }
+    } else if (kind == 2) {  // axis-aligned from inside: two zero components
+      for (int a = 0; a < 3; ++a) {
+        o[a] = u(rng);
+        d[a] = 0;
+      }
+      d[rng() % 3] = (rng() % 2) ? 1.0 : -1.0;
+    } else {  // one zero component, including signed zero
+      for (int a = 0; a < 3; ++a) {
+        o[a] = u(rng) * 1.2 - 0.1;
+        d[a] = g(rng);
+      }
+      d[rng() % 3] = (rng() % 2) ? 0.0 : -0.0;
+    }
+    r.add(o[0], o[1], o[2], d[0], d[1], d[2]);
+  }
+  return r;
+}
+
+// Brute force with the library's own watertight test over every triangle:
+// closest t, ties by lower index.
+template <class T>
+ray_hit<T> brute_hit(const mesh<T>& m, const ray_set<T>& rays, std::int64_t i, T tmin, T tmax) {
+  const auto r = detail::make_ray(rays.o.data() + 3 * i, rays.d.data() + 3 * i, tmin);
+  const auto src = m.source();
+  ray_hit<T> best{T(INFINITY), -1, T(0), T(0)};
+  for (std::int64_t p = 0; p < m.size(); ++p) {
+    detail::tri_hit<T> h;
+    const index_t* f = src.faces + 3 * p;
+    if (!detail::ray_triangle(r, src.vertex(f[0]), src.vertex(f[1]), src.vertex(f[2]), tmax, h)) continue;
+    if (best.prim < 0 || h.t < best.t) best = {h.t, index_t(p), h.u, h.v};
+  }
+  return best;
+}
+
+// Independent geometry: Moller-Trumbore in double, no culling. Returns t or
+// inf; ignores hits that graze an edge (|barycentric| within eps of 0), where
+// two correct tests may disagree.
+template <class T>
+double mt_hit(const mesh<T>& m, const double* o, const double* d, std::int64_t p, bool& grazing, double& plane_t) {
+  const auto src = m.source();
+  const index_t* f = src.faces + 3 * p;
+  double a[3], b[3], c[3];
+  for (int k = 0; k < 3; ++k) {
+    a[k] = double(src.vertices[3 * f[0] + k]);
+    b[k] = double(src.vertices[3 * f[1] + k]);
+    c[k] = double(src.vertices[3 * f[2] + k]);
+  }
+  const double e1[3] = {b[0] - a[0], b[1] - a[1], b[2] - a[2]};
+  const double e2[3] = {c[0] - a[0], c[1] - a[1], c[2] - a[2]};
+  const double pv[3] = {d[1] * e2[2] - d[2] * e2[1], d[2] * e2[0] - d[0] * e2[2], d[0] * e2[1] - d[1] * e2[0]};
+  const double det = e1[0] * pv[0] + e1[1] * pv[1] + e1[2] * pv[2];
+  grazing = false;
+  plane_t = inf;
+  if (det == 0) return inf;
+  const double tv[3] = {o[0] - a[0], o[1] - a[1], o[2] - a[2]};
+  const double u = (tv[0] * pv[0] + tv[1] * pv[1] + tv[2] * pv[2]) / det;
+  const double qv[3] = {tv[1] * e1[2] - tv[2] * e1[1], tv[2] * e1[0] - tv[0] * e1[2], tv[0] * e1[1] - tv[1] * e1[0]};
+  const double v = (d[0] * qv[0] + d[1] * qv[1] + d[2] * qv[2]) / det;
+  const double t = (e2[0] * qv[0] + e2[1] * qv[1] + e2[2] * qv[2]) / det;
+  plane_t = t;
+  const double eps = 1e-5;
+  const bool near = u > -eps && v > -eps && u + v < 1 + eps && t > -eps;
+  if (near && (std::abs(u) < eps || std::abs(v) < eps || std::abs(1 - u - v) < eps || std::abs(t) < eps))
+    grazing = true;
+  if (u < 0 || v < 0 || u + v > 1 || t < 0) return inf;
+  return t;
+}
+
+template <class T>
+class Rays : public ::testing::Test {};
+using Precisions = ::testing::Types<float, double>;
+TYPED_TEST_SUITE(Rays, Precisions);
+
+TYPED_TEST(Rays, ClosestHitEqualsBruteForceExactly) {
+  using T = TypeParam;
+  for (std::int64_t n : {1, 2, 3, 17, 400}) {
+    const auto m = random_soup<T>(n, unsigned(n));
+    const auto rays = random_rays<T>(400, 7u + unsigned(n));
+    for (int bits : {30, 63}) {
+      bvh_options o;
+      o.morton_bits = bits;
+      const auto tree = build_bvh(cpu{}, m.source(), o);
+      for (auto [tmin, tmax] : {std::pair<T, T>{T(0), T(INFINITY)}, {T(0.1), T(0.7)}}) {
+        const auto h = raycast(cpu{}, tree, m.source(), rays.o.data(), rays.d.data(), rays.size(), tmin, tmax);
+        const auto occ = occluded(cpu{}, tree, m.source(), rays.o.data(), rays.d.data(), rays.size(), tmin, tmax);
+        for (std::int64_t i = 0; i < rays.size(); ++i) {
+          const auto b = brute_hit(m, rays, i, tmin, tmax);
+          ASSERT_EQ(h.prim[i], b.prim) << "n=" << n << " ray " << i;
+          ASSERT_EQ(occ[i], b.prim >= 0 ? 1 : 0) << "n=" << n << " ray " << i;
+          if (b.prim < 0) {
+            EXPECT_TRUE(std::isinf(h.t[i]));
+            continue;
+          }
+          EXPECT_EQ(h.t[i], b.t);
+          EXPECT_EQ(h.u[i], b.u);
+          EXPECT_EQ(h.v[i], b.v);
+        }
+      }
+    }
+  }
+}
+
+TYPED_TEST(Rays, GeometryAgreesWithIndependentTest) {
+  using T = TypeParam;
+  const auto m = random_soup<T>(300, 3u);
+  const auto rays = random_rays<T>(600, 11u);
+  const auto tree = build_bvh(cpu{}, m.source());
+  const auto h = raycast(cpu{}, tree, m.source(), rays.o.data(), rays.d.data(), rays.size());
+  int compared = 0;
+  for (std::int64_t i = 0; i < rays.size(); ++i) {
+    double o[3], d[3];
+    for (int a = 0; a < 3; ++a) {
+      o[a] = double(rays.o[3 * i + a]);
+      d[a] = double(rays.d[3 * i + a]);
+    }
+    double best = inf;
+    std::int64_t arg = -1;
+    std::vector<double> graze_t, hit_t;
+    for (std::int64_t p = 0; p < m.size(); ++p) {
+      bool grazing;
+      double plane_t;
+      const double t = mt_hit(m, o, d, p, grazing, plane_t);
+      if (grazing) graze_t.push_back(plane_t);
+      if (t < inf) hit_t.push_back(t);
+      if (t < best) best = t, arg = p;
+    }
+    // Unsure where a triangle grazed at its edge could be the closest hit, or
+    // two hits nearly tie: both answers are then defensible.
+    bool unsure = false;
+    for (double t : graze_t) unsure |= t > -1e-5 && t <= best * (1 + 1e-5) + 1e-5;
+    for (double t : hit_t) unsure |= t != best && std::abs(t - best) < 1e-5 * std::max(1.0, best);
+    if (unsure) continue;
+    ++compared;
+    ASSERT_EQ(h.prim[i], arg) << "ray " << i;
+    if (arg >= 0) {
+      EXPECT_NEAR(double(h.t[i]), best, 1e-5 * std::max(1.0, best)) << "ray " << i;
+      // The barycentrics reproduce the hit point.
+      const index_t* f = m.f.data() + 3 * arg;
+      const double u = double(h.u[i]), v = double(h.v[i]);
+      for (int a = 0; a < 3; ++a) {
+        const double p = (1 - u - v) * double(m.v[3 * f[0] + a]) + u * double(m.v[3 * f[1] + a]) +
+                         v * double(m.v[3 * f[2] + a]);
+        EXPECT_NEAR(p, o[a] + double(h.t[i]) * d[a], 1e-4) << "ray " << i;
+      }
+    }
+  }
+  EXPECT_GT(compared, 300);
+}
+
+// A ray through any vertex or edge of a closed sheet must hit it: watertight.
+TYPED_TEST(Rays, WatertightThroughEdgesAndVertices) {
+  using T = TypeParam;
+  const int g = 16;
+  const auto m = grid_sheet<T>(g);
+  const auto tree = build_bvh(cpu{}, m.source());
+  ray_set<T> rays;
+  for (int j = 0; j <= 2 * g; ++j)
+    for (int i = 0; i <= 2 * g; ++i) {
+      const double x = double(i) / (2 * g), y = double(j) / (2 * g);  // vertices, edge midpoints, cell centres
+      rays.add(x, y, 1.0, 0, 0, -1);   // straight down
+      rays.add(x, y, -2.0, 0, 0, 1);   // from below (back faces)
+      if (i > 0 && j > 0 && i < 2 * g && j < 2 * g)
+        rays.add(x - 0.3, y - 0.2, 1.0, 0.3, 0.2, -1);  // slanted, through (about) the same point
+    }
+  const auto h = raycast(cpu{}, tree, m.source(), rays.o.data(), rays.d.data(), rays.size());
+  for (std::int64_t i = 0; i < rays.size(); ++i) {
+    ASSERT_GE(h.prim[i], 0) << "ray " << i << " leaked through the sheet";
+    const double expect = rays.o[3 * i + 2] < 0 ? 2.0 : 1.0;
+    EXPECT_NEAR(double(h.t[i]), expect, 1e-6);
+  }
+}
+
+TYPED_TEST(Rays, RaysInFacePlanesAndInsideBoxes) {
+  using T = TypeParam;
+  // Axis-aligned unit cube as 12 triangles.
+  mesh<T> m;
+  for (int c = 0; c < 8; ++c) m.v.insert(m.v.end(), {T(c & 1), T((c >> 1) & 1), T((c >> 2) & 1)});
+  const index_t faces[12][3] = {{0, 1, 3}, {0, 3, 2}, {4, 7, 5}, {4, 6, 7}, {0, 5, 1}, {0, 4, 5},
+                                {2, 3, 7}, {2, 7, 6}, {0, 2, 6}, {0, 6, 4}, {1, 5, 7}, {1, 7, 3}};
+  for (auto& f : faces) m.f.insert(m.f.end(), {f[0], f[1], f[2]});
+  const auto tree = build_bvh(cpu{}, m.source());
+  ray_set<T> rays;
+  rays.add(0.5, 0.5, 0.5, 1, 0, 0);    // from the centre: exits through x = 1 at t = 0.5
+  rays.add(0.5, 0.5, 0.5, 0, -1, 0);   // y = 0 at t = 0.5
+  rays.add(0.5, 0.5, 0.5, 0, 0, -2);   // z = 0 at t = 0.25
+  rays.add(-1, 0.5, 0.5, 1, 0, 0);     // from outside, parallel to four faces: x = 0 at t = 1
+  rays.add(-1, 0.0, 0.5, 1, 0, 0);     // in the plane y = 0 of the bottom face: hits the x = 0 face's edge
+  rays.add(-1, 2.0, 0.5, 1, 0, 0);     // parallel, outside: miss
+  rays.add(0.5, 0.5, 0.5, -0.0, 1, 0); // signed zero component
+  const auto h = raycast(cpu{}, tree, m.source(), rays.o.data(), rays.d.data(), rays.size());
+  const double expect[] = {0.5, 0.5, 0.25, 1.0, 1.0, inf, 0.5};
+  for (std::int64_t i = 0; i < rays.size(); ++i) {
+    if (std::isinf(expect[i])) {
+      EXPECT_EQ(h.prim[i], -1) << "ray " << i;
+      continue;
+    }
+    ASSERT_GE(h.prim[i], 0) << "ray " << i;
+    EXPECT_NEAR(double(h.t[i]), expect[i], 1e-6) << "ray " << i;
+  }
+}
+
+TEST(Rays, DegenerateTrianglesAreNeverHit) {
+  mesh<double> m;
+  m.v = {0, 0, 0, 1, 0, 0, 2, 0, 0, 0, 0, 0};  // collinear, and a repeated point
+  m.f = {0, 1, 2, 0, 3, 3};
+  const auto tree = build_bvh(cpu{}, m.source());
+  ray_set<double> rays;
+  rays.add(0.5, 0, 1, 0, 0, -1);
+  rays.add(-1, 0, 0, 1, 0, 0);  // along the degenerate segment
+  rays.add(0, 0, 1, 0, 0, -1);  // through the point
+  const auto h = raycast(cpu{}, tree, m.source(), rays.o.data(), rays.d.data(), rays.size());
+  for (std::int64_t i = 0; i < rays.size(); ++i) EXPECT_EQ(h.prim[i], -1);
+}
+
+TEST(Rays, SameResultForEveryThreadCount) {
+  const auto m = random_soup<float>(3000, 5u);
+  const auto rays = random_rays<float>(5000, 6u);
+  const auto tree = build_bvh(cpu{1}, m.source());
+  const auto a = raycast(cpu{1}, tree, m.source(), rays.o.data(), rays.d.data(), rays.size());
+  for (int threads : {2, 3}) {
+    const auto b = raycast(cpu{threads}, tree, m.source(), rays.o.data(), rays.d.data(), rays.size());
+    ASSERT_EQ(0, std::memcmp(a.prim.data(), b.prim.data(), a.prim.size() * sizeof(index_t)));
+    ASSERT_EQ(0, std::memcmp(a.t.data(), b.t.data(), a.t.size() * sizeof(float)));
+  }
+}
+
+TEST(Rays, BadInputIsRefused) {
+  const auto m = random_soup<float>(10, 1u);
+  const auto tree = build_bvh(cpu{}, m.source());
+  auto expect_error = [&](ray_set<float> r, float tmin, float tmax, const char* prefix) {
+    try {
+      raycast(cpu{}, tree, m.source(), r.o.data(), r.d.data(), r.size(), tmin, tmax);
+      ADD_FAILURE() << "no error for " << prefix;
+    } catch (const std::invalid_argument& e) {
+      EXPECT_EQ(std::string(e.what()).rfind(prefix, 0), 0u) << e.what();
+    }
+  };
+  ray_set<float> ok;
+  ok.add(0, 0, 0, 1, 0, 0);
+  ray_set<float> nan_o;
+  nan_o.add(NAN, 0, 0, 1, 0, 0);
+  ray_set<float> inf_d;
+  inf_d.add(0, 0, 0, INFINITY, 0, 0);
+  ray_set<float> zero_d;
+  zero_d.add(0, 0, 0, 0, 0, 0);
+  expect_error(nan_o, 0, INFINITY, "origins:");
+  expect_error(inf_d, 0, INFINITY, "directions:");
+  expect_error(zero_d, 0, INFINITY, "directions:");
+  expect_error(ok, 1, 0, "tmin:");
+  expect_error(ok, NAN, 1, "tmin:");
+  expect_error(ok, 0, NAN, "tmax:");
+  const auto other = random_soup<float>(11, 2u);
+  EXPECT_THROW(raycast(cpu{}, tree, other.source(), ok.o.data(), ok.d.data(), 1), std::invalid_argument);
+  std::vector<float> pts = {0, 0, 0, 1, 1, 1};
+  const auto ptree = build_bvh(cpu{}, point_source<float>{pts.data(), 2});
+  EXPECT_THROW(raycast(cpu{}, ptree, m.source(), ok.o.data(), ok.d.data(), 1), std::invalid_argument);
+  // No rays: empty results.
+  const auto none = raycast(cpu{}, tree, m.source(), ok.o.data(), ok.d.data(), 0);
+  EXPECT_EQ(none.prim.size(), 0u);
+}
+
+// Closest point on a triangle by dense barycentric sampling: an upper bound
+// on the exact distance that converges to it.
+double sampled_dist2(const double* p, const double* a, const double* b, const double* c) {
+  double best = inf;
+  const int s = 200;
+  for (int i = 0; i <= s; ++i)
+    for (int j = 0; i + j <= s; ++j) {
+      const double u = double(i) / s, v = double(j) / s;
+      double d2 = 0;
+      for (int k = 0; k < 3; ++k) {
+        const double x = (1 - u - v) * a[k] + u * b[k] + v * c[k] - p[k];
+        d2 += x * x;
+      }
+      best = std::min(best, d2);
+    }
+  return best;
+}
+
+TEST(TriangleDistance, MatchesSampledClosestPoint) {
+  std::mt19937_64 rng(9);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  for (int it = 0; it < 300; ++it) {
+    double a[3], b[3], c[3], p[3];
+    for (int k = 0; k < 3; ++k) a[k] = u(rng), b[k] = u(rng), c[k] = u(rng), p[k] = 2 * u(rng);
+    if (it % 10 == 0)
+      for (int k = 0; k < 3; ++k) c[k] = 0.5 * (a[k] + b[k]);  // degenerate
+    if (it % 10 == 1) p[0] = (a[0] + b[0] + c[0]) / 3, p[1] = (a[1] + b[1] + c[1]) / 3, p[2] = (a[2] + b[2] + c[2]) / 3;
+    const double exact = detail::point_triangle_dist2(vec3<double>{p[0], p[1], p[2]}, vec3<double>{a[0], a[1], a[2]},
+                                                      vec3<double>{b[0], b[1], b[2]}, vec3<double>{c[0], c[1], c[2]});
+    const double sampled = sampled_dist2(p, a, b, c);
+    EXPECT_LE(exact, sampled + 1e-12) << it;
+    EXPECT_NEAR(std::sqrt(exact), std::sqrt(sampled), 0.03) << it;  // sample spacing ~ 2/200 * edge
+  }
+}
+
+template <class T>
+std::vector<double> triangle_d2(const mesh<T>& m, const double* q) {
+  const auto src = m.source();
+  std::vector<double> d(std::size_t(m.size()));
+  for (std::int64_t p = 0; p < m.size(); ++p) {
+    const index_t* f = src.faces + 3 * p;
+    d[std::size_t(p)] =
+        detail::point_triangle_dist2(vec3<double>{q[0], q[1], q[2]}, src.vertex(f[0]), src.vertex(f[1]), src.vertex(f[2]));
+  }
+  return d;
+}
+
+TYPED_TEST(Rays, NearestTrianglesAndRadiusEqualBruteForce) {
+  using T = TypeParam;
+  const auto m = random_soup<T>(500, 21u);
+  const auto tree = build_bvh(cpu{}, m.source());
+  std::mt19937_64 rng(4);
+  std::uniform_real_distribution<double> u(-0.2, 1.2);
+  const std::int64_t nq = 200, k = 5;
+  std::vector<double> x(3 * nq);
+  for (auto& v : x) v = u(rng);
+  const auto res = knn(cpu{2}, tree, m.source(), x.data(), nq, k);
+  const double r = 0.08;
+  const auto lists = radius_fill(cpu{2}, tree, m.source(), x.data(), nq, &r, 1, true);
+  for (std::int64_t q = 0; q < nq; ++q) {
+    const auto d2 = triangle_d2(m, x.data() + 3 * q);
+    std::vector<std::pair<double, index_t>> all;
+    for (std::size_t p = 0; p < d2.size(); ++p) all.push_back({d2[p], index_t(p)});
+    std::sort(all.begin(), all.end());
+    for (std::int64_t j = 0; j < k; ++j) {
+      EXPECT_EQ(res.indices[std::size_t(q * k + j)], all[std::size_t(j)].second) << "query " << q;
+      EXPECT_NEAR(res.distances[std::size_t(q * k + j)], std::sqrt(all[std::size_t(j)].first), 1e-12);
+    }
+    std::vector<index_t> within;
+    for (std::size_t p = 0; p < d2.size(); ++p)
+      if (d2[p] <= r * r) within.push_back(index_t(p));
+    const std::vector<index_t> got(lists.indices.data() + lists.offsets[q], lists.indices.data() + lists.offsets[q + 1]);
+    EXPECT_EQ(got, within) << "query " << q;
+  }
+}
+
+}  // namespace
