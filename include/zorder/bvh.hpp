@@ -21,6 +21,7 @@
 
 #include "zorder/buffer.hpp"
 #include "zorder/config.hpp"
+#include "zorder/detail/agglomerative.hpp"
 #include "zorder/detail/boxes.hpp"
 #include "zorder/detail/morton.hpp"
 #include "zorder/detail/primitives.hpp"
@@ -31,11 +32,20 @@
 
 namespace zorder {
 
+// How the hierarchy is built from the sorted codes; both give bit-identical
+// trees (every array of bvh<T>), only the time differs (docs/benchmarks.md).
+enum class bvh_method {
+  karras,   // radix tree, one task per internal node (Figure 4), then the boxes bottom-up
+  apetrei,  // one fused bottom-up pass, hierarchy and boxes (Apetrei 2014, detail/agglomerative.hpp);
+            // its time is reported as `build`, and `boxes` is 0
+};
+
 struct bvh_options {
   int morton_bits = 63;          // 30 (uint32 codes) or 63 (uint64 codes)
   lmax_search search{};          // range-search tuning of Figure 4 (lines 5-8)
   bool keep_node_delta = false;  // also store each internal node's prefix length
   bool keep_ranges = false;      // also store each internal node's key range
+  bvh_method method = bvh_method::karras;  // same tree either way; the faster is the default
 };
 
 // Milliseconds per stage: the paper's Table 1 breakdown, plus the domain
@@ -219,6 +229,52 @@ void encode_and_sort(const cpu& exec, const Source& prims, const morton_domain<T
   sort_ms = ms_since(clock);
 }
 
+inline void check_method(bvh_method m) {
+  if (m != bvh_method::karras && m != bvh_method::apetrei)
+    throw std::invalid_argument("method: must be bvh_method::karras or bvh_method::apetrei, got " +
+                                std::to_string(int(m)));
+}
+
+// Stages "build" and "boxes" fused (bvh_method::apetrei): one bottom-up pass,
+// one task per leaf, the same arrays as the two passes below.
+template <int Bits, class T, class Source>
+void build_bvh_agglomerative(const cpu& exec, const Source& prims, const bvh_options& opt, bvh<T>& t,
+                             const buffer<morton_code_t<Bits>>& sorted,
+                             std::chrono::steady_clock::time_point& clock) {
+  const std::int64_t n = t.n;
+  t.children = buffer<index_t>(static_cast<std::size_t>(2 * (n - 1)));
+  t.parent = buffer<index_t>(static_cast<std::size_t>(2 * n - 1));
+  t.lower = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
+  t.upper = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
+  t.node_delta = buffer<std::int32_t>(opt.keep_node_delta ? static_cast<std::size_t>(n - 1) : 0);
+  const std::size_t nr = opt.keep_ranges ? static_cast<std::size_t>(n - 1) : 0;
+  t.range_first = buffer<index_t>(nr);
+  t.range_last = buffer<index_t>(nr);
+  buffer<std::uint32_t> visits(static_cast<std::size_t>(n - 1));
+  buffer<index_t> ends(static_cast<std::size_t>(2 * (n - 1)));
+  const morton_code_t<Bits>* k = sorted.data();
+  const index_t* ord = t.order.data();
+  index_t* ch = t.children.data();
+  index_t* par = t.parent.data();
+  T* lo = t.lower.data();
+  T* hi = t.upper.data();
+  index_t* end = ends.data();
+  std::uint32_t* vis = visits.data();
+  std::int32_t* nd = opt.keep_node_delta ? t.node_delta.data() : nullptr;
+  index_t* rf = opt.keep_ranges ? t.range_first.data() : nullptr;
+  index_t* rl = opt.keep_ranges ? t.range_last.data() : nullptr;
+  par[0] = -1;  // the root: internal node 0, or the single leaf when n == 1
+  exec::for_each_bottom_up_flagged(
+      exec, n, vis,
+      [=](std::int64_t b, std::uint32_t* v) { flag_shared_splits<Bits>(b, k, n, v, exec::shared_visit_bit); },
+      [=](std::int64_t i, auto visit) {
+        build_agglomerative_leaf<Bits, T>(i, prims, k, n, ord, vis, end, ch, par, lo, hi, rf, rl,
+                                          nd, visit);
+      });
+  t.timings.build = ms_since(clock);
+  t.timings.boxes = 0;
+}
+
 template <int Bits, class T, class Source>
 void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt, bvh<T>& t,
                     std::chrono::steady_clock::time_point& clock) {
@@ -228,6 +284,7 @@ void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt
     if constexpr (Bits == 30) return t.morton30; else return t.morton63;
   }();
   encode_and_sort<Bits>(exec, prims, t.domain, sorted, t.order, t.timings.morton, t.timings.sort, clock);
+  if (opt.method == bvh_method::apetrei) return build_bvh_agglomerative<Bits>(exec, prims, opt, t, sorted, clock);
 
   // Stage "build": the radix tree, one task per internal node (Figure 4).
   t.children = buffer<index_t>(static_cast<std::size_t>(2 * (n - 1)));
@@ -275,6 +332,7 @@ template <class T, template <class> class Source>
 bvh<T> build_bvh(const cpu& exec, const Source<T>& prims, const bvh_options& opt = {}) {
   static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
   detail::check_options(exec, opt.morton_bits);
+  detail::check_method(opt.method);
   const std::int64_t n = prims.size();
   detail::check_size(n, "primitives");
 

@@ -161,15 +161,21 @@ inline void flag_shared_path(const index_t* parent, std::int64_t n, std::int64_t
 }
 }  // namespace detail
 
+// The same pass where the tree is not known before it (it is built by the
+// pass itself: detail/agglomerative.hpp): flag_boundary(b, visits) must set
+// shared_visit_bit on every counter that tasks of leaves on both sides of the
+// batch boundary b (leaves b-1 and b) can reach; it runs once per boundary,
+// serially, after the counters are zeroed and before f runs.
 // `visits` must hold n-1 counters; their contents on entry do not matter.
-template <class F>
-void for_each_bottom_up(const cpu& c, std::int64_t n, const index_t* parent, std::uint32_t* visits, F f) {
+template <class FlagBoundary, class F>
+void for_each_bottom_up_flagged(const cpu& c, std::int64_t n, std::uint32_t* visits, FlagBoundary flag_boundary,
+                                F f) {
   const int p = n < 2048 ? 1 : thread_count(c);
   for_each(c, n - 1, [=](std::int64_t i) { visits[i] = 0; });
   for (int t = 1; t < p; ++t) {
     std::int64_t b, e;
     chunk(n, p, t, b, e);
-    if (b > 0 && b < n) detail::flag_shared_path(parent, n, b, visits);
+    if (b > 0 && b < n) flag_boundary(b, visits);
   }
   auto batch = [&](int t) {
     std::int64_t b, e;
@@ -182,6 +188,13 @@ void for_each_bottom_up(const cpu& c, std::int64_t n, const index_t* parent, std
   }
 #pragma omp parallel num_threads(p)
   batch(thread_id());
+}
+
+// `visits` must hold n-1 counters; their contents on entry do not matter.
+template <class F>
+void for_each_bottom_up(const cpu& c, std::int64_t n, const index_t* parent, std::uint32_t* visits, F f) {
+  for_each_bottom_up_flagged(
+      c, n, visits, [=](std::int64_t b, std::uint32_t* v) { detail::flag_shared_path(parent, n, b, v); }, f);
 }
 
 namespace detail {
