@@ -23,6 +23,7 @@
 #include "zorder/config.hpp"
 #include "zorder/detail/agglomerative.hpp"
 #include "zorder/detail/boxes.hpp"
+#include "zorder/detail/memory.hpp"
 #include "zorder/detail/morton.hpp"
 #include "zorder/detail/primitives.hpp"
 #include "zorder/detail/radix_tree.hpp"
@@ -335,6 +336,7 @@ bvh<T> build_bvh(const cpu& exec, const Source<T>& prims, const bvh_options& opt
   detail::check_method(opt.method);
   const std::int64_t n = prims.size();
   detail::check_size(n, "primitives");
+  detail::check_memory(detail::bvh_bytes(n, opt.morton_bits, sizeof(T), std::is_same_v<Source<T>, triangle_source<T>>), "primitives", "a BVH", n);
 
   bvh<T> t;
   t.n = n;

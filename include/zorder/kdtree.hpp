@@ -36,6 +36,7 @@ kdtree<T> build_kdtree(const cpu& exec, const Source<T>& points, const kdtree_op
   bo.keep_node_delta = true;
   bo.keep_ranges = true;  // lets queries scan small subtrees as buckets
   kdtree<T> k;
+  detail::check_memory(detail::kdtree_bytes(points.size(), opt.morton_bits, sizeof(T)), "points", "a k-d tree", points.size());
   k.tree = build_bvh(exec, points, bo);
   auto clock = std::chrono::steady_clock::now();
   const std::int64_t m = k.tree.n - 1;

@@ -108,6 +108,7 @@ void build_octree_bits(const cpu& exec, const Source& prims, octree<T>& t,
     throw std::invalid_argument("points: the octree would have " + std::to_string(M) +
                                 " nodes, more than int32 node numbers allow; lower max_level");
   t.num_nodes = M;
+  check_memory(octree_node_bytes(n, M, sizeof(T)), "points", "the nodes of an octree", n);
 
   // (7) emit the nodes and link parents (and children), then each point's leaf.
   const std::size_t uM = static_cast<std::size_t>(M);

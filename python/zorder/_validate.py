@@ -70,6 +70,22 @@ def morton_bits(b) -> int:
     return int(b)
 
 
+METHODS = ("karras", "apetrei")
+
+
+def method(m) -> str:
+    """The hierarchy builder: 'karras' (radix tree, then boxes) or 'apetrei'
+    (one fused bottom-up pass); both give bit-identical trees. None -> '' for
+    the core, which then keeps the library default (bvh_options{}.method)."""
+    if m is None:
+        return ""
+    if not isinstance(m, str):
+        raise TypeError(f"method: expected 'karras' or 'apetrei', got {m!r}")
+    if m not in METHODS:
+        raise ValueError(f"method: expected 'karras' or 'apetrei', got {m!r}")
+    return m
+
+
 def threads(t) -> int:
     """None (every core) -> 0 for the core; otherwise an int >= 1."""
     if t is None:

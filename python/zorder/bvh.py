@@ -39,28 +39,51 @@ class BVH:
 
     # -- builders --------------------------------------------------------
     @classmethod
-    def from_boxes(cls, lower, upper, *, morton_bits: int = 63, threads: int | None = None) -> "BVH":
-        """BVH over n axis-aligned boxes given by (n, 3) lower and upper corners."""
+    def from_boxes(
+        cls, lower, upper, *, morton_bits: int = 63, threads: int | None = None, method: str | None = None
+    ) -> "BVH":
+        """BVH over n axis-aligned boxes given by (n, 3) lower and upper corners.
+
+        ``method``: 'karras' (radix tree, then boxes) or 'apetrei' (one fused
+        bottom-up pass, timed as ``build`` with ``boxes`` 0); the trees are
+        bit-identical, only the build time differs. None: the library's
+        default, the faster of the two on our machine (docs/benchmarks.md)."""
         lower = _validate.coords("lower", lower)
         upper = _validate.coords("upper", upper, dtype=lower.dtype)
         if upper.shape != lower.shape:
             raise ValueError(f"upper: shape {upper.shape} differs from lower's {lower.shape}")
-        return cls(_core.build_boxes(lower, upper, _validate.morton_bits(morton_bits), _validate.threads(threads)))
-
-    @classmethod
-    def from_triangles(cls, vertices, faces, *, morton_bits: int = 63, threads: int | None = None) -> "BVH":
-        """BVH over a triangle mesh: vertices (V, 3) float, faces (F, 3) integer indices."""
-        vertices = _validate.coords("vertices", vertices)
-        faces = _validate.faces("faces", faces, vertices.shape[0])
         return cls(
-            _core.build_triangles(vertices, faces, _validate.morton_bits(morton_bits), _validate.threads(threads))
+            _core.build_boxes(
+                lower, upper, _validate.morton_bits(morton_bits), _validate.threads(threads), _validate.method(method)
+            )
         )
 
     @classmethod
-    def from_points(cls, points, *, morton_bits: int = 63, threads: int | None = None) -> "BVH":
-        """BVH over n points (n, 3); each leaf box is the point itself."""
+    def from_triangles(
+        cls, vertices, faces, *, morton_bits: int = 63, threads: int | None = None, method: str | None = None
+    ) -> "BVH":
+        """BVH over a triangle mesh: vertices (V, 3) float, faces (F, 3) integer
+        indices. ``method`` as in :meth:`from_boxes`."""
+        vertices = _validate.coords("vertices", vertices)
+        faces = _validate.faces("faces", faces, vertices.shape[0])
+        return cls(
+            _core.build_triangles(
+                vertices, faces, _validate.morton_bits(morton_bits), _validate.threads(threads), _validate.method(method)
+            )
+        )
+
+    @classmethod
+    def from_points(
+        cls, points, *, morton_bits: int = 63, threads: int | None = None, method: str | None = None
+    ) -> "BVH":
+        """BVH over n points (n, 3); each leaf box is the point itself.
+        ``method`` as in :meth:`from_boxes`."""
         points = _validate.coords("points", points)
-        return cls(_core.build_points(points, _validate.morton_bits(morton_bits), _validate.threads(threads)))
+        return cls(
+            _core.build_points(
+                points, _validate.morton_bits(morton_bits), _validate.threads(threads), _validate.method(method)
+            )
+        )
 
     # -- queries ---------------------------------------------------------
     def overlap_pairs(self, *, threads: int | None = None) -> np.ndarray:

@@ -83,29 +83,37 @@ zorder::cpu make_exec(int threads) {
   return zorder::cpu{threads};
 }
 
-zorder::bvh_options make_options(int morton_bits) {
+// method: "karras", "apetrei", or "" for the library default.
+zorder::bvh_options make_options(int morton_bits, const std::string& method = "") {
   zorder::bvh_options o;
   o.morton_bits = morton_bits;
+  if (method == "karras")
+    o.method = zorder::bvh_method::karras;
+  else if (method == "apetrei")
+    o.method = zorder::bvh_method::apetrei;
+  else if (!method.empty())
+    throw std::invalid_argument("method: expected 'karras' or 'apetrei', got '" + method + "'");
   return o;
 }
 
 template <class T>
-PyBVH build_boxes(coords_in<T> lower, coords_in<T> upper, int morton_bits, int threads) {
+PyBVH build_boxes(coords_in<T> lower, coords_in<T> upper, int morton_bits, int threads, const std::string& method) {
   if (lower.shape(0) != upper.shape(0))
     throw std::invalid_argument("upper: must have as many rows as lower");
   const zorder::box_source<T> src{lower.data(), upper.data(), std::int64_t(lower.shape(0))};
   const auto exec = make_exec(threads);
-  const auto opt = make_options(morton_bits);
+  const auto opt = make_options(morton_bits, method);
   nb::gil_scoped_release release;
   return PyBVH{{zorder::build_bvh(exec, src, opt)}, "boxes", {}};
 }
 
 template <class T>
-PyBVH build_triangles(coords_in<T> vertices, faces_in faces, int morton_bits, int threads) {
+PyBVH build_triangles(coords_in<T> vertices, faces_in faces, int morton_bits, int threads,
+                      const std::string& method) {
   const zorder::triangle_source<T> src{vertices.data(), faces.data(), std::int64_t(faces.shape(0)),
                                        std::int64_t(vertices.shape(0))};
   const auto exec = make_exec(threads);
-  const auto opt = make_options(morton_bits);
+  const auto opt = make_options(morton_bits, method);
   nb::gil_scoped_release release;
   PyBVH b{{zorder::build_bvh(exec, src, opt)}, "triangles", zorder::buffer<zorder::index_t>(3 * faces.shape(0))};
   std::copy(faces.data(), faces.data() + 3 * faces.shape(0), b.faces.data());
@@ -124,10 +132,10 @@ void refit_with(PyBVH& s, const Source& src, int threads) {
 }
 
 template <class T>
-PyBVH build_points(coords_in<T> points, int morton_bits, int threads) {
+PyBVH build_points(coords_in<T> points, int morton_bits, int threads, const std::string& method) {
   const zorder::point_source<T> src{points.data(), std::int64_t(points.shape(0))};
   const auto exec = make_exec(threads);
-  const auto opt = make_options(morton_bits);
+  const auto opt = make_options(morton_bits, method);
   nb::gil_scoped_release release;
   return PyBVH{{zorder::build_bvh(exec, src, opt)}, "points", {}};
 }
@@ -445,12 +453,14 @@ NB_MODULE(_core, m) {
   m.def("build_octree", &build_octree<double>, "points"_a, "max_level"_a, "morton_bits"_a, "threads"_a);
   m.def("build_kdtree", &build_kdtree<float>, "points"_a, "morton_bits"_a, "threads"_a);
   m.def("build_kdtree", &build_kdtree<double>, "points"_a, "morton_bits"_a, "threads"_a);
-  m.def("build_boxes", &build_boxes<float>, "lower"_a, "upper"_a, "morton_bits"_a, "threads"_a);
-  m.def("build_boxes", &build_boxes<double>, "lower"_a, "upper"_a, "morton_bits"_a, "threads"_a);
-  m.def("build_triangles", &build_triangles<float>, "vertices"_a, "faces"_a, "morton_bits"_a, "threads"_a);
-  m.def("build_triangles", &build_triangles<double>, "vertices"_a, "faces"_a, "morton_bits"_a, "threads"_a);
-  m.def("build_points", &build_points<float>, "points"_a, "morton_bits"_a, "threads"_a);
-  m.def("build_points", &build_points<double>, "points"_a, "morton_bits"_a, "threads"_a);
+  m.def("build_boxes", &build_boxes<float>, "lower"_a, "upper"_a, "morton_bits"_a, "threads"_a, "method"_a = "");
+  m.def("build_boxes", &build_boxes<double>, "lower"_a, "upper"_a, "morton_bits"_a, "threads"_a, "method"_a = "");
+  m.def("build_triangles", &build_triangles<float>, "vertices"_a, "faces"_a, "morton_bits"_a, "threads"_a,
+        "method"_a = "");
+  m.def("build_triangles", &build_triangles<double>, "vertices"_a, "faces"_a, "morton_bits"_a, "threads"_a,
+        "method"_a = "");
+  m.def("build_points", &build_points<float>, "points"_a, "morton_bits"_a, "threads"_a, "method"_a = "");
+  m.def("build_points", &build_points<double>, "points"_a, "morton_bits"_a, "threads"_a, "method"_a = "");
   m.def("time_sort", &time_sort<std::uint32_t>, "codes"_a, "bits"_a, "threads"_a, "repeats"_a);
   m.def("time_sort", &time_sort<std::uint64_t>, "codes"_a, "bits"_a, "threads"_a, "repeats"_a);
   m.def("max_threads", [] { return zorder::exec::thread_count(zorder::cpu{}); });
