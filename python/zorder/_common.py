@@ -10,3 +10,14 @@ def domain(core) -> tuple[np.ndarray, np.ndarray]:
     dt = np.dtype(core.dtype)
     lo = np.array([x, y, z], dtype=dt)
     return lo, (lo + dt.type(side)).astype(dt)
+
+
+def scipy_knn_shape(d: np.ndarray, i: np.ndarray, k: int, single: bool):
+    """(m, k) k-NN results in scipy.spatial.cKDTree.query's shapes: (m,) for
+    k = 1, scalars for a single (3,) query; indices as intp."""
+    i = i.astype(np.intp)
+    if k == 1:
+        d, i = d[:, 0], i[:, 0]
+    if single:
+        d, i = d[0], i[0]
+    return d, i

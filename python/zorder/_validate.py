@@ -111,3 +111,32 @@ def query_points(name: str, x) -> tuple[np.ndarray, bool]:
     if a.ndim != 2 or a.shape[1] != 3:
         raise ValueError(f"{name}: expected shape (3,) or (m, 3), got {np.shape(x)}")
     return np.ascontiguousarray(a, dtype=np.float64), single
+
+
+def neighbours(k) -> int:
+    """k of a k-nearest query: an int >= 1."""
+    if isinstance(k, bool) or not isinstance(k, numbers.Integral):
+        raise TypeError(f"k: expected an int >= 1, got {k!r}")
+    if k < 1:
+        raise ValueError(f"k: must be >= 1, got {k}")
+    return int(k)
+
+
+def upper_bound(name: str, b) -> float:
+    b = float(b)
+    if np.isnan(b):
+        raise ValueError(f"{name}: must not be NaN")
+    return b
+
+
+def radii(name: str, r, m: int) -> np.ndarray:
+    """A scalar radius or one per query (m,), float64, each >= 0 and not NaN."""
+    try:
+        rr = np.ascontiguousarray(np.atleast_1d(np.asarray(r, dtype=np.float64)))
+    except (TypeError, ValueError) as e:
+        raise TypeError(f"{name}: expected a real scalar or array, got {type(r).__name__}") from e
+    if rr.ndim != 1 or (rr.shape[0] != 1 and rr.shape[0] != m):
+        raise ValueError(f"{name}: expected a scalar or one radius per query ({m}), got shape {np.shape(r)}")
+    if np.any(np.isnan(rr)) or np.any(rr < 0):
+        raise ValueError(f"{name}: radii must be >= 0 and not NaN")
+    return rr

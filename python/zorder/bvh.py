@@ -1,9 +1,23 @@
 """The BVH facade: a binary radix tree over Morton-sorted primitives (Karras 2012)."""
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from . import _common, _core, _validate
+
+
+class RayHits(NamedTuple):
+    """Closest hits of R rays (each an (R,) array): ``t`` along the ray (inf on
+    a miss), ``prim`` the input triangle index (-1 on a miss), ``u``, ``v``
+    Embree's barycentrics: the hit point is (1-u-v) a + u b + v c for the
+    face's vertices (a, b, c). Unpacks as ``t, prim, u, v = bvh.raycast(...)``."""
+
+    t: np.ndarray
+    prim: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
 
 
 class BVH:
@@ -112,6 +126,67 @@ class BVH:
         lo, hi = _round_outwards(lo, hi, dt)
         f = self._core.query_boxes_f32 if dt == np.float32 else self._core.query_boxes_f64
         return f(lo, hi, bool(return_sorted), _validate.threads(threads))
+
+    def _rays(self, name: str, origins, directions):
+        if self.kind != "triangles":
+            raise ValueError(f"{name}: needs a BVH built from triangles, this one is over {self.kind}")
+        o, _ = _validate.query_points("origins", origins)
+        d, _ = _validate.query_points("directions", directions)
+        if o.shape != d.shape:
+            raise ValueError(f"directions: shape {d.shape} differs from origins' {o.shape}")
+        dt = self.dtype
+        f = self._core.raycast_f32 if dt == np.float32 else self._core.raycast_f64
+        return f, np.ascontiguousarray(o, dtype=dt), np.ascontiguousarray(d, dtype=dt)
+
+    def raycast(self, origins, directions, *, tmin: float = 0.0, tmax: float = np.inf,
+                threads: int | None = None) -> RayHits:
+        """The closest hit of each ray ``origins[i] + t * directions[i]``,
+        ``tmin <= t <= tmax``, on a triangle BVH: a :class:`RayHits`
+        ``(t, prim, u, v)`` of (R,) arrays. Directions need not be unit length
+        (t is in their units). Watertight (Woop, Benthin and Wald 2013): a ray
+        through a shared edge or vertex of a closed mesh never slips through;
+        both faces are hit; zero-area triangles never are; ties in t go to the
+        lower triangle index, so the answer is the same for every thread count.
+        Rays are computed in the tree's dtype. NaN or infinite rays and zero
+        directions raise ValueError (a silent miss would hide the bug
+        upstream); an empty (0, 3) input gives empty results."""
+        f, o, d = self._rays("raycast", origins, directions)
+        t, prim, u, v = f(o, d, float(tmin), float(tmax), False, _validate.threads(threads))
+        return RayHits(t, prim, u, v)
+
+    def occluded(self, origins, directions, *, tmin: float = 0.0, tmax: float = np.inf,
+                 threads: int | None = None) -> np.ndarray:
+        """Whether each ray hits any triangle with ``tmin <= t <= tmax`` (shadow
+        rays): an (R,) bool array; stops at the first hit found. Same rays and
+        rules as :meth:`raycast`."""
+        f, o, d = self._rays("occluded", origins, directions)
+        return f(o, d, float(tmin), float(tmax), True, _validate.threads(threads)).view(np.bool_)
+
+    def nearest(self, points, k: int = 1, *, distance_upper_bound: float = np.inf,
+                threads: int | None = None):
+        """The k nearest primitives of each query point, exactly: the distance
+        to the point (point BVHs), to the box (box BVHs; 0 inside it) or to the
+        closest point of the triangle (triangle BVHs), computed in float64.
+        Returns ``(distances, indices)`` in scipy.spatial.cKDTree.query's
+        shapes: (m,) for k = 1 (scalars for one (3,) point), else (m, k);
+        neighbours at distance < distance_upper_bound only; missing ones are
+        distance inf and index n; ties go to the lower input index."""
+        q, single = _validate.query_points("points", points)
+        k = _validate.neighbours(k)
+        bound = _validate.upper_bound("distance_upper_bound", distance_upper_bound)
+        d, i = self._core.nearest(q, k, bound, _validate.threads(threads))
+        return _common.scipy_knn_shape(d, i, k, single)
+
+    def query_radius(self, points, r, *, return_sorted: bool = True, threads: int | None = None):
+        """Input indices of the primitives within distance r (<= r) of each
+        query point — exact distances as in :meth:`nearest` — as CSR
+        ``(offsets, indices)``: query q's are ``indices[offsets[q]:offsets[q+1]]``
+        (offsets int64 (m+1,), indices int32). ``r``: a scalar or one radius
+        per query. Never truncated (count, then fill). ``return_sorted``:
+        ascending indices per query, else the tree's (deterministic) order."""
+        q, _ = _validate.query_points("points", points)
+        rr = _validate.radii("r", r, q.shape[0])
+        return self._core.radius(q, rr, bool(return_sorted), _validate.threads(threads))
 
     # -- refit and quality ---------------------------------------------------
     def _refit_arg(self, name: str, a, kind: str) -> np.ndarray:

@@ -80,20 +80,10 @@ class KDTree:
         lower index, so results are identical for every thread count.
         """
         q, single = _validate.query_points("x", x)
-        if isinstance(k, bool) or not isinstance(k, numbers.Integral):
-            raise TypeError(f"k: expected an int >= 1, got {k!r}")
-        if k < 1:
-            raise ValueError(f"k: must be >= 1, got {k}")
-        bound = float(distance_upper_bound)
-        if np.isnan(bound):
-            raise ValueError("distance_upper_bound: must not be NaN")
-        d, i = self._core.knn(q, int(k), bound, _workers(workers))
-        i = i.astype(np.intp)
-        if k == 1:
-            d, i = d[:, 0], i[:, 0]
-        if single:
-            d, i = d[0], i[0]
-        return d, i
+        k = _validate.neighbours(k)
+        bound = _validate.upper_bound("distance_upper_bound", distance_upper_bound)
+        d, i = self._core.knn(q, k, bound, _workers(workers))
+        return _common.scipy_knn_shape(d, i, k, single)
 
     def query_ball_point(self, x, r, *, workers=None, return_sorted=False, return_lists=False):
         """Indices of the points within distance r (<= r) of each query.
@@ -107,11 +97,7 @@ class KDTree:
         (otherwise they come in Morton order, which is deterministic).
         """
         q, single = _validate.query_points("x", x)
-        rr = np.ascontiguousarray(np.atleast_1d(np.asarray(r, dtype=np.float64)))
-        if rr.ndim != 1 or (rr.shape[0] != 1 and rr.shape[0] != q.shape[0]):
-            raise ValueError(f"r: expected a scalar or one radius per query ({q.shape[0]}), got shape {np.shape(r)}")
-        if np.any(np.isnan(rr)) or np.any(rr < 0):
-            raise ValueError("r: radii must be >= 0 and not NaN")
+        rr = _validate.radii("r", r, q.shape[0])
         off, idx = self._core.ball_point(q, rr, bool(return_sorted or return_lists), _workers(workers))
         idx = idx.astype(np.intp)
         if not return_lists:

@@ -11,6 +11,7 @@
 #include <cstdint>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
 #include <variant>
 
 #include "zorder/zorder.hpp"
@@ -43,6 +44,27 @@ struct either_precision {
 struct PyBVH : either_precision<zorder::bvh> {
   std::string kind;  // "boxes", "triangles" or "points"
   zorder::buffer<zorder::index_t> faces;  // triangle BVHs keep their faces, for refit_triangles
+  // ... and a copy of their vertices (the build's, or the last refit's), for
+  // rays and exact triangle distances; one of the two, in the tree's dtype.
+  zorder::buffer<float> vertices_f;
+  zorder::buffer<double> vertices_d;
+  std::int64_t num_vertices = 0;
+
+  template <class T>
+  zorder::buffer<T>& vertices() {
+    if constexpr (std::is_same_v<T, float>) return vertices_f; else return vertices_d;
+  }
+  template <class T>
+  void keep_vertices(const T* v, std::int64_t nv) {
+    vertices<T>() = zorder::buffer<T>(static_cast<std::size_t>(3 * nv));
+    std::copy(v, v + 3 * nv, vertices<T>().data());
+    num_vertices = nv;
+  }
+  template <class T>
+  zorder::triangle_source<T> mesh() const {
+    const auto& v = const_cast<PyBVH*>(this)->vertices<T>();
+    return {v.data(), faces.data(), std::int64_t(faces.size() / 3), num_vertices};
+  }
 };
 
 template <class T>
@@ -117,6 +139,7 @@ PyBVH build_triangles(coords_in<T> vertices, faces_in faces, int morton_bits, in
   nb::gil_scoped_release release;
   PyBVH b{{zorder::build_bvh(exec, src, opt)}, "triangles", zorder::buffer<zorder::index_t>(3 * faces.shape(0))};
   std::copy(faces.data(), faces.data() + 3 * faces.shape(0), b.faces.data());
+  b.keep_vertices(vertices.data(), std::int64_t(vertices.shape(0)));
   return b;
 }
 
@@ -151,6 +174,73 @@ nb::object query_boxes(const PyBVH& s, coords_in<T> lower, coords_in<T> upper, b
   zorder::neighbor_lists l = [&] {
     nb::gil_scoped_release release;
     return zorder::boxes_fill(exec, *tree, lower.data(), upper.data(), nq, sorted);
+  }();
+  const std::size_t total = l.indices.size();
+  return nb::make_tuple(owned(std::move(l.offsets), std::size_t(nq + 1), 0), owned(std::move(l.indices), total, 0));
+}
+
+template <class Tree>
+struct coord_of;
+template <class T>
+struct coord_of<zorder::bvh<T>> {
+  using type = T;
+};
+
+// Rays against a triangle BVH, in the tree's dtype: closest hits as
+// (t, prim, u, v), or any-hit flags (uint8) with any_hit.
+template <class T>
+nb::object cast_rays(const PyBVH& s, coords_in<T> origins, coords_in<T> directions, double tmin, double tmax,
+                     bool any_hit, int threads) {
+  const auto* tree = std::get_if<zorder::bvh<T>>(&s.tree);
+  if (!tree) throw std::invalid_argument("origins: rays must have the tree's dtype");
+  if (s.kind != "triangles") throw std::invalid_argument("raycast: needs a BVH built from triangles, this one is over " + s.kind);
+  if (origins.shape(0) != directions.shape(0))
+    throw std::invalid_argument("directions: must have as many rows as origins");
+  const auto exec = make_exec(threads);
+  const std::int64_t nr = std::int64_t(origins.shape(0));
+  const auto mesh = s.mesh<T>();
+  if (any_hit) {
+    zorder::buffer<std::uint8_t> hit = [&] {
+      nb::gil_scoped_release release;
+      return zorder::occluded(exec, *tree, mesh, origins.data(), directions.data(), nr, T(tmin), T(tmax));
+    }();
+    return owned(std::move(hit), std::size_t(nr), 0);
+  }
+  zorder::ray_hits<T> h = [&] {
+    nb::gil_scoped_release release;
+    return zorder::raycast(exec, *tree, mesh, origins.data(), directions.data(), nr, T(tmin), T(tmax));
+  }();
+  return nb::make_tuple(owned(std::move(h.t), std::size_t(nr), 0), owned(std::move(h.prim), std::size_t(nr), 0),
+                        owned(std::move(h.u), std::size_t(nr), 0), owned(std::move(h.v), std::size_t(nr), 0));
+}
+
+// k nearest primitives: exact distances to points, boxes or triangles.
+nb::object bvh_nearest(const PyBVH& s, queries_in x, std::int64_t k, double bound, int threads) {
+  const auto exec = make_exec(threads);
+  const std::int64_t nq = std::int64_t(x.shape(0));
+  zorder::knn_result r = [&] {
+    nb::gil_scoped_release release;
+    return s.visit([&](auto& t) {
+      using T = typename coord_of<std::decay_t<decltype(t)>>::type;
+      if (s.kind == "triangles") return zorder::knn(exec, t, s.mesh<T>(), x.data(), nq, k, bound);
+      return zorder::knn(exec, t, x.data(), nq, k, bound);
+    });
+  }();
+  return nb::make_tuple(owned(std::move(r.distances), std::size_t(nq), std::size_t(k)),
+                        owned(std::move(r.indices), std::size_t(nq), std::size_t(k)));
+}
+
+// Primitives within r of each query (CSR), exact distances as bvh_nearest.
+nb::object bvh_radius(const PyBVH& s, queries_in x, radii_in r, bool sorted, int threads) {
+  const auto exec = make_exec(threads);
+  const std::int64_t nq = std::int64_t(x.shape(0)), nr = std::int64_t(r.shape(0));
+  zorder::neighbor_lists l = [&] {
+    nb::gil_scoped_release release;
+    return s.visit([&](auto& t) {
+      using T = typename coord_of<std::decay_t<decltype(t)>>::type;
+      if (s.kind == "triangles") return zorder::radius_fill(exec, t, s.mesh<T>(), x.data(), nq, r.data(), nr, sorted);
+      return zorder::radius_fill(exec, t, x.data(), nq, r.data(), nr, sorted);
+    });
   }();
   const std::size_t total = l.indices.size();
   return nb::make_tuple(owned(std::move(l.offsets), std::size_t(nq + 1), 0), owned(std::move(l.indices), total, 0));
@@ -228,6 +318,7 @@ NB_MODULE(_core, m) {
              refit_with<float>(s, zorder::triangle_source<float>{v.data(), s.faces.data(),
                                                                  std::int64_t(s.faces.size() / 3), std::int64_t(v.shape(0))},
                                threads);
+             s.keep_vertices(v.data(), std::int64_t(v.shape(0)));
            },
            "vertices"_a, "threads"_a)
       .def("refit_triangles",
@@ -235,6 +326,7 @@ NB_MODULE(_core, m) {
              refit_with<double>(s, zorder::triangle_source<double>{v.data(), s.faces.data(),
                                                                    std::int64_t(s.faces.size() / 3), std::int64_t(v.shape(0))},
                                 threads);
+             s.keep_vertices(v.data(), std::int64_t(v.shape(0)));
            },
            "vertices"_a, "threads"_a)
       .def("sah_cost",
@@ -265,6 +357,12 @@ NB_MODULE(_core, m) {
              return query_boxes(s, lower, upper, sorted, threads);
            },
            "lower"_a, "upper"_a, "sorted"_a, "threads"_a)
+      .def("raycast_f32", &cast_rays<float>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a,
+           "threads"_a)
+      .def("raycast_f64", &cast_rays<double>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a,
+           "threads"_a)
+      .def("nearest", &bvh_nearest, "x"_a, "k"_a, "distance_upper_bound"_a, "threads"_a)
+      .def("radius", &bvh_radius, "x"_a, "r"_a, "sorted"_a, "threads"_a)
       .def("__len__", [](const PyBVH& s) { return s.visit([](auto& t) { return t.n; }); })
       .def_prop_ro("kind", [](const PyBVH& s) { return s.kind; })
       .def_prop_ro("dtype", [](const PyBVH& s) { return s.dtype(); })
