@@ -5,6 +5,11 @@
 builds a BVH over each mesh (the shipped Stanford Bunny by default) and prints
 the paper's Table 1 breakdown — milliseconds per stage, Mprims/s — beside the
 time of the sort alone on the same codes, for each thread count.
+
+    python -m zorder render [FILE] [--out image.png] [--size 640x480] [--shade normal|depth]
+
+builds a BVH over a mesh (the bunny by default), casts one primary ray per
+pixel, writes a PNG and prints the build time and Mrays/s.
 """
 from __future__ import annotations
 
@@ -137,6 +142,31 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_render(args) -> int:
+    from . import render
+
+    try:
+        w, h = (int(x) for x in args.size.lower().split("x"))
+    except ValueError:
+        raise SystemExit(f"--size: expected WIDTHxHEIGHT, e.g. 640x480; got {args.size!r}")
+    if w < 1 or h < 1 or w * h > 2**26:
+        raise SystemExit(f"--size: width and height must be >= 1 and at most 2^26 pixels; got {args.size!r}")
+    geom = io.load(args.file or io.shipped_mesh_path())
+    if geom.faces is None:
+        raise SystemExit(f"FILE: {geom.name} is a point cloud; render needs a triangle mesh")
+    threads = None if args.threads is None else _parse_threads(args.threads)[-1]
+    img, rep = render.render(geom.vertices, geom.faces, w, h, args.shade, threads)
+    render.write_png(args.out, img)
+    st = rep["stages"]
+    print(f"zorder render — {_cpu_name()}, {threads or max_threads()} threads")
+    print(f"{geom.name}: {rep['triangles']:,} triangles; BVH built in {rep['build_ms']:.2f} ms (best of 3) "
+          f"(morton {st['morton']:.2f}, sort {st['sort']:.2f}, build {st['build']:.2f}, boxes {st['boxes']:.2f} ms)")
+    print(f"{rep['rays']:,} primary rays ({w}x{h}) in {rep['cast_ms']:.2f} ms: {rep['mrays_per_s']:.2f} Mrays/s, "
+          f"{100 * rep['hit_fraction']:.1f}% hit")
+    print(f"wrote {args.out}")
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m zorder", description="zorder: parallel BVH construction (Karras 2012)")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -148,6 +178,13 @@ def main(argv=None) -> int:
     b.add_argument("--tree", choices=("bvh", "octree"), default="bvh",
                    help="bvh (Table 1, default) or octree over the key points (Table 2)")
     b.set_defaults(func=cmd_bench)
+    r = sub.add_parser("render", help="cast one primary ray per pixel and write a PNG")
+    r.add_argument("file", nargs="?", metavar="FILE", help="a triangle mesh (.npz, .ply, .obj, ...); default: the shipped bunny")
+    r.add_argument("--out", default="zorder_render.png", help="output PNG (default zorder_render.png)")
+    r.add_argument("--size", default="640x480", help="WIDTHxHEIGHT in pixels (default 640x480)")
+    r.add_argument("--shade", choices=("normal", "depth"), default="normal", help="shading (default normal)")
+    r.add_argument("--threads", default=None, help="thread count (default: all cores)")
+    r.set_defaults(func=cmd_render)
     args = p.parse_args(argv)
     if getattr(args, "repeats", 1) < 1:
         p.error("--repeats: must be >= 1")

@@ -1,0 +1,106 @@
+"""``python -m zorder render``: a picture from one primary ray per pixel.
+
+Builds a BVH over a mesh (the shipped Stanford Bunny by default), casts one
+ray per pixel from a pinhole camera framing the mesh, shades each hit by its
+face normal (a headlight plus the normal's direction as colour) or by depth,
+and writes a PNG. PNG encoding is a dozen lines over the standard library's
+zlib (the format needs nothing more), so rendering adds no dependency.
+"""
+from __future__ import annotations
+
+import struct
+import time
+import zlib
+
+import numpy as np
+
+from . import BVH
+
+
+def write_png(path: str, rgb: np.ndarray) -> None:
+    """Write an (H, W, 3) uint8 image as an 8-bit RGB PNG."""
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"rgb: expected an (H, W, 3) uint8 array, got {rgb.dtype} {rgb.shape}")
+    h, w, _ = rgb.shape
+    raw = b"".join(b"\x00" + rgb[y].tobytes() for y in range(h))  # filter type 0 per scanline
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+    with open(path, "wb") as f:
+        f.write(b"\x89PNG\r\n\x1a\n")
+        f.write(chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)))
+        f.write(chunk(b"IDAT", zlib.compress(raw, 6)))
+        f.write(chunk(b"IEND", b""))
+
+
+def camera_rays(lo: np.ndarray, hi: np.ndarray, width: int, height: int, view=(0.35, 0.25, 1.0), fov_deg=35.0):
+    """Primary rays of a pinhole camera looking at the box [lo, hi] from
+    direction `view` (y up), far enough that the box's bounding sphere fills
+    the frame: origins and (unnormalised) directions, (H*W, 3) float64."""
+    centre = (lo + hi) / 2
+    radius = np.linalg.norm(hi - lo) / 2
+    back = np.asarray(view, dtype=np.float64)
+    back /= np.linalg.norm(back)
+    half = np.tan(np.radians(fov_deg) / 2)
+    eye = centre + back * (radius / np.sin(np.radians(fov_deg) / 2))
+    fwd = -back
+    right = np.cross(fwd, [0.0, 1.0, 0.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    aspect = width / height
+    xs = ((np.arange(width) + 0.5) / width * 2 - 1) * half * aspect
+    ys = (1 - (np.arange(height) + 0.5) / height * 2) * half
+    X, Y = np.meshgrid(xs, ys)
+    d = fwd + X[..., None] * right + Y[..., None] * up
+    return np.broadcast_to(eye, d.shape).reshape(-1, 3).copy(), d.reshape(-1, 3)
+
+
+def shade(vertices, faces, hits, directions, width, height, mode="normal") -> np.ndarray:
+    """(H, W, 3) uint8: background grey, hits by normal or by depth."""
+    img = np.full((height * width, 3), 40, dtype=np.uint8)
+    hit = hits.prim >= 0
+    if mode == "depth":
+        t = hits.t[hit].astype(np.float64) * np.linalg.norm(directions[hit], axis=1)
+        near, far = t.min(initial=0.0), t.max(initial=1.0)
+        g = 1.0 - (t - near) / max(far - near, 1e-30)
+        img[hit] = (40 + 215 * g)[:, None].astype(np.uint8)
+    else:
+        tri = vertices[faces[hits.prim[hit]]].astype(np.float64)
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        n /= np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+        d = directions[hit] / np.linalg.norm(directions[hit], axis=1)[:, None]
+        n *= -np.sign(np.einsum("ij,ij->i", n, d))[:, None]  # face the camera (both faces are hit)
+        lambert = np.abs(np.einsum("ij,ij->i", n, d))
+        colour = 0.55 + 0.45 * n  # the normal's direction as a tint
+        img[hit] = np.clip(255 * (0.15 + 0.85 * lambert[:, None]) * colour, 0, 255).astype(np.uint8)
+    return img.reshape(height, width, 3)
+
+
+def render(vertices, faces, width=640, height=480, mode="normal", threads=None):
+    """Build, cast, shade: returns (image, report dict)."""
+    # Best of three builds: the first one also pays for page faults and the
+    # thread pool's start (python -m zorder bench reports both).
+    bvh, build_ms = None, np.inf
+    for _ in range(3):
+        del bvh
+        t0 = time.perf_counter()
+        bvh = BVH.from_triangles(vertices, faces, threads=threads)
+        build_ms = min(build_ms, (time.perf_counter() - t0) * 1e3)
+    v = np.asarray(vertices)
+    o, d = camera_rays(v.min(axis=0).astype(np.float64), v.max(axis=0).astype(np.float64), width, height)
+    bvh.raycast(o[:1], d[:1], threads=threads)  # warm-up: the thread pool, page-ins
+    t1 = time.perf_counter()
+    hits = bvh.raycast(o, d, threads=threads)
+    cast_s = time.perf_counter() - t1
+    img = shade(np.asarray(vertices), np.asarray(faces), hits, d, width, height, mode)
+    report = {
+        "triangles": len(bvh),
+        "build_ms": build_ms,
+        "stages": bvh.timings,
+        "rays": len(o),
+        "cast_ms": cast_s * 1e3,
+        "mrays_per_s": len(o) / cast_s / 1e6,
+        "hit_fraction": float((hits.prim >= 0).mean()),
+    }
+    return img, report
