@@ -184,10 +184,8 @@ for th in [0, -1, -(2**40)]:
     case(f"threads-{th}", ValueError, ["threads"], lambda th=th: B.from_points(P64, threads=th))
 for th in [1.0, 2.5, "2", True, False, [2], np.float32(2)]:
     case(f"threads-{th!r}", TypeError, ["threads"], lambda th=th: B.from_points(P64, threads=th))
-# options are checked for every builder
-case("boxes-threads-0", ValueError, ["threads"], lambda: B.from_boxes(P64, P64 + 1, threads=0))
-case("triangles-threads-0", ValueError, ["threads"], lambda: B.from_triangles(V64, F32, threads=0))
-case("boxes-morton_bits-31", ValueError, ["morton_bits"], lambda: B.from_boxes(P64, P64 + 1, morton_bits=31))
+# options are checked for every builder (threads=0 and morton_bits=31 for each
+# builder: rows of the table in docs/reliability.md, test_bad_input_table.py)
 case("triangles-morton_bits-str", TypeError, ["morton_bits"], lambda: B.from_triangles(V64, F32, morton_bits="x"))
 # keyword-only options
 case("positional-morton_bits", TypeError, [], lambda: B.from_points(P64, 30))
