@@ -423,30 +423,64 @@ void check_rays(const cpu& exec, const T* origins, const T* directions, std::int
 
 }  // namespace detail
 
-// The closest hit of each ray origins[i] + t directions[i], t in [tmin, tmax]
-// (both (nr, 3) row-major), on the triangles of a triangle BVH, ties in t by
-// lower triangle index. Watertight (detail/geometry.hpp); both faces hit;
-// degenerate triangles are never hit. mesh: the tree's triangles.
+// The packed copy of a triangle BVH that rays traverse (detail/traverse.hpp,
+// ray_node): build it once with make_ray_scene and cast many batches against
+// it; rebuild it after a refit (it copies boxes and vertices). The raycast /
+// occluded overloads that take the tree and mesh build one per call (an O(n)
+// parallel pass, ~1-2% of casting a million rays at the dragon's size).
 template <class T>
-ray_hits<T> raycast(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const T* origins,
-                    const T* directions, std::int64_t nr, T tmin = T(0), T tmax = T(INFINITY)) {
+struct ray_scene {
+  std::int64_t n = 0;
+  buffer<ray_node<T>> nodes;  // (n-1,)
+  buffer<T> tris;             // (n, 9)
+  buffer<index_t> order;      // (n,) input triangle of each leaf
+  ray_view<T> view() const { return {nodes.data(), tris.data(), order.data(), n}; }
+};
+
+template <class T>
+ray_scene<T> make_ray_scene(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh) {
   detail::check_query_common<T, T>(exec, tree, nullptr, 0);
   detail::check_mesh(tree, mesh);
+  ray_scene<T> s;
+  s.n = tree.n;
+  s.nodes = buffer<ray_node<T>>(static_cast<std::size_t>(tree.n - 1));
+  s.tris = buffer<T>(static_cast<std::size_t>(9 * tree.n));
+  s.order = buffer<index_t>(static_cast<std::size_t>(tree.n));
+  const tree_view<T> t = detail::view_of(tree);
+  ray_node<T>* nodes = s.nodes.data();
+  T* tris = s.tris.data();
+  index_t* order = s.order.data();
+  exec::for_each(exec, tree.n - 1, [=](std::int64_t i) { pack_ray_node(t, i, nodes); });
+  exec::for_each(exec, tree.n, [=](std::int64_t p) {
+    pack_ray_triangle(t, mesh, p, tris);
+    order[p] = t.order[p];
+  });
+  return s;
+}
+
+// The closest hit of each ray origins[i] + t directions[i], t in [tmin, tmax]
+// (both (nr, 3) row-major), on the triangles of a ray_scene, ties in t by
+// lower triangle index. Watertight (detail/geometry.hpp); both faces hit;
+// degenerate triangles are never hit.
+template <class T>
+ray_hits<T> raycast(const cpu& exec, const ray_scene<T>& scene, const T* origins, const T* directions,
+                    std::int64_t nr, T tmin = T(0), T tmax = T(INFINITY)) {
   detail::check_rays(exec, origins, directions, nr, tmin, tmax);
+  if (scene.n <= 0) throw std::invalid_argument("scene: is empty");
   ray_hits<T> res;
   res.nr = nr;
   res.t = buffer<T>(static_cast<std::size_t>(nr));
   res.prim = buffer<index_t>(static_cast<std::size_t>(nr));
   res.u = buffer<T>(static_cast<std::size_t>(nr));
   res.v = buffer<T>(static_cast<std::size_t>(nr));
-  const tree_view<T> t = detail::view_of(tree);
+  const ray_view<T> s = scene.view();
   T* ot = res.t.data();
   index_t* op = res.prim.data();
   T* ou = res.u.data();
   T* ov = res.v.data();
   exec::for_each(exec, nr, [=](std::int64_t i) {
     const detail::ray_data<T> r = detail::make_ray(origins + 3 * i, directions + 3 * i, tmin);
-    const ray_hit<T> h = ray_search(t, mesh, r, tmax, false);
+    const ray_hit<T> h = ray_search(s, r, tmax, false);
     ot[i] = h.t;
     op[i] = h.prim;
     ou[i] = h.u;
@@ -458,19 +492,34 @@ ray_hits<T> raycast(const cpu& exec, const bvh<T>& tree, const triangle_source<T
 // Whether each ray hits any triangle with t in [tmin, tmax] (shadow rays):
 // 1 or 0 per ray. Stops at the first hit found.
 template <class T>
-buffer<std::uint8_t> occluded(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const T* origins,
-                              const T* directions, std::int64_t nr, T tmin = T(0), T tmax = T(INFINITY)) {
-  detail::check_query_common<T, T>(exec, tree, nullptr, 0);
-  detail::check_mesh(tree, mesh);
+buffer<std::uint8_t> occluded(const cpu& exec, const ray_scene<T>& scene, const T* origins, const T* directions,
+                              std::int64_t nr, T tmin = T(0), T tmax = T(INFINITY)) {
   detail::check_rays(exec, origins, directions, nr, tmin, tmax);
+  if (scene.n <= 0) throw std::invalid_argument("scene: is empty");
   buffer<std::uint8_t> hit(static_cast<std::size_t>(nr));
-  const tree_view<T> t = detail::view_of(tree);
+  const ray_view<T> s = scene.view();
   std::uint8_t* out = hit.data();
   exec::for_each(exec, nr, [=](std::int64_t i) {
     const detail::ray_data<T> r = detail::make_ray(origins + 3 * i, directions + 3 * i, tmin);
-    out[i] = ray_search(t, mesh, r, tmax, true).prim >= 0 ? 1 : 0;
+    out[i] = ray_search(s, r, tmax, true).prim >= 0 ? 1 : 0;
   });
   return hit;
+}
+
+// The same on a triangle BVH and its mesh (the triangles it was built over or
+// refitted to), through a ray_scene made for the call.
+template <class T>
+ray_hits<T> raycast(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const T* origins,
+                    const T* directions, std::int64_t nr, T tmin = T(0), T tmax = T(INFINITY)) {
+  detail::check_rays(exec, origins, directions, nr, tmin, tmax);
+  return raycast(exec, make_ray_scene(exec, tree, mesh), origins, directions, nr, tmin, tmax);
+}
+
+template <class T>
+buffer<std::uint8_t> occluded(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const T* origins,
+                              const T* directions, std::int64_t nr, T tmin = T(0), T tmax = T(INFINITY)) {
+  detail::check_rays(exec, origins, directions, nr, tmin, tmax);
+  return occluded(exec, make_ray_scene(exec, tree, mesh), origins, directions, nr, tmin, tmax);
 }
 
 }  // namespace zorder

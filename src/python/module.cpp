@@ -9,6 +9,8 @@
 #include <nanobind/stl/pair.h>
 
 #include <cstdint>
+#include <memory>
+#include <mutex>
 #include <stdexcept>
 #include <string>
 #include <type_traits>
@@ -64,6 +66,33 @@ struct PyBVH : either_precision<zorder::bvh> {
   zorder::triangle_source<T> mesh() const {
     const auto& v = const_cast<PyBVH*>(this)->vertices<T>();
     return {v.data(), faces.data(), std::int64_t(faces.size() / 3), num_vertices};
+  }
+
+  // The packed copy rays traverse (zorder::ray_scene), made on the first
+  // raycast and dropped by refit; shared_ptr so a cast in flight keeps its
+  // scene. Guarded by a mutex: many Python threads may cast at once.
+  struct ray_cache {
+    std::mutex m;
+    std::shared_ptr<const zorder::ray_scene<float>> f;
+    std::shared_ptr<const zorder::ray_scene<double>> d;
+  };
+  std::unique_ptr<ray_cache> rays = std::make_unique<ray_cache>();
+
+  template <class T>
+  std::shared_ptr<const zorder::ray_scene<T>> ray_scene(const zorder::cpu& exec) const {
+    std::lock_guard<std::mutex> lock(rays->m);
+    auto& slot = [&]() -> std::shared_ptr<const zorder::ray_scene<T>>& {
+      if constexpr (std::is_same_v<T, float>) return rays->f; else return rays->d;
+    }();
+    if (!slot)
+      slot = std::make_shared<const zorder::ray_scene<T>>(
+          zorder::make_ray_scene(exec, std::get<zorder::bvh<T>>(tree), mesh<T>()));
+    return slot;
+  }
+  void drop_ray_scene() {
+    std::lock_guard<std::mutex> lock(rays->m);
+    rays->f.reset();
+    rays->d.reset();
   }
 };
 
@@ -151,6 +180,7 @@ void refit_with(PyBVH& s, const Source& src, int threads) {
   if (!tree) throw std::invalid_argument("refit: the coordinates must have the tree's dtype");
   const auto exec = make_exec(threads);
   nb::gil_scoped_release release;
+  s.drop_ray_scene();
   zorder::refit(exec, *tree, src);
 }
 
@@ -198,17 +228,16 @@ nb::object cast_rays(const PyBVH& s, coords_in<T> origins, coords_in<T> directio
     throw std::invalid_argument("directions: must have as many rows as origins");
   const auto exec = make_exec(threads);
   const std::int64_t nr = std::int64_t(origins.shape(0));
-  const auto mesh = s.mesh<T>();
   if (any_hit) {
     zorder::buffer<std::uint8_t> hit = [&] {
       nb::gil_scoped_release release;
-      return zorder::occluded(exec, *tree, mesh, origins.data(), directions.data(), nr, T(tmin), T(tmax));
+      return zorder::occluded(exec, *s.ray_scene<T>(exec), origins.data(), directions.data(), nr, T(tmin), T(tmax));
     }();
     return owned(std::move(hit), std::size_t(nr), 0);
   }
   zorder::ray_hits<T> h = [&] {
     nb::gil_scoped_release release;
-    return zorder::raycast(exec, *tree, mesh, origins.data(), directions.data(), nr, T(tmin), T(tmax));
+    return zorder::raycast(exec, *s.ray_scene<T>(exec), origins.data(), directions.data(), nr, T(tmin), T(tmax));
   }();
   return nb::make_tuple(owned(std::move(h.t), std::size_t(nr), 0), owned(std::move(h.prim), std::size_t(nr), 0),
                         owned(std::move(h.u), std::size_t(nr), 0), owned(std::move(h.v), std::size_t(nr), 0));

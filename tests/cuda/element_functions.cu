@@ -56,9 +56,39 @@ __global__ void queries(zorder::tree_view<T> t, const double* q, std::int64_t nq
   const std::int64_t j = std::int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (j >= nq) return;
   const zorder::vec3<double> x{q[3 * j], q[3 * j + 1], q[3 * j + 2]};
-  zorder::knn_row(t, x, 8, 1e300, d + 8 * j, idx + 8 * j);
-  counts[j] = zorder::ball_count_one(t, x, 0.01) + zorder::overlap_count_one(t, j);
+  zorder::knn_row(t, x, 8, 1e300, d + 8 * j, idx + 8 * j, zorder::leaf_box_dist<T>{&t, x});
+  counts[j] = zorder::ball_count_one(t, x, 0.01, zorder::leaf_box_dist<T>{&t, x}) + zorder::overlap_count_one(t, j);
 }
+
+// Triangle queries: packing the ray scene, closest and any hit, exact
+// point-triangle k-NN and radius counts.
+template <class T>
+__global__ void triangle_queries(zorder::tree_view<T> t, zorder::triangle_source<T> mesh, zorder::ray_node<T>* nodes,
+                                 T* tris, zorder::ray_view<T> scene, const T* o, const T* dir, std::int64_t nr,
+                                 T* hit_t, zorder::index_t* prim, double* d, zorder::index_t* idx,
+                                 std::int64_t* counts) {
+  const std::int64_t j = std::int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (j < t.n - 1) zorder::pack_ray_node(t, j, nodes);
+  if (j < t.n) zorder::pack_ray_triangle(t, mesh, j, tris);
+  if (j >= nr) return;
+  const auto r = zorder::detail::make_ray(o + 3 * j, dir + 3 * j, T(0));
+  const zorder::ray_hit<T> h = zorder::ray_search(scene, r, T(INFINITY), false);
+  hit_t[j] = h.t;
+  prim[j] = zorder::ray_search(scene, r, h.t, true).prim;
+  const zorder::vec3<double> x{double(o[3 * j]), double(o[3 * j + 1]), double(o[3 * j + 2])};
+  const zorder::leaf_triangle_dist<T> leaf{&t, mesh, x};
+  zorder::knn_row(t, x, 4, 1e300, d + 4 * j, idx + 4 * j, leaf);
+  counts[j] = zorder::ball_count_one(t, x, 0.01, leaf);
+}
+
+template __global__ void triangle_queries<float>(zorder::tree_view<float>, zorder::triangle_source<float>,
+                                                 zorder::ray_node<float>*, float*, zorder::ray_view<float>,
+                                                 const float*, const float*, std::int64_t, float*, zorder::index_t*,
+                                                 double*, zorder::index_t*, std::int64_t*);
+template __global__ void triangle_queries<double>(zorder::tree_view<double>, zorder::triangle_source<double>,
+                                                  zorder::ray_node<double>*, double*, zorder::ray_view<double>,
+                                                  const double*, const double*, std::int64_t, double*,
+                                                  zorder::index_t*, double*, zorder::index_t*, std::int64_t*);
 
 template __global__ void trees<30, float>(const std::uint32_t*, std::int64_t, std::int32_t*, const zorder::index_t*,
                                           std::uint32_t*, zorder::index_t*, const zorder::index_t*,

@@ -541,6 +541,40 @@ ZORDER_HD std::int64_t overlap_fill_one(const tree_view<T>& t, std::int64_t pos,
 
 // ---------------------------------------------------------------------------
 // Rays against a triangle BVH: closest hit and any hit.
+//
+// Rays are latency-bound: almost all their time is spent waiting for the next
+// node's and triangle's cache lines. They therefore read the tree through a
+// packed copy made for them (ray_scene in query.hpp):
+// - one ray_node per internal node i holding the boxes and links of up to
+//   four GRANDCHILDREN of i (a child that is a leaf takes one slot itself),
+//   boxes laid out [axis][slot] so the four slab tests vectorise. A ray steps
+//   from a node straight to its grandchildren, two levels at a time: half the
+//   node fetches of a binary walk, each one two adjacent cache lines. (Nodes
+//   at odd depth are packed too but never visited — each node is packed
+//   independently of its depth, in one parallel pass, at twice the memory of
+//   a depth-aware collapse.)
+// - the triangles' vertices copied in leaf order: one 36-byte record per
+//   triangle instead of an order, a face and three vertex lookups.
+// Measured in docs/benchmarks.md.
+
+inline constexpr int ray_slots = 4;
+
+// Slots of internal node i: lo[a][s], hi[a][s]; child[s] >= 0: an internal
+// node; < 0: the leaf at sorted position ~child[s]. Unused slots hold an
+// empty box (lo = +inf, hi = -inf), which no ray enters.
+template <class T>
+struct alignas(sizeof(T) == 4 ? 128 : 256) ray_node {
+  T lo[3][ray_slots];
+  T hi[3][ray_slots];
+  index_t child[ray_slots];
+};
+
+// Stack bound: a ray steps two binary levels per node, so a path holds at
+// most (96 + 1) / 2 + 1 = 49 nodes (traverse_stack_size's argument), each
+// leaving at most three siblings pending: 3 * 49 + 1 entries.
+inline constexpr int ray_stack_size = 160;
+static_assert(ray_stack_size >= 3 * ((traverse_max_code_bits + traverse_index_bits + 1) / 2 + 1) + 1,
+              "ray stack must hold the pending siblings of the deepest path");
 
 // The result of one ray: t = inf and prim = -1 on a miss.
 template <class T>
@@ -550,14 +584,69 @@ struct ray_hit {
   T u, v;
 };
 
+// What a ray sees: nodes (n-1), triangles (n x 9: a, b, c in leaf order),
+// order (n); for n = 1 the single triangle alone (no node).
+template <class T>
+struct ray_view {
+  const ray_node<T>* nodes;
+  const T* tris;
+  const index_t* order;
+  std::int64_t n;
+};
+
+// Element function: pack internal node i of the tree (0 <= i < n-1).
+template <class T>
+ZORDER_HD void pack_ray_node(const tree_view<T>& t, std::int64_t i, ray_node<T>* nodes) {
+  ray_node<T> r;
+  int k = 0;
+  auto put = [&](index_t node) {
+    const T* l = t.lower + 3 * std::int64_t(node);
+    const T* u = t.upper + 3 * std::int64_t(node);
+    for (int a = 0; a < 3; ++a) {
+      r.lo[a][k] = l[a];
+      r.hi[a][k] = u[a];
+    }
+    r.child[k] = t.is_leaf(node) ? index_t(~t.leaf_position(node)) : node;
+    ++k;
+  };
+  for (int c = 0; c < 2; ++c) {
+    const index_t ch = t.children[2 * i + c];
+    if (t.is_leaf(ch)) {
+      put(ch);
+    } else {
+      put(t.children[2 * std::int64_t(ch)]);
+      put(t.children[2 * std::int64_t(ch) + 1]);
+    }
+  }
+  for (; k < ray_slots; ++k) {
+    for (int a = 0; a < 3; ++a) {
+      r.lo[a][k] = T(INFINITY);
+      r.hi[a][k] = -T(INFINITY);
+    }
+    r.child[k] = 0;
+  }
+  nodes[i] = r;
+}
+
+// Element function: copy the triangle of sorted leaf pos.
+template <class T>
+ZORDER_HD void pack_ray_triangle(const tree_view<T>& t, const triangle_source<T>& mesh, std::int64_t pos, T* tris) {
+  const index_t* f = mesh.faces + 3 * t.order[pos];
+  T* out = tris + 9 * pos;
+  for (int k = 0; k < 3; ++k) {
+    const vec3<T> v = mesh.vertex(f[k]);
+    out[3 * k] = v.x;
+    out[3 * k + 1] = v.y;
+    out[3 * k + 2] = v.z;
+  }
+}
+
 namespace detail {
 
-// The triangle of the leaf at sorted position pos.
 template <class T>
-ZORDER_HD bool ray_leaf(const tree_view<T>& t, const triangle_source<T>& mesh, const ray_data<T>& r,
-                        std::int64_t pos, T tmax, tri_hit<T>& h) {
-  const index_t* f = mesh.faces + 3 * t.order[pos];
-  return ray_triangle(r, mesh.vertex(f[0]), mesh.vertex(f[1]), mesh.vertex(f[2]), tmax, h);
+ZORDER_HD bool ray_leaf(const ray_view<T>& s, const ray_data<T>& r, std::int64_t pos, T tmax, tri_hit<T>& h) {
+  const T* p = s.tris + 9 * pos;
+  return ray_triangle(r, vec3<T>{p[0], p[1], p[2]}, vec3<T>{p[3], p[4], p[5]}, vec3<T>{p[6], p[7], p[8]}, tmax, h);
 }
 
 // A box may hold a hit at t = best only if it is entered by best: pruning
@@ -569,61 +658,98 @@ ZORDER_HD T widen(T best) {
   return best + abs_(best) * (slab_far_scale<T>() - T(1));
 }
 
+// Slab tests of a node's four slots at once (the loops over the slots
+// vectorise); the same arithmetic as ray_box.
+template <class T>
+ZORDER_HD void ray_node_boxes(const ray_data<T>& r, const ray_node<T>& nd, T tmax, T tn[ray_slots],
+                              bool hit[ray_slots]) {
+  const T scale = slab_far_scale<T>();
+  T tnear[ray_slots], tfar[ray_slots];
+  for (int c = 0; c < ray_slots; ++c) {
+    tnear[c] = r.tmin;
+    tfar[c] = tmax;
+  }
+  for (int a = 0; a < 3; ++a) {
+    const T* near_plane = r.near_hi[a] ? nd.hi[a] : nd.lo[a];
+    const T* far_plane = r.near_hi[a] ? nd.lo[a] : nd.hi[a];
+    for (int c = 0; c < ray_slots; ++c) {
+      const T t0 = (near_plane[c] - r.org[a]) * r.inv[a];
+      const T t1 = (far_plane[c] - r.org[a]) * r.inv[a] * scale;
+      tnear[c] = t0 > tnear[c] ? t0 : tnear[c];
+      tfar[c] = t1 < tfar[c] ? t1 : tfar[c];
+    }
+  }
+  for (int c = 0; c < ray_slots; ++c) {
+    tn[c] = tnear[c];
+    hit[c] = tnear[c] <= tfar[c];
+  }
+}
+
 }  // namespace detail
 
-// Element function: the ray r's hit on the mesh's triangles in [r.tmin, tmax]
-// — the closest one (ties in t by lower input index, so the answer does not
+// Element function: the ray r's hit on the triangles in [r.tmin, tmax] —
+// the closest one (ties in t by lower input index, so the answer does not
 // depend on the traversal), or with any_hit = true the first one found (only
-// whether there is one is then meaningful). Depth-first, nearer child first
-// (by box entry distance), a box pruned when its entry lies beyond the
-// closest hit so far. Same stack bound as knn_search: one pending entry per
-// internal node on the current path, plus one.
+// whether there is one is then meaningful). Depth-first over the packed
+// nodes, nearer slots first (by box entry distance), a box pruned when its
+// entry lies beyond the closest hit so far; a leaf's box is tested before
+// its triangle.
 template <class T>
-ZORDER_HD ray_hit<T> ray_search(const tree_view<T>& t, const triangle_source<T>& mesh,
-                                const detail::ray_data<T>& r, T tmax, bool any_hit) {
+ZORDER_HD ray_hit<T> ray_search(const ray_view<T>& s, const detail::ray_data<T>& r, T tmax, bool any_hit) {
   ray_hit<T> best{T(INFINITY), -1, T(0), T(0)};
   T best_t = tmax;  // hits are accepted up to best_t (ties resolved by index)
   detail::tri_hit<T> h;
   auto offer = [&](std::int64_t pos) {
-    if (!detail::ray_leaf(t, mesh, r, pos, best_t, h)) return false;
-    const index_t prim = t.order[pos];
+    if (!detail::ray_leaf(s, r, pos, best_t, h)) return false;
+    const index_t prim = s.order[pos];
     if (best.prim >= 0 && !(h.t < best.t || prim < best.prim)) return false;  // h.t <= best_t == best.t here
     best = {h.t, prim, h.u, h.v};
     best_t = h.t;
     return true;
   };
-  T tn;
-  if (t.n == 1) {
+  if (s.n == 1) {
     offer(0);
     return best;
   }
-  if (!detail::ray_box(r, t.lower, t.upper, tmax, tn)) return best;
-
-  index_t stack_node[traverse_stack_size];
-  T stack_t[traverse_stack_size];
+  index_t stack_node[ray_stack_size];
+  T stack_t[ray_stack_size];
   int sp = 0;
-  std::int64_t node = 0;  // invariant: an internal node whose box the ray enters by best_t
+  // The root's box is the union of its slots': testing them is testing it.
+  std::int64_t node = 0;
   for (;;) {
-    const std::int64_t c[2] = {t.children[2 * node], t.children[2 * node + 1]};
-    bool go[2] = {false, false};
-    T tc[2] = {T(0), T(0)};
-    for (int s = 0; s < 2; ++s) {
-      if (t.is_leaf(c[s])) {
-        if (offer(t.leaf_position(c[s])) && any_hit) return best;
-      } else {
-        go[s] = detail::ray_box(r, t.lower + 3 * c[s], t.upper + 3 * c[s], detail::widen(best_t), tc[s]);
+    const ray_node<T>& nd = s.nodes[node];
+    T tc[ray_slots];
+    bool go[ray_slots];
+    detail::ray_node_boxes(r, nd, detail::widen(best_t), tc, go);
+    // Leaves now; entered internal slots sorted by entry distance (ties by
+    // slot), the nearest taken next, the others pushed farthest first.
+    int m = 0;
+    index_t next[ray_slots];
+    T next_t[ray_slots];
+    for (int c = 0; c < ray_slots; ++c) {
+      if (!go[c]) continue;
+      if (nd.child[c] < 0) {
+        if (offer(~nd.child[c]) && any_hit) return best;
+        continue;
       }
+      int j = m++;
+      while (j > 0 && tc[c] < next_t[j - 1]) {
+        next[j] = next[j - 1];
+        next_t[j] = next_t[j - 1];
+        --j;
+      }
+      next[j] = nd.child[c];
+      next_t[j] = tc[c];
     }
-    if (go[0] && go[1]) {
-      const int near = tc[1] < tc[0] ? 1 : 0;  // equal: left first
-      stack_node[sp] = index_t(c[1 - near]);
-      stack_t[sp] = tc[1 - near];
-      ++sp;
-      node = c[near];
-      continue;
-    }
-    if (go[0] || go[1]) {
-      node = c[go[0] ? 0 : 1];
+    const T limit = detail::widen(best_t);
+    while (m > 0 && next_t[m - 1] > limit) --m;  // beyond a hit found at this node
+    if (m > 0) {
+      for (int j = m - 1; j > 0; --j) {
+        stack_node[sp] = next[j];
+        stack_t[sp] = next_t[j];
+        ++sp;
+      }
+      node = next[0];
       continue;
     }
     bool found = false;
