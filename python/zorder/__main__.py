@@ -61,9 +61,11 @@ def _build(geom: io.Geometry, bits: int, threads: int, tree: str = "bvh"):
         if geom.octree_points is None:
             geom.octree_points = _key_points(geom)
         return Octree(geom.octree_points, morton_bits=bits, threads=threads)
+    # The paper's Table 1 separates build (radix tree) and boxes: the Karras
+    # builder, not the default fused one (which reports boxes as 0).
     if geom.faces is not None:
-        return BVH.from_triangles(geom.vertices, geom.faces, morton_bits=bits, threads=threads)
-    return BVH.from_points(geom.points, morton_bits=bits, threads=threads)
+        return BVH.from_triangles(geom.vertices, geom.faces, morton_bits=bits, threads=threads, method="karras")
+    return BVH.from_points(geom.points, morton_bits=bits, threads=threads, method="karras")
 
 
 def bench_geometry(geom: io.Geometry, bits: int, threads: list[int], repeats: int, tree: str = "bvh") -> list[dict]:
