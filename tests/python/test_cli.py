@@ -90,3 +90,60 @@ def test_bench_kdtree_driver(tmp_path):
                         "--repeats", "1"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "zorder" in r.stdout
+
+
+def _read_png(path):
+    """Decode an 8-bit RGB PNG written by zorder.render (filter type 0)."""
+    import struct
+    import zlib
+
+    data = open(path, "rb").read()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    pos, idat, w, h = 8, b"", 0, 0
+    while pos < len(data):
+        (length,) = struct.unpack(">I", data[pos:pos + 4])
+        tag, body = data[pos + 4:pos + 8], data[pos + 8:pos + 8 + length]
+        crc = struct.unpack(">I", data[pos + 8 + length:pos + 12 + length])[0]
+        assert crc == zlib.crc32(tag + body) & 0xFFFFFFFF
+        if tag == b"IHDR":
+            w, h, depth, colour = struct.unpack(">IIBB", body[:10])
+            assert (depth, colour) == (8, 2)
+        elif tag == b"IDAT":
+            idat += body
+        pos += 12 + length
+    raw = np.frombuffer(zlib.decompress(idat), dtype=np.uint8).reshape(h, 1 + 3 * w)
+    assert (raw[:, 0] == 0).all()
+    return raw[:, 1:].reshape(h, w, 3)
+
+
+@pytest.mark.parametrize("shade", ["normal", "depth"])
+def test_render_the_shipped_bunny(tmp_path, shade):
+    out = tmp_path / "bunny.png"
+    text = run("render", "--size", "64x48", "--shade", shade, "--out", str(out), "--threads", "2").stdout
+    assert "69,451 triangles" in text and "Mrays/s" in text and "BVH built in" in text
+    img = _read_png(out)
+    assert img.shape == (48, 64, 3)
+    background = (img == 40).all(axis=2)
+    # the bunny fills part of the frame, not all of it; the corners are empty
+    assert 0.05 < (~background).mean() < 0.8
+    assert background[0, 0] and background[-1, -1]
+
+
+def test_render_matches_the_library_raycast(tmp_path):
+    from zorder import render
+
+    g = io.load(io.shipped_mesh_path())
+    img, rep = render.render(g.vertices, g.faces, 40, 30)
+    o, d = render.camera_rays(g.vertices.min(0).astype(float), g.vertices.max(0).astype(float), 40, 30)
+    hits = zorder.BVH.from_triangles(g.vertices, g.faces).raycast(o, d)
+    assert ((hits.prim >= 0).reshape(30, 40) == ~(img == 40).all(axis=2)).all()
+    assert rep["rays"] == 1200 and rep["hit_fraction"] == pytest.approx((hits.prim >= 0).mean())
+
+
+def test_render_errors(tmp_path):
+    r = run("render", "--size", "axb", check=False)
+    assert r.returncode != 0 and "--size" in r.stderr
+    pts = tmp_path / "cloud.npz"
+    np.savez(pts, points=np.random.default_rng(0).random((10, 3)))
+    r = run("render", str(pts), check=False)
+    assert r.returncode != 0 and "point cloud" in r.stderr

@@ -421,3 +421,21 @@ def test_bad_nearest(args, kw, err, prefix):
 def test_bad_radius(r, prefix):
     with pytest.raises(ValueError, match="^" + prefix):
         _tri_bvh().query_radius([[0, 0, 0], [1, 1, 1], [2, 2, 2]], r)
+
+
+def test_many_python_threads_cast_on_one_tree():
+    """The ray scene is made once, under a lock, by whichever cast comes
+    first; every thread's result equals the serial one."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(10)
+    v, f = soup(rng, 3000, np.float32)
+    o, d = rays_mixed(rng, 500)
+    want = zorder.BVH.from_triangles(v, f).raycast(o, d, threads=1)
+    bvh = zorder.BVH.from_triangles(v, f)
+    with ThreadPoolExecutor(8) as ex:
+        got = list(ex.map(lambda _: (bvh.raycast(o, d, threads=1), bvh.occluded(o, d, threads=1)), range(16)))
+    for h, occ in got:
+        np.testing.assert_array_equal(h.prim, want.prim)
+        np.testing.assert_array_equal(h.t, want.t)
+        np.testing.assert_array_equal(occ, want.prim >= 0)
