@@ -2,7 +2,8 @@
 # Regenerate the numbers of docs/benchmarks.md on this machine:
 #   bash bench/run_all.sh [OUTDIR]      (default build/bench-results)
 # Needs: the package installed (pip install .), ../shared/data, and for the
-# peer columns Debian's libembree-dev, libhwy-dev, libtbb-dev, libboost-dev.
+# peer columns Debian's libembree-dev, libhwy-dev, libtbb-dev, libboost-dev,
+# libnanoflann-dev, libfcl-dev.
 # Run it on an otherwise idle machine; every table is best-of-N, and every
 # ratio in it is measured side by side in one run.
 set -euo pipefail
@@ -54,4 +55,7 @@ done | tee "$out/lmax.txt"
 done | tee "$out/embree.txt"
 
 [ -x build/bench/bench/bench_sort ] && ./build/bench/bench/bench_sort build/raw/stanford_dragon_871k 7 | tee "$out/sort.txt"
+# Queries of issue 4: rays vs Embree 3, broad phase vs FCL, refit, kNN vs nanoflann.
+[ -x build/bench/bench/bench_queries ] && ./build/bench/bench/bench_queries build/raw/stanford_dragon_871k \
+  build/raw/lidar_autzen_trim_110k.f64 build/raw/lidar_aerial_france_698k.f64 --rounds 5 | tee "$out/queries.txt"
 echo "results in $out"
