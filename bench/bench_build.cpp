@@ -1,21 +1,48 @@
 // Per-stage BVH build times (the paper's Table 1) on a raw mesh, best of N,
 // for both code widths and threads 1..nproc, beside the sort alone on the
-// same codes. Usage: bench_build <mesh-stem> [repeats] [lmax_initial lmax_shift]
-// or bench_build --synthetic N [repeats]: a random triangle soup of N triangles
-// (the tiny run CTest uses so this driver never rots).
+// same codes, for both hierarchy builders side by side in one process:
+// Karras (radix tree, then boxes) and Apetrei (one fused bottom-up pass,
+// reported as `build` with `boxes` 0). The repeats alternate the two methods,
+// so both see the same machine state.
+// Usage: bench_build [--method karras|apetrei|both] <mesh-stem> [repeats] [lmax_initial lmax_shift]
+// or bench_build [--method M] --synthetic N [repeats]: a random triangle soup
+// of N triangles (the tiny run CTest uses so this driver never rots).
+// Column `tree` is the best build + boxes over the repeats, the part the two
+// methods differ in; `vs karras` is the ratio of the Karras `tree` to this
+// method's (> 1: this method is faster).
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
 #include <random>
 #include <string>
+#include <vector>
 
 #include "mesh_io.hpp"
 #include "zorder/zorder.hpp"
 
 int main(int argc, char** argv) {
+  std::vector<zorder::bvh_method> methods = {zorder::bvh_method::karras, zorder::bvh_method::apetrei};
+  std::vector<char*> args(argv, argv + argc);
+  for (std::size_t a = 1; a + 1 < args.size(); ++a)
+    if (std::string(args[a]) == "--method") {
+      const std::string m = args[a + 1];
+      if (m == "karras")
+        methods = {zorder::bvh_method::karras};
+      else if (m == "apetrei")
+        methods = {zorder::bvh_method::apetrei};
+      else if (m != "both") {
+        std::fprintf(stderr, "method: expected karras, apetrei or both, got %s\n", m.c_str());
+        return 2;
+      }
+      args.erase(args.begin() + std::ptrdiff_t(a), args.begin() + std::ptrdiff_t(a) + 2);
+      break;
+    }
+  argc = int(args.size());
+  argv = args.data();
   if (argc < 2) {
-    std::fprintf(stderr, "usage: %s <mesh-stem> [repeats] [lmax_initial lmax_shift]\n", argv[0]);
+    std::fprintf(stderr, "usage: %s [--method karras|apetrei|both] <mesh-stem> [repeats] [lmax_initial lmax_shift]\n",
+                 argv[0]);
     return 2;
   }
   bench::mesh m;
@@ -39,30 +66,45 @@ int main(int argc, char** argv) {
   const int maxt = zorder::exec::thread_count(zorder::cpu{});
   std::printf("%lld triangles, lmax start %d growth x%d, best of %d\n", (long long)m.num_faces(),
               opt.search.initial, 1 << opt.search.growth_shift, repeats);
-  std::printf("bits thr   bounds   morton     sort    build    boxes    total | sort-alone\n");
+  std::printf("bits thr method   bounds   morton     sort    build    boxes    total |     tree vs karras | sort-alone\n");
   for (int bits : {30, 63}) {
     opt.morton_bits = bits;
     for (int t = 1; t <= maxt; ++t) {
-      zorder::bvh_timings best;
-      best.total = 1e300;
+      const std::size_t nm = methods.size();
+      std::vector<zorder::bvh_timings> best(nm);
+      std::vector<double> best_tree(nm, 1e300);
+      for (auto& b : best) b.total = 1e300;
       double sort_alone = 1e300;
       for (int r = 0; r < repeats; ++r) {
-        const auto tree = zorder::build_bvh(zorder::cpu{t}, src, opt);
-        if (tree.timings.total < best.total) best = tree.timings;
-        const auto t0 = std::chrono::steady_clock::now();
-        zorder::buffer<zorder::index_t> order(tree.n);
-        if (bits == 30) {
-          zorder::buffer<std::uint32_t> s(tree.n);
-          zorder::exec::sort_codes(zorder::cpu{t}, tree.morton30.data(), tree.n, 30, s.data(), order.data());
-        } else {
-          zorder::buffer<std::uint64_t> s(tree.n);
-          zorder::exec::sort_codes(zorder::cpu{t}, tree.morton63.data(), tree.n, 63, s.data(), order.data());
+        for (std::size_t k = 0; k < nm; ++k) {
+          opt.method = methods[k];
+          const auto tree = zorder::build_bvh(zorder::cpu{t}, src, opt);
+          if (tree.timings.total < best[k].total) best[k] = tree.timings;
+          best_tree[k] = std::min(best_tree[k], tree.timings.build + tree.timings.boxes);
+          if (k != 0) continue;
+          const auto t0 = std::chrono::steady_clock::now();
+          zorder::buffer<zorder::index_t> order(tree.n);
+          if (bits == 30) {
+            zorder::buffer<std::uint32_t> s(tree.n);
+            zorder::exec::sort_codes(zorder::cpu{t}, tree.morton30.data(), tree.n, 30, s.data(), order.data());
+          } else {
+            zorder::buffer<std::uint64_t> s(tree.n);
+            zorder::exec::sort_codes(zorder::cpu{t}, tree.morton63.data(), tree.n, 63, s.data(), order.data());
+          }
+          sort_alone = std::min(
+              sort_alone, std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
         }
-        sort_alone = std::min(sort_alone,
-                              std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
       }
-      std::printf("%4d %3d %8.2f %8.2f %8.2f %8.2f %8.2f %8.2f | %8.2f\n", bits, t, best.bounds, best.morton,
-                  best.sort, best.build, best.boxes, best.total, sort_alone);
+      for (std::size_t k = 0; k < nm; ++k) {
+        const auto& b = best[k];
+        const bool karras = methods[k] == zorder::bvh_method::karras;
+        char ratio[16] = "        ";
+        if (methods[0] == zorder::bvh_method::karras && !karras)
+          std::snprintf(ratio, sizeof ratio, "%7.2fx", best_tree[0] / best_tree[k]);
+        std::printf("%4d %3d %-7s %8.2f %8.2f %8.2f %8.2f %8.2f %8.2f | %8.2f %s | %8.2f\n", bits, t,
+                    karras ? "karras" : "apetrei", b.bounds, b.morton, b.sort, b.build, b.boxes, b.total,
+                    best_tree[k], ratio, sort_alone);
+      }
     }
   }
 }

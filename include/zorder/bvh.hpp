@@ -46,7 +46,7 @@ struct bvh_options {
   lmax_search search{};          // range-search tuning of Figure 4 (lines 5-8)
   bool keep_node_delta = false;  // also store each internal node's prefix length
   bool keep_ranges = false;      // also store each internal node's key range
-  bvh_method method = bvh_method::karras;  // same tree either way; the faster is the default
+  bvh_method method = bvh_method::apetrei;  // same tree either way; the faster is the default (docs/benchmarks.md)
 };
 
 // Milliseconds per stage: the paper's Table 1 breakdown, plus the domain
