@@ -15,20 +15,8 @@ mkdir -p "$out" build/raw
 cmake -S . -B build/bench -DCMAKE_BUILD_TYPE=Release -DZORDER_BUILD_TESTS=OFF > /dev/null
 cmake --build build/bench -j"$(nproc)" > /dev/null
 
-# Raw meshes for the C++ drivers (bench/mesh_io.hpp).
-python3 - "$data" build/raw <<'PY'
-import sys, os, numpy as np
-src, dst = sys.argv[1], sys.argv[2]
-for f in sorted(os.listdir(src)):
-    if f.endswith(".npz"):
-        d = np.load(os.path.join(src, f))
-        stem = os.path.join(dst, f[:-4])
-        if "faces" in d:
-            np.ascontiguousarray(d["vertices"], np.float32).tofile(stem + ".vertices.f32")
-            np.ascontiguousarray(d["faces"], np.int32).tofile(stem + ".faces.i32")
-        else:
-            np.ascontiguousarray(d["points"], np.float64).tofile(stem + ".f64")
-PY
+# Raw meshes for the C++ drivers (bench/mesh_io.hpp): the conversion bench/suite.py uses too.
+python3 bench/suite.py --write-raw "$data" build/raw > /dev/null
 
 {
   echo "# $(date -u +%Y-%m-%dT%H:%MZ) $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2) x $(nproc)"

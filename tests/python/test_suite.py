@@ -1,0 +1,73 @@
+"""bench/suite.py --quick end to end, so the evaluation suite's driver never rots: it builds the C++ drivers
+it needs (bench_build, bench_paper), runs Tables 1 and 2, the quality column, the scipy peer and bench_paper
+on tiny inputs, and writes the report and plots into a temporary folder (never docs/)."""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent.parent
+SUITE = REPO / "bench" / "suite.py"
+
+
+def _toolchain() -> None:
+    if shutil.which("cmake") is None:
+        pytest.skip("cmake not found")
+    if not any(shutil.which(c) for c in (os.environ.get("CXX", "g++"), "g++", "c++", "clang++")):
+        pytest.skip("no C++ compiler found")
+
+
+def test_suite_quick(tmp_path):
+    _toolchain()
+    out = tmp_path / "out"
+    docs_md = REPO / "docs" / "suite.md"
+    before = docs_md.stat().st_mtime_ns if docs_md.exists() else None
+    # The build folder is the suite's own (build/suite-bench): reused between runs, so only the first compiles.
+    r = subprocess.run([sys.executable, str(SUITE), "--quick", "--out", str(out)], capture_output=True, text=True,
+                       timeout=900, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    md = (out / "suite.md").read_text()
+    assert md.startswith("# zorder evaluation suite")
+    assert "**Generated** by `python bench/suite.py --quick`" in md
+    assert "Load (`/proc/loadavg`" in md
+    for section in ("## Table 1", "## Table 2", "## Both builders in C++", "## The paper's baselines",
+                    "## Issue 6's targets", "## k-d tree builds"):
+        assert section in md, section
+    # the quality column: a SAH value and the two builders' trees identical on every row
+    t1 = [line for line in md.splitlines() if line.startswith("| stanford_bunny_69k | 69,451 |")]
+    assert t1 and all(line.rstrip().endswith("| yes |") for line in t1[:4]), t1
+    # peers that need installing are not tried in --quick
+    assert "| warp | not tried (--quick) |" in md
+    # --out is honoured: docs/suite.md is left alone
+    assert (docs_md.stat().st_mtime_ns if docs_md.exists() else None) == before
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        assert "matplotlib not installed: plots skipped" in md
+    else:
+        assert (out / "plots" / "suite_threads_stanford_bunny_69k.png").stat().st_size > 1000
+        assert (out / "plots" / "suite_simcores.png").exists()
+
+
+def test_write_raw_inputs(tmp_path):
+    """The raw-input conversion bench/run_all.sh shares with the suite."""
+    src = tmp_path / "src"
+    src.mkdir()
+    v = np.arange(12, dtype=np.float64).reshape(4, 3)
+    f = np.array([[0, 1, 2], [1, 2, 3]], dtype=np.int64)
+    p = np.random.default_rng(1).random((5, 3)).astype(np.float32)
+    np.savez(src / "m.npz", vertices=v, faces=f)
+    np.savez(src / "c.npz", points=p)
+    r = subprocess.run([sys.executable, str(SUITE), "--write-raw", str(src), str(tmp_path / "raw")],
+                       capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    raw = tmp_path / "raw"
+    assert np.array_equal(np.fromfile(raw / "m.vertices.f32", np.float32).reshape(-1, 3), v.astype(np.float32))
+    assert np.array_equal(np.fromfile(raw / "m.faces.i32", np.int32).reshape(-1, 3), f)
+    assert np.array_equal(np.fromfile(raw / "c.f64", np.float64).reshape(-1, 3), p.astype(np.float64))
