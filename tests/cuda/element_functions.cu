@@ -3,6 +3,7 @@
 // functions the CPU backend runs. CTest runs this compile when nvcc exists.
 #include <cstdint>
 
+#include "zorder/detail/agglomerative.hpp"
 #include "zorder/detail/boxes.hpp"
 #include "zorder/detail/kdtree.hpp"
 #include "zorder/detail/octree.hpp"
@@ -21,6 +22,9 @@ __global__ void pipeline(Source prims, zorder::morton_domain<T> dom, zorder::mor
   codes[i] = zorder::morton_encode<Bits>(zorder::centre(prims.box(i)), dom);
   if (i < n - 1) zorder::build_radix_node<Bits>(i, codes, n, children, parent);
   zorder::propagate_boxes<T>(i, prims, n, order, children, parent, visits, lower, upper);
+  // Apetrei's fused pass (the default builder): hierarchy and boxes at once.
+  zorder::build_agglomerative_leaf<Bits, T>(i, prims, codes, n, order, visits, children, children, parent, lower,
+                                            upper);
 }
 
 template __global__ void pipeline<30, float, zorder::triangle_source<float>>(
