@@ -612,6 +612,10 @@ int main(int argc, char** argv) {
     std::printf("\n== refit, threads %d (other load %.2f cores)\n", T, lm.foreign());
     print_table(vs, 0, "");
     const auto fresh = zorder::build_bvh(ex, msrc);
+    const zorder::bvh_timings& st = fresh.timings;
+    std::printf("  one more build's stages (ms): bounds %.2f morton %.2f sort %.2f build %.2f boxes %.2f total %.2f "
+                "(refit = a validation pass + the boxes stage)\n",
+                st.bounds, st.morton, st.sort, st.build, st.boxes, st.total);
     std::printf("  SAH cost: refitted %.1f, rebuilt %.1f (ratio %.4f)\n", zorder::sah_cost(ex, tree),
                 zorder::sah_cost(ex, fresh), zorder::sah_cost(ex, tree) / zorder::sah_cost(ex, fresh));
     const double r = vs[0].s.best(), b = vs[1].s.best();
