@@ -43,7 +43,9 @@
 #include <memory>
 #include <random>
 #include <string>
+#include <type_traits>
 #include <unistd.h>
+#include <utility>
 #include <vector>
 
 #include "bench_common.hpp"
@@ -186,6 +188,50 @@ RTCScene make_scene(RTCDevice dev, const float* v, std::int64_t nv, const unsign
 }
 #endif
 
+// zorder::make_ray_scene (the packed copy rays traverse, built once and cast
+// against many times, as an Embree scene is committed once) where the library
+// has it; found by ADL so that this file also builds against a zorder without
+// it. The tree overloads of raycast / occluded make one per call.
+template <class Tree, class Mesh, class = void>
+struct has_ray_scene : std::false_type {};
+template <class Tree, class Mesh>
+struct has_ray_scene<Tree, Mesh,
+                     std::void_t<decltype(make_ray_scene(std::declval<const zorder::cpu&>(), std::declval<const Tree&>(),
+                                                         std::declval<const Mesh&>()))>> : std::true_type {};
+
+// Adds "zorder raycast/occluded (scene once)"; returns make_ray_scene's ms, or
+// -1 without it. prims / occ: the outputs of the last run, for the check.
+template <class Tree, class Mesh>
+double add_scene_variants(std::vector<variant>& vs, zorder::cpu ex, const Tree& tree, const Mesh& mesh, const float* o,
+                          const float* d, std::int64_t nr, std::vector<zorder::index_t>& prims,
+                          std::vector<std::uint8_t>& occ) {
+  if constexpr (has_ray_scene<Tree, Mesh>::value) {
+    auto c = clock_type::now();
+    auto scene = std::make_shared<decltype(make_ray_scene(ex, tree, mesh))>(make_ray_scene(ex, tree, mesh));
+    const double made = ms_since(c);
+    prims.assign(std::size_t(nr), 0);
+    occ.assign(std::size_t(nr), 0);
+    vs.push_back({"zorder raycast (scene once)", [=, &prims] {
+                    auto c0 = clock_type::now();
+                    const auto h = raycast(ex, *scene, o, d, nr);
+                    const double ms = ms_since(c0);
+                    std::copy(h.prim.data(), h.prim.data() + nr, prims.begin());
+                    return ms;
+                  }, {}});
+    vs.push_back({"zorder occluded (scene once)", [=, &occ] {
+                    auto c0 = clock_type::now();
+                    const auto h = occluded(ex, *scene, o, d, nr);
+                    const double ms = ms_since(c0);
+                    std::copy(h.data(), h.data() + nr, occ.begin());
+                    return ms;
+                  }, {}});
+    return made;
+  } else {
+    (void)vs, (void)ex, (void)tree, (void)mesh, (void)o, (void)d, (void)nr, (void)prims, (void)occ;
+    return -1;
+  }
+}
+
 std::vector<int> parse_list(const char* s) {
   std::vector<int> v;
   for (const char* p = s; *p;) {
@@ -307,6 +353,9 @@ int main(int argc, char** argv) {
                     zocc = zorder::occluded(ex, tree, src, org.data(), dir.data(), nrays);
                     return ms_since(c);
                   }, {}});
+    std::vector<zorder::index_t> sprim;
+    std::vector<std::uint8_t> socc;
+    const double scene_ms = add_scene_variants(vs, ex, tree, src, org.data(), dir.data(), nrays, sprim, socc);
 #ifdef ZORDER_BENCH_EMBREE
     const std::string config = "threads=" + std::to_string(T) + ",set_affinity=0";
     RTCDevice dev = rtcNewDevice(config.c_str());
@@ -387,6 +436,7 @@ int main(int argc, char** argv) {
 #ifdef ZORDER_BENCH_EMBREE
     std::printf(", embree LOW commit %.1f ms, MEDIUM %.1f ms", lowbuild, medbuild);
 #endif
+    if (scene_ms >= 0) std::printf(", make_ray_scene %.1f ms", scene_ms);
     std::printf("; other load %.2f cores)\n", lm.foreign());
     print_table(vs, double(nrays), "Mrays/s");
     std::int64_t zhits = 0, zocc_mismatch = 0;
@@ -396,6 +446,12 @@ int main(int argc, char** argv) {
     }
     std::printf("  zorder: %.2f%% of rays hit; occluded != (raycast hit) on %lld rays\n", 100.0 * zhits / nrays,
                 (long long)zocc_mismatch);
+    if (scene_ms >= 0) {
+      std::int64_t differ = 0;
+      for (std::int64_t i = 0; i < nrays; ++i) differ += (sprim[i] != zh.prim[i]) + (socc[i] != zocc[i]);
+      std::printf("  scene-once outputs differ from the tree overloads' on %lld rays\n", (long long)differ);
+      if (differ) ok = false;
+    }
     if (zocc_mismatch) ok = false;
 #ifdef ZORDER_BENCH_EMBREE
     for (RTCScene scene : {low, med}) {
@@ -422,15 +478,22 @@ int main(int argc, char** argv) {
       // silhouette: allow 1 in 10^4, fail beyond.
       if (bad > nrays / 10000 + 1) ok = false;
     }
-    const double zr = find(vs, "zorder raycast")->s.best(), zo = find(vs, "zorder occluded")->s.best();
+    // The headline compares a scene built once on both sides where zorder has
+    // make_ray_scene (Embree's commit is not timed either); else the tree calls.
+    const bool once = find(vs, "zorder raycast (scene once)") != nullptr;
+    const double zr = find(vs, once ? "zorder raycast (scene once)" : "zorder raycast")->s.best(),
+                 zo = find(vs, once ? "zorder occluded (scene once)" : "zorder occluded")->s.best();
+    const double ztr = find(vs, "zorder raycast")->s.best(), zto = find(vs, "zorder occluded")->s.best();
     const double er = find(vs, "embree-LOW rtcIntersect1")->s.best(), eo = find(vs, "embree-LOW rtcOccluded1")->s.best();
     const double mr = find(vs, "embree-MEDIUM rtcIntersect1")->s.best(),
                  mo = find(vs, "embree-MEDIUM rtcOccluded1")->s.best();
-    std::printf("  zorder / embree-LOW throughput: closest %.3f, any hit %.3f;  / embree-MEDIUM: closest %.3f, any %.3f\n",
-                er / zr, eo / zo, mr / zr, mo / zo);
-    note("rays T=%d: zorder closest %.2f Mrays/s, any %.2f | embree-LOW %.2f, %.2f | ratio zorder/LOW closest %.3f, "
+    std::printf("  zorder%s / embree-LOW throughput: closest %.3f, any hit %.3f;  / embree-MEDIUM: closest %.3f, any %.3f\n",
+                once ? " (scene once)" : "", er / zr, eo / zo, mr / zr, mo / zo);
+    std::printf("  zorder tree calls (a ray_scene per call) / embree-LOW: closest %.3f, any hit %.3f\n", er / ztr,
+                eo / zto);
+    note("rays T=%d: zorder%s closest %.2f Mrays/s, any %.2f | embree-LOW %.2f, %.2f | ratio zorder/LOW closest %.3f, "
          "any %.3f | vs MEDIUM %.3f, %.3f  [target >= 1.0 vs LOW: %s]",
-         T, nrays / zr / 1e3, nrays / zo / 1e3, nrays / er / 1e3, nrays / eo / 1e3, er / zr, eo / zo, mr / zr, mo / zo,
+         T, once ? " (scene once)" : "", nrays / zr / 1e3, nrays / zo / 1e3, nrays / er / 1e3, nrays / eo / 1e3, er / zr, eo / zo, mr / zr, mo / zo,
          er / zr >= 1.0 && eo / zo >= 1.0 ? "met" : er / zr >= 1.0 || eo / zo >= 1.0 ? "partly" : "NOT met");
     rtcReleaseScene(low);
     rtcReleaseScene(med);
