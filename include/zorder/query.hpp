@@ -31,6 +31,7 @@
 #include <stdexcept>
 #include <string>
 #include <type_traits>
+#include <vector>
 
 #include "zorder/buffer.hpp"
 #include "zorder/bvh.hpp"
@@ -333,17 +334,100 @@ buffer<index_t> pairs_within(const cpu& exec, const bvh<T>& tree, double r) {
       [=](std::int64_t s, index_t* row) { return pair_fill_one(t, s, r2, row); });
 }
 
+namespace detail {
+
+// An append-only list in fixed-size chunks from buffer<> (whose cache serves
+// repeated calls without fresh page faults; chunks never move, unlike a
+// growing vector's storage). One per thread.
+template <class V>
+struct chunked_list {
+  static constexpr std::size_t chunk = std::size_t(1) << 16;
+  std::vector<buffer<V>> chunks;
+  std::size_t used = chunk;  // entries in the last chunk
+  void push(V v) {
+    if (used == chunk) {
+      chunks.emplace_back(chunk);
+      used = 0;
+    }
+    chunks.back()[used++] = v;
+  }
+  template <class F>
+  void each(F f) const {
+    for (std::size_t c = 0; c < chunks.size(); ++c) {
+      const std::size_t m = c + 1 == chunks.size() ? used : chunk;
+      const V* k = chunks[c].data();
+      for (std::size_t e = 0; e < m; ++e) f(k[e]);
+    }
+  }
+};
+
+}  // namespace detail
+
 // The broad phase: every pair (i, j), i < j, of input primitives whose boxes
 // overlap (closed boxes: touching counts), as a (P, 2) row-major array sorted
 // lexicographically, each pair exactly once. Works on any BVH (boxes,
 // triangles, points); exact, in the tree's precision.
+//
+// A self-join of the tree (self_overlap_node, one task per internal node,
+// each pair found once at its lowest common ancestor). The CPU runs it once,
+// each thread appending the pairs it finds to its own list (a GPU backend
+// runs the same element function twice instead, counting then writing: see
+// detail::pair_counter / pair_writer); then a histogram by lower index, a
+// scan and a scatter lay the pairs out by row, and each row is sorted, so the
+// output does not depend on which thread found what.
 template <class T>
 buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
   detail::check_query_common<T, T>(exec, tree, nullptr, 0);
+  const std::int64_t n = tree.n;
   const tree_view<T> t = detail::view_of(tree);
-  return detail::self_join(
-      exec, tree, [=](std::int64_t s) { return overlap_count_one(t, s); },
-      [=](std::int64_t s, index_t* row) { return overlap_fill_one(t, s, row); });
+  const index_t* order = tree.order.data();
+
+  // Per-thread lists of (lower << 32 | higher) keys (detail::chunked_list).
+  struct sink {
+    const index_t* order;
+    detail::chunked_list<std::uint64_t>* out;
+    void operator()(std::int64_t pa, std::int64_t pb) const {
+      const std::uint32_t x = std::uint32_t(order[pa]), y = std::uint32_t(order[pb]);
+      out->push(x < y ? (std::uint64_t(x) << 32 | y) : (std::uint64_t(y) << 32 | x));
+    }
+  };
+  std::vector<detail::chunked_list<std::uint64_t>> found(static_cast<std::size_t>(exec::thread_count(exec)));
+  detail::chunked_list<std::uint64_t>* lists = found.data();
+  exec::for_each_uneven_tid(exec, n - 1, [=](std::int64_t i, int tid) {
+    sink v{order, lists + tid};
+    self_overlap_node(t, i, v);
+  });
+
+  // Rows by lower index: histogram, scan, scatter, sort each row.
+  buffer<std::int64_t> offsets(static_cast<std::size_t>(n + 1));
+  std::int64_t* off = offsets.data();
+  exec::for_each(exec, n + 1, [=](std::int64_t i) { off[i] = 0; });
+  const std::int64_t nl = std::int64_t(found.size());
+  exec::for_each(exec, nl, [=](std::int64_t l) {
+    lists[l].each([=](std::uint64_t key) { detail::count_relaxed(off + (key >> 32)); });
+  });
+  const std::int64_t total = exec::exclusive_scan(exec, off, off, n);
+  off[n] = total;
+  buffer<std::int64_t> cursor(static_cast<std::size_t>(n));
+  std::int64_t* cur = cursor.data();
+  exec::for_each(exec, n, [=](std::int64_t i) { cur[i] = off[i]; });
+  buffer<index_t> js(static_cast<std::size_t>(total));
+  index_t* j = js.data();
+  exec::for_each(exec, nl, [=](std::int64_t l) {
+    lists[l].each([=](std::uint64_t key) { j[detail::count_relaxed(cur + (key >> 32))] = index_t(key & 0xffffffffu); });
+    lists[l].chunks.clear();
+  });
+  exec::for_each(exec, n, [=](std::int64_t i) { std::sort(j + off[i], j + off[i + 1]); });
+
+  buffer<index_t> pairs(static_cast<std::size_t>(2 * total));
+  index_t* p = pairs.data();
+  exec::for_each(exec, n, [=](std::int64_t i) {
+    for (std::int64_t e = off[i]; e < off[i + 1]; ++e) {
+      p[2 * e] = index_t(i);
+      p[2 * e + 1] = j[e];
+    }
+  });
+  return pairs;
 }
 
 // For each query box [lower[q], upper[q]] (nq x 3 each, the tree's precision),

@@ -61,7 +61,11 @@ __global__ void queries(zorder::tree_view<T> t, const double* q, std::int64_t nq
   if (j >= nq) return;
   const zorder::vec3<double> x{q[3 * j], q[3 * j + 1], q[3 * j + 2]};
   zorder::knn_row(t, x, 8, 1e300, d + 8 * j, idx + 8 * j, zorder::leaf_box_dist<T>{&t, x});
-  counts[j] = zorder::ball_count_one(t, x, 0.01, zorder::leaf_box_dist<T>{&t, x}) + zorder::overlap_count_one(t, j);
+  counts[j] = zorder::ball_count_one(t, x, 0.01, zorder::leaf_box_dist<T>{&t, x});
+  if (j < t.n - 1) {
+    zorder::detail::pair_counter pc{t.order, counts};
+    zorder::self_overlap_node(t, j, pc);
+  }
 }
 
 // Triangle queries: packing the ray scene, closest and any hit, exact

@@ -1,4 +1,5 @@
-// zorder — the one atomic the bottom-up box pass needs, on every backend.
+// zorder — the atomics of the pipeline, on every backend: the bottom-up
+// pass's visit counter and a relaxed counter for two-pass (count, fill) output.
 #pragma once
 
 #include <cstdint>
@@ -27,6 +28,18 @@ ZORDER_HD std::uint32_t visit_acq_rel(std::uint32_t* counter) {
       1u, cuda::memory_order_acq_rel);
 #else
   return __atomic_fetch_add(counter, 1u, __ATOMIC_ACQ_REL);
+#endif
+}
+
+// Add one to a counter and return its previous value, with no ordering: for
+// counting and claiming output slots, where only the final totals matter (the
+// fill pass that reads them runs after the counting pass has joined).
+ZORDER_HD std::int64_t count_relaxed(std::int64_t* counter) {
+#if defined(__CUDA_ARCH__)
+  return cuda::atomic_ref<std::int64_t, cuda::thread_scope_device>(*counter).fetch_add(1,
+                                                                                       cuda::memory_order_relaxed);
+#else
+  return __atomic_fetch_add(counter, std::int64_t(1), __ATOMIC_RELAXED);
 #endif
 }
 

@@ -23,6 +23,7 @@
 #include <cstdint>
 
 #include "zorder/config.hpp"
+#include "zorder/detail/atomic.hpp"
 #include "zorder/detail/geometry.hpp"
 #include "zorder/detail/primitives.hpp"
 #include "zorder/types.hpp"
@@ -521,23 +522,101 @@ ZORDER_HD std::int64_t box_fill_one(const tree_view<T>& t, const T* lo, const T*
   return v.count;
 }
 
-// Broad-phase pairs, the query being the tree's own leaf at sorted position
-// pos (input index i = order[pos]): count / write the j > i whose boxes
-// overlap leaf pos's box.
-template <class T>
-ZORDER_HD std::int64_t overlap_count_one(const tree_view<T>& t, std::int64_t pos) {
-  const std::int64_t leaf = t.n - 1 + pos;
-  detail::pair_count v{t.order, t.order[pos], 0};
-  box_search(t, t.lower + 3 * leaf, t.upper + 3 * leaf, v);
-  return v.count;
+// ---------------------------------------------------------------------------
+// The broad phase as a self-join of the tree: every overlapping pair of
+// leaves is found exactly once, at its lowest common ancestor, by the task of
+// that internal node, which descends its two subtrees against each other. The
+// n - 1 tasks are independent (one element function per internal node), and
+// no pair is ever tested twice — unlike one root-down box query per leaf,
+// which meets every pair from both ends and re-walks the top of the tree for
+// every leaf.
+
+// Stack bound: each step replaces a node pair by at most two pairs one level
+// deeper on one side, so a depth-first walk holds at most one pending pair
+// per step along the current chain, whose length is at most the sum of the
+// two subtrees' depths (96 each, traverse_stack_size's argument), plus one.
+inline constexpr int pair_stack_size = 256;
+static_assert(pair_stack_size >= 2 * (traverse_max_code_bits + traverse_index_bits + 1) + 1,
+              "pair stack must hold one pending pair per step of the deepest descent");
+
+// Element function: visit(pos_a, pos_b) for every pair of leaves, a under the
+// left child of internal node i and b under its right child, whose (closed)
+// boxes overlap; pos are sorted leaf positions. Where one side is a leaf whose
+// box contains the other side's whole subtree box, the subtree's leaves are
+// visited without descending.
+template <class T, class Visit>
+ZORDER_HD void self_overlap_node(const tree_view<T>& t, std::int64_t i, Visit& visit) {
+  index_t sa[pair_stack_size], sb[pair_stack_size];
+  int sp = 0;
+  sa[0] = t.children[2 * i];
+  sb[0] = t.children[2 * i + 1];
+  sp = 1;
+  auto extent = [&](std::int64_t v) {
+    const T* l = t.lower + 3 * v;
+    const T* u = t.upper + 3 * v;
+    return (u[0] - l[0]) + (u[1] - l[1]) + (u[2] - l[2]);
+  };
+  while (sp > 0) {
+    --sp;
+    const std::int64_t a = sa[sp], b = sb[sp];
+    const T* la = t.lower + 3 * a;
+    const T* ua = t.upper + 3 * a;
+    if (!detail::box_overlaps(t, b, la, ua)) continue;
+    const bool leaf_a = t.is_leaf(a), leaf_b = t.is_leaf(b);
+    if (leaf_a && leaf_b) {
+      visit(t.leaf_position(a), t.leaf_position(b));
+      continue;
+    }
+    if (leaf_a && detail::box_inside(t, b, la, ua)) {
+      const std::int64_t pa = t.leaf_position(a), last = detail::last_leaf(t, b);
+      for (std::int64_t pb = detail::first_leaf(t, b); pb <= last; ++pb) visit(pa, pb);
+      continue;
+    }
+    if (leaf_b && detail::box_inside(t, a, t.lower + 3 * b, t.upper + 3 * b)) {
+      const std::int64_t pb = t.leaf_position(b), last = detail::last_leaf(t, a);
+      for (std::int64_t pa = detail::first_leaf(t, a); pa <= last; ++pa) visit(pa, pb);
+      continue;
+    }
+    // Descend the internal side; of two internal nodes, the larger box.
+    if (!leaf_a && (leaf_b || extent(a) >= extent(b))) {
+      sa[sp] = t.children[2 * a + 1];
+      sb[sp] = index_t(b);
+      sa[sp + 1] = t.children[2 * a];
+      sb[sp + 1] = index_t(b);
+    } else {
+      sa[sp] = index_t(a);
+      sb[sp] = t.children[2 * b + 1];
+      sa[sp + 1] = index_t(a);
+      sb[sp + 1] = t.children[2 * b];
+    }
+    sp += 2;
+  }
 }
-template <class T>
-ZORDER_HD std::int64_t overlap_fill_one(const tree_view<T>& t, std::int64_t pos, index_t* out) {
-  const std::int64_t leaf = t.n - 1 + pos;
-  detail::pair_fill v{t.order, t.order[pos], out, 0};
-  box_search(t, t.lower + 3 * leaf, t.upper + 3 * leaf, v);
-  return v.count;
-}
+
+namespace detail {
+
+// Visitors of the two passes of the broad phase: a pair is filed under its
+// lower input index i and records the higher one j.
+struct pair_counter {
+  const index_t* order;
+  std::int64_t* count;  // (n,) per lower index
+  ZORDER_HD void operator()(std::int64_t pa, std::int64_t pb) const {
+    const index_t x = order[pa], y = order[pb];
+    count_relaxed(count + (x < y ? x : y));
+  }
+};
+
+struct pair_writer {
+  const index_t* order;
+  std::int64_t* cursor;  // (n,) next free slot of each lower index's row
+  index_t* js;
+  ZORDER_HD void operator()(std::int64_t pa, std::int64_t pb) const {
+    const index_t x = order[pa], y = order[pb];
+    js[count_relaxed(cursor + (x < y ? x : y))] = x < y ? y : x;
+  }
+};
+
+}  // namespace detail
 
 // ---------------------------------------------------------------------------
 // Rays against a triangle BVH: closest hit and any hit.
