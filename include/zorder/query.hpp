@@ -129,7 +129,7 @@ knn_result knn_with(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_
   const tree_view<T> t = view_of(tree);
   double* dist = res.distances.data();
   index_t* idx = res.indices.data();
-  exec::for_each(exec, nq, [=](std::int64_t q) {
+  exec::for_each_uneven(exec, nq, [=](std::int64_t q) {
     const vec3<double> p = query_point(x, q);
     knn_row(t, p, k, bound2, dist + q * k, idx + q * k, leaf_for(&t, p));
   });
@@ -193,7 +193,7 @@ buffer<std::int64_t> radius_count_with(const cpu& exec, const bvh<T>& tree, cons
   const tree_view<T> t = view_of(tree);
   std::int64_t* c = counts.data();
   const std::int64_t step = nr == 1 ? 0 : 1;
-  exec::for_each(exec, nq, [=](std::int64_t q) {
+  exec::for_each_uneven(exec, nq, [=](std::int64_t q) {
     const double rq = r[q * step];
     const vec3<double> p = query_point(x, q);
     c[q] = ball_count_one(t, p, rq * rq, leaf_for(&t, p));
@@ -211,7 +211,7 @@ neighbor_lists radius_fill_with(const cpu& exec, const bvh<T>& tree, const Q* x,
   const tree_view<T> t = view_of(tree);
   std::int64_t* off = res.offsets.data();
   const std::int64_t step = nr == 1 ? 0 : 1;
-  exec::for_each(exec, nq, [=](std::int64_t q) {
+  exec::for_each_uneven(exec, nq, [=](std::int64_t q) {
     const double rq = r[q * step];
     const vec3<double> p = query_point(x, q);
     off[q] = ball_count_one(t, p, rq * rq, leaf_for(&t, p));
@@ -219,7 +219,7 @@ neighbor_lists radius_fill_with(const cpu& exec, const bvh<T>& tree, const Q* x,
   off[nq] = exec::exclusive_scan(exec, off, off, nq);
   res.indices = buffer<index_t>(static_cast<std::size_t>(off[nq]));
   index_t* out = res.indices.data();
-  exec::for_each(exec, nq, [=](std::int64_t q) {
+  exec::for_each_uneven(exec, nq, [=](std::int64_t q) {
     const double rq = r[q * step];
     const vec3<double> p = query_point(x, q);
     index_t* row = out + off[q];
@@ -294,13 +294,13 @@ buffer<index_t> self_join(const cpu& exec, const bvh<T>& tree, Count count, Fill
   const index_t* order = tree.order.data();
   buffer<std::int64_t> offsets(static_cast<std::size_t>(n + 1));
   std::int64_t* off = offsets.data();
-  exec::for_each(exec, n, [=](std::int64_t s) { off[order[s]] = count(s); });
+  exec::for_each_uneven(exec, n, [=](std::int64_t s) { off[order[s]] = count(s); });
   const std::int64_t total = exec::exclusive_scan(exec, off, off, n);
   off[n] = total;
 
   buffer<index_t> js(static_cast<std::size_t>(total));
   index_t* j = js.data();
-  exec::for_each(exec, n, [=](std::int64_t s) {
+  exec::for_each_uneven(exec, n, [=](std::int64_t s) {
     index_t* row = j + off[order[s]];
     const std::int64_t m = fill(s, row);
     std::sort(row, row + m);
@@ -403,7 +403,7 @@ buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
   std::int64_t* off = offsets.data();
   exec::for_each(exec, n + 1, [=](std::int64_t i) { off[i] = 0; });
   const std::int64_t nl = std::int64_t(found.size());
-  exec::for_each(exec, nl, [=](std::int64_t l) {
+  exec::for_each_task(exec, nl, [=](std::int64_t l) {
     lists[l].each([=](std::uint64_t key) { detail::count_relaxed(off + (key >> 32)); });
   });
   const std::int64_t total = exec::exclusive_scan(exec, off, off, n);
@@ -413,7 +413,7 @@ buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
   exec::for_each(exec, n, [=](std::int64_t i) { cur[i] = off[i]; });
   buffer<index_t> js(static_cast<std::size_t>(total));
   index_t* j = js.data();
-  exec::for_each(exec, nl, [=](std::int64_t l) {
+  exec::for_each_task(exec, nl, [=](std::int64_t l) {
     lists[l].each([=](std::uint64_t key) { j[detail::count_relaxed(cur + (key >> 32))] = index_t(key & 0xffffffffu); });
     lists[l].chunks.clear();
   });
@@ -452,11 +452,11 @@ neighbor_lists boxes_fill(const cpu& exec, const bvh<T>& tree, const T* lower, c
   neighbor_lists out;
   out.offsets = buffer<std::int64_t>(static_cast<std::size_t>(nq + 1));
   std::int64_t* off = out.offsets.data();
-  exec::for_each(exec, nq, [=](std::int64_t q) { off[q] = box_count_one(t, lower + 3 * q, upper + 3 * q); });
+  exec::for_each_uneven(exec, nq, [=](std::int64_t q) { off[q] = box_count_one(t, lower + 3 * q, upper + 3 * q); });
   off[nq] = exec::exclusive_scan(exec, off, off, nq);
   out.indices = buffer<index_t>(static_cast<std::size_t>(off[nq]));
   index_t* idx = out.indices.data();
-  exec::for_each(exec, nq, [=](std::int64_t q) {
+  exec::for_each_uneven(exec, nq, [=](std::int64_t q) {
     index_t* row = idx + off[q];
     const std::int64_t m = box_fill_one(t, lower + 3 * q, upper + 3 * q, row);
     if (sorted) std::sort(row, row + m);
@@ -562,7 +562,7 @@ ray_hits<T> raycast(const cpu& exec, const ray_scene<T>& scene, const T* origins
   index_t* op = res.prim.data();
   T* ou = res.u.data();
   T* ov = res.v.data();
-  exec::for_each(exec, nr, [=](std::int64_t i) {
+  exec::for_each_uneven(exec, nr, [=](std::int64_t i) {
     const detail::ray_data<T> r = detail::make_ray(origins + 3 * i, directions + 3 * i, tmin);
     const ray_hit<T> h = ray_search(s, r, tmax, false);
     ot[i] = h.t;
@@ -583,7 +583,7 @@ buffer<std::uint8_t> occluded(const cpu& exec, const ray_scene<T>& scene, const 
   buffer<std::uint8_t> hit(static_cast<std::size_t>(nr));
   const ray_view<T> s = scene.view();
   std::uint8_t* out = hit.data();
-  exec::for_each(exec, nr, [=](std::int64_t i) {
+  exec::for_each_uneven(exec, nr, [=](std::int64_t i) {
     const detail::ray_data<T> r = detail::make_ray(origins + 3 * i, directions + 3 * i, tmin);
     out[i] = ray_search(s, r, tmax, true).prim >= 0 ? 1 : 0;
   });

@@ -74,6 +74,18 @@ void for_each_uneven(const cpu& c, std::int64_t n, F f) {
   for (std::int64_t i = 0; i < n; ++i) f(i);
 }
 
+// f(i) for each of a few (m) large tasks, in parallel however few they are.
+template <class F>
+void for_each_task(const cpu& c, std::int64_t m, F f) {
+  const int p = int(std::min<std::int64_t>(thread_count(c), m));
+  if (p <= 1) {
+    for (std::int64_t i = 0; i < m; ++i) f(i);
+    return;
+  }
+#pragma omp parallel for num_threads(p) schedule(dynamic, 1)
+  for (std::int64_t i = 0; i < m; ++i) f(i);
+}
+
 // f(i, t) for every i in [0, n), as for_each_uneven, where t in
 // [0, thread_count(c)) names the thread running the task: for tasks that
 // append to per-thread output (whose order then depends on the schedule, so
