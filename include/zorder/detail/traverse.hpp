@@ -21,6 +21,14 @@
 
 #include <cmath>
 #include <cstdint>
+#include <type_traits>
+
+#if defined(__SSE2__) && !defined(__CUDA_ARCH__)
+#include <emmintrin.h>
+#define ZORDER_RAY_SSE 1
+#else
+#define ZORDER_RAY_SSE 0
+#endif
 
 #include "zorder/config.hpp"
 #include "zorder/detail/atomic.hpp"
@@ -737,11 +745,33 @@ ZORDER_HD T widen(T best) {
   return best + abs_(best) * (slab_far_scale<T>() - T(1));
 }
 
-// Slab tests of a node's four slots at once (the loops over the slots
-// vectorise); the same arithmetic as ray_box.
+// Slab tests of a node's four slots at once; the same arithmetic as ray_box.
+// For float on x86 the four slots are one SSE register per plane (compilers
+// do not vectorise the scalar loops below by themselves); max/min keep their
+// second operand when the first is NaN, which is exactly the scalar selects'
+// rule, so both paths give identical results.
 template <class T>
 ZORDER_HD void ray_node_boxes(const ray_data<T>& r, const ray_node<T>& nd, T tmax, T tn[ray_slots],
                               bool hit[ray_slots]) {
+#if ZORDER_RAY_SSE
+  if constexpr (std::is_same_v<T, float>) {
+    const __m128 scale = _mm_set1_ps(slab_far_scale<float>());
+    __m128 tnear = _mm_set1_ps(r.tmin), tfar = _mm_set1_ps(tmax);
+    for (int a = 0; a < 3; ++a) {
+      const __m128 org = _mm_set1_ps(r.org[a]), inv = _mm_set1_ps(r.inv[a]);
+      const __m128 np = _mm_load_ps(r.near_hi[a] ? nd.hi[a] : nd.lo[a]);
+      const __m128 fp = _mm_load_ps(r.near_hi[a] ? nd.lo[a] : nd.hi[a]);
+      const __m128 t0 = _mm_mul_ps(_mm_sub_ps(np, org), inv);
+      const __m128 t1 = _mm_mul_ps(_mm_mul_ps(_mm_sub_ps(fp, org), inv), scale);
+      tnear = _mm_max_ps(t0, tnear);
+      tfar = _mm_min_ps(t1, tfar);
+    }
+    _mm_storeu_ps(tn, tnear);
+    const int m = _mm_movemask_ps(_mm_cmple_ps(tnear, tfar));
+    for (int c = 0; c < ray_slots; ++c) hit[c] = (m >> c) & 1;
+    return;
+  }
+#endif
   const T scale = slab_far_scale<T>();
   T tnear[ray_slots], tfar[ray_slots];
   for (int c = 0; c < ray_slots; ++c) {
