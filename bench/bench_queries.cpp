@@ -25,6 +25,7 @@
 //
 // Usage:
 //   bench_queries <mesh-stem> [points.f64 ...] [--rounds R] [--rays N] [--threads 1,2]
+//                 [--sections rays,broad,refit,knn]     (default: all four)
 //   bench_queries --synthetic N            tiny self-contained run (CTest)
 // <mesh-stem>: <stem>.vertices.f32 / .faces.i32 (bench/mesh_io.hpp); the mesh's
 // vertices (as float64) are always the first kNN cloud. Every section: one
@@ -109,9 +110,12 @@ void run_rounds(std::vector<variant>& vs, int rounds) {
 
 void print_table(const std::vector<variant>& vs, double per_item, const char* unit) {
   std::printf("  %-28s %10s %10s %10s\n", "variant", "best ms", "median ms", unit);
-  for (const variant& v : vs)
-    std::printf("  %-28s %10.2f %10.2f %10.3f\n", v.name.c_str(), v.s.best(), v.s.median(),
-                per_item > 0 ? per_item / v.s.best() / 1e3 : 0.0);
+  for (const variant& v : vs) {
+    std::printf("  %-28s %10.2f %10.2f", v.name.c_str(), v.s.best(), v.s.median());
+    if (per_item > 0 && v.name.find("make_ray_scene") == std::string::npos)
+      std::printf(" %10.3f", per_item / v.s.best() / 1e3);
+    std::printf("\n");
+  }
 }
 
 const variant* find(const std::vector<variant>& vs, const std::string& name) {
@@ -209,6 +213,11 @@ double add_scene_variants(std::vector<variant>& vs, zorder::cpu ex, const Tree& 
     auto c = clock_type::now();
     auto scene = std::make_shared<decltype(make_ray_scene(ex, tree, mesh))>(make_ray_scene(ex, tree, mesh));
     const double made = ms_since(c);
+    vs.push_back({"zorder make_ray_scene", [=, &tree, &mesh] {
+                    auto c0 = clock_type::now();
+                    const auto again = make_ray_scene(ex, tree, mesh);
+                    return ms_since(c0);  // evaluated before `again` is freed
+                  }, {}});
     prims.assign(std::size_t(nr), 0);
     occ.assign(std::size_t(nr), 0);
     vs.push_back({"zorder raycast (scene once)", [=, &prims] {
@@ -250,16 +259,19 @@ int main(int argc, char** argv) {
   int rounds = 7;
   std::int64_t nrays = 1000000, synthetic = 0;
   std::vector<int> threads_list{1, 2};
+  std::string sections = "rays,broad,refit,knn";
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     if (a == "--synthetic" && i + 1 < argc) synthetic = std::atoll(argv[++i]);
     else if (a == "--rounds" && i + 1 < argc) rounds = std::atoi(argv[++i]);
     else if (a == "--rays" && i + 1 < argc) nrays = std::atoll(argv[++i]);
     else if (a == "--threads" && i + 1 < argc) threads_list = parse_list(argv[++i]);
+    else if (a == "--sections" && i + 1 < argc) sections = argv[++i];
     else if (a.size() > 4 && a.substr(a.size() - 4) == ".f64") clouds.push_back(a);
     else if (stem.empty() && a[0] != '-') stem = a;
     else {
       std::fprintf(stderr, "usage: %s <mesh-stem> [points.f64 ...] [--rounds R] [--rays N] [--threads 1,2]\n"
+                           "       [--sections rays,broad,refit,knn]\n"
                            "       %s --synthetic N\n", argv[0], argv[0]);
       return 2;
     }
@@ -295,6 +307,7 @@ int main(int argc, char** argv) {
 #endif
   std::printf("\n");
   bool ok = true;
+  auto want = [&](const char* name) { return ("," + sections + ",").find("," + std::string(name) + ",") != std::string::npos; };
 
   // Embree reads 16 bytes at the last vertex: a padded copy, and unsigned faces.
   std::vector<float> vpad(mesh.vertices.begin(), mesh.vertices.end());
@@ -333,9 +346,11 @@ int main(int argc, char** argv) {
       }
     }
   }
-  std::printf("\n### 1. rays: %lld rays from a sphere of radius 1.5 x diagonal (%.4g) toward the box\n",
-              (long long)nrays, diag);
+  if (want("rays"))
+    std::printf("\n### 1. rays: %lld rays from a sphere of radius 1.5 x diagonal (%.4g) toward the box\n",
+                (long long)nrays, diag);
   for (int T : threads_list) {
+    if (!want("rays")) break;
     const zorder::cpu ex{T};
     auto t0 = clock_type::now();
     const auto tree = zorder::build_bvh(ex, src);
@@ -436,7 +451,7 @@ int main(int argc, char** argv) {
 #ifdef ZORDER_BENCH_EMBREE
     std::printf(", embree LOW commit %.1f ms, MEDIUM %.1f ms", lowbuild, medbuild);
 #endif
-    if (scene_ms >= 0) std::printf(", make_ray_scene %.1f ms", scene_ms);
+    if (scene_ms >= 0) std::printf(", first make_ray_scene %.1f ms", scene_ms);
     std::printf("; other load %.2f cores)\n", lm.foreign());
     print_table(vs, double(nrays), "Mrays/s");
     std::int64_t zhits = 0, zocc_mismatch = 0;
@@ -506,8 +521,8 @@ int main(int argc, char** argv) {
   }
 
   // ---- broad phase --------------------------------------------------------
-  std::printf("\n### 2. broad phase: all pairs of overlapping triangle boxes\n");
-  {
+  if (want("broad")) {
+    std::printf("\n### 2. broad phase: all pairs of overlapping triangle boxes\n");
     std::vector<variant> vs;
     std::vector<zorder::buffer<zorder::index_t>> zpairs(threads_list.size());
     std::vector<stat> zb(threads_list.size()), zp(threads_list.size());
@@ -629,7 +644,8 @@ int main(int argc, char** argv) {
   }
 
   // ---- refit --------------------------------------------------------------
-  std::printf("\n### 3. refit: every vertex moved by a random offset of up to 1e-3 x diagonal per axis\n");
+  if (want("refit"))
+    std::printf("\n### 3. refit: every vertex moved by a random offset of up to 1e-3 x diagonal per axis\n");
   std::vector<float> moved(mesh.vertices);
   {
     std::mt19937_64 rng(7);
@@ -638,6 +654,7 @@ int main(int argc, char** argv) {
   }
   const zorder::triangle_source<float> msrc{moved.data(), mesh.faces.data(), nf, nv};
   for (int T : threads_list) {
+    if (!want("refit")) break;
     const zorder::cpu ex{T};
     auto tree = zorder::build_bvh(ex, src);
     std::vector<variant> vs;
@@ -697,11 +714,13 @@ int main(int argc, char** argv) {
   }
 
   // ---- kNN ----------------------------------------------------------------
-  std::printf("\n### 4. kNN, k = 8, every point queries its neighbours (float64 points)\n");
+  if (want("knn"))
+    std::printf("\n### 4. kNN, k = 8, every point queries its neighbours (float64 points)\n");
   std::vector<std::pair<std::string, std::vector<double>>> sets;
   sets.push_back({synthetic ? "synthetic vertices" : stem + " vertices",
                   std::vector<double>(mesh.vertices.begin(), mesh.vertices.end())});
   for (const std::string& c : clouds) sets.push_back({c, bench::read_raw<double>(c)});
+  if (!want("knn")) sets.clear();
   for (const auto& [name, pts] : sets) {
     const std::int64_t n = std::int64_t(pts.size() / 3);
     for (int T : threads_list) {
