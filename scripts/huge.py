@@ -123,6 +123,7 @@ def peak(kind: str, n: int, dtype: str, bits: int, level=None, check: bool = Fal
     refused_growth = (_status_kb("VmHWM") - base) * 1024
     out = {"kind": kind, "n": n, "dtype": dtype, "bits": bits, "seconds": seconds, "peak": peak_bytes,
            "estimate": estimate, "refused_growth": refused_growth}
+    out["stages_ms"] = {k: round(v, 1) for k, v in tree.timings.items()}
     if kind == "octree":
         out["nodes"] = len(tree)
         out["max_level"] = tree.max_level
@@ -350,6 +351,7 @@ def main_huge(sizes, octree_level, big_kinds) -> int:
         if "error" in r:
             failed = True
         else:
+            print(f"|   | stages (ms, a cold first build): {r['stages_ms']} |", flush=True)
             for c in r["checks"]:
                 print(f"|   | checks: {c} |", flush=True)
             if r["kind"] != "octree" and r["refused_growth"] > 16 << 20:
