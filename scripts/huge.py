@@ -5,7 +5,7 @@ contract, and measure peak memory per primitive.
     python scripts/huge.py                    # the standard run (docs/reliability.md): 10M and 50M
     python scripts/huge.py --sizes 1000000    # a quick run
     python scripts/huge.py memory             # peak RSS vs the refusal estimate, every structure, 1M-10M
-    python scripts/huge.py peak KIND N DTYPE BITS [MAX_LEVEL]   # one measured build (used by the others)
+    python scripts/huge.py peak KIND N DTYPE BITS [MAX_LEVEL] [--method apetrei]   # one measured build
 
 Every build runs in a fresh interpreter, so its peak is its own: the peak is
 the process's high-water RSS (VmHWM, reset through /proc/self/clear_refs just
@@ -74,15 +74,16 @@ def make_input(kind: str, n: int, dt, seed: int = 1):
     raise ValueError(kind)
 
 
-def build(kind, args, bits, level=None, threads=None):
+def build(kind, args, bits, level=None, threads=None, method=None):
     import zorder
 
+    m = {} if method is None else {"method": method}
     if kind == "points":
-        return zorder.BVH.from_points(*args, morton_bits=bits, threads=threads)
+        return zorder.BVH.from_points(*args, morton_bits=bits, threads=threads, **m)
     if kind == "boxes":
-        return zorder.BVH.from_boxes(*args, morton_bits=bits, threads=threads)
+        return zorder.BVH.from_boxes(*args, morton_bits=bits, threads=threads, **m)
     if kind == "triangles":
-        return zorder.BVH.from_triangles(*args, morton_bits=bits, threads=threads)
+        return zorder.BVH.from_triangles(*args, morton_bits=bits, threads=threads, **m)
     if kind == "kdtree":
         return zorder.KDTree(*args, morton_bits=bits, threads=threads)
     if kind == "octree":
@@ -94,7 +95,7 @@ GIB = 2.0**30
 _NEED = re.compile(r"needs about ([0-9.e+-]+) GiB")
 
 
-def peak(kind: str, n: int, dtype: str, bits: int, level=None, check: bool = False) -> dict:
+def peak(kind: str, n: int, dtype: str, bits: int, level=None, check: bool = False, method=None) -> dict:
     dt = np.dtype(dtype).type
     args = make_input(kind, n, dt)
     import gc
@@ -103,7 +104,7 @@ def peak(kind: str, n: int, dtype: str, bits: int, level=None, check: bool = Fal
     _reset_peak()
     base = _status_kb("VmRSS")
     t0 = time.perf_counter()
-    tree = build(kind, args, bits, level)
+    tree = build(kind, args, bits, level, method=method)
     seconds = time.perf_counter() - t0
     peak_bytes = (_status_kb("VmHWM") - base) * 1024
     # the estimate, from a refused build, which must allocate nothing (the
@@ -113,7 +114,7 @@ def peak(kind: str, n: int, dtype: str, bits: int, level=None, check: bool = Fal
     base = _status_kb("VmRSS")
     os.environ["ZORDER_MEMORY_LIMIT_BYTES"] = "1"
     try:
-        build(kind, args, bits, level)
+        build(kind, args, bits, level, method=method)
         estimate = None
     except ValueError as e:
         m = _NEED.search(str(e))
@@ -360,17 +361,19 @@ def main_huge(sizes, octree_level, big_kinds) -> int:
     return 1 if failed else 0
 
 
-def main_memory(sizes) -> int:
+def main_memory(sizes, methods) -> int:
     print(HEADER)
     bad = False
     for kind in ("points", "boxes", "triangles", "kdtree"):
-        for bits in ("30", "63"):
-            for dt in ("float32", "float64"):
-                for n in sizes:
-                    r = run_child(["peak", kind, str(n), dt, bits])
-                    print(_row(r), flush=True)
-                    if "error" in r or not (r["peak"] <= r["estimate"] <= 1.5 * r["peak"]):
-                        bad = True
+        for method in (methods if kind != "kdtree" else [None]):
+            for bits in ("30", "63"):
+                for dt in ("float32", "float64"):
+                    for n in sizes:
+                        r = run_child(["peak", kind, str(n), dt, bits] + (["--method", method] if method else []))
+                        print(_row(r) + (f" {method}" if method else ""), flush=True)
+                        if "error" in r or not (r["peak"] <= r["estimate"] <= 1.5 * r["peak"]):
+                            bad = True
+                            print("|   | ESTIMATE OUT OF [peak, 1.5 x peak] |", flush=True)
     for level in ("10", "21"):
         for n in sizes[:1]:
             r = run_child(["peak", "octree", str(n), "float32", "63", level])
@@ -388,14 +391,16 @@ def main(argv=None) -> int:
         p.add_argument("bits", type=int, choices=[30, 63])
         p.add_argument("max_level", type=int, nargs="?")
         p.add_argument("--check", action="store_true")
+        p.add_argument("--method", choices=["karras", "apetrei"], help="the BVH builder's method (default: the library's)")
         a = p.parse_args(argv[1:])
-        print(json.dumps(peak(a.kind, a.n, a.dtype, a.bits, a.max_level, a.check)))
+        print(json.dumps(peak(a.kind, a.n, a.dtype, a.bits, a.max_level, a.check, a.method)))
         return 0
     if argv and argv[0] == "memory":
         p = argparse.ArgumentParser(prog="huge.py memory")
         p.add_argument("--sizes", default="1000000,4000000,10000000")
+        p.add_argument("--methods", default="karras,apetrei", help="BVH methods to measure")
         a = p.parse_args(argv[1:])
-        return main_memory([int(s) for s in a.sizes.split(",")])
+        return main_memory([int(s) for s in a.sizes.split(",")], a.methods.split(","))
     p = argparse.ArgumentParser(prog="huge.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--sizes", default="10000000,50000000")
     p.add_argument("--octree-level", type=int, default=10)

@@ -336,7 +336,7 @@ bvh<T> build_bvh(const cpu& exec, const Source<T>& prims, const bvh_options& opt
   detail::check_method(opt.method);
   const std::int64_t n = prims.size();
   detail::check_size(n, "primitives");
-  detail::check_memory(detail::bvh_bytes(n, opt.morton_bits, sizeof(T), std::is_same_v<Source<T>, triangle_source<T>>), "primitives", "a BVH", n);
+  detail::check_memory(detail::bvh_bytes(n, opt.morton_bits, sizeof(T), detail::triangle_vertices(prims)), "primitives", "a BVH", n);
 
   bvh<T> t;
   t.n = n;

@@ -82,7 +82,7 @@ TEST(Memory, EstimatesCoverTheTreeAndGrowWithSize) {
   for (int bits : {30, 63}) {
     for (std::size_t cb : {std::size_t(4), std::size_t(8)}) {
       EXPECT_LT(detail::bvh_bytes(1000, bits, cb), detail::bvh_bytes(2000, bits, cb));
-      EXPECT_LT(detail::bvh_bytes(1000, bits, cb), detail::bvh_bytes(1000, bits, cb, true));
+      EXPECT_LT(detail::bvh_bytes(1000, bits, cb), detail::bvh_bytes(1000, bits, cb, 500));
       EXPECT_LT(detail::bvh_bytes(1000, bits, cb), detail::kdtree_bytes(1000, bits, cb));
     }
     EXPECT_LT(detail::bvh_bytes(1000, bits, 4), detail::bvh_bytes(1000, bits, 8));

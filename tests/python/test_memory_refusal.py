@@ -40,16 +40,19 @@ def test_refused_when_memory_is_short(monkeypatch, build, prefix):
     build()  # the machine's own figure: builds
 
 
-@pytest.mark.parametrize("kind, dtype, bits", [
-    ("points", "float32", 30), ("points", "float64", 63), ("boxes", "float32", 63),
-    ("triangles", "float64", 30), ("kdtree", "float32", 63), ("kdtree", "float64", 30),
+@pytest.mark.parametrize("kind, dtype, bits, method", [
+    ("points", "float32", 30, None), ("points", "float64", 63, None), ("boxes", "float32", 63, None),
+    ("triangles", "float64", 30, None), ("triangles", "float64", 63, "karras"), ("kdtree", "float32", 63, None),
+    ("kdtree", "float32", 30, None), ("kdtree", "float64", 30, None),
+    ("points", "float32", 30, "apetrei"), ("boxes", "float64", 30, "apetrei"),
 ])
-def test_estimate_covers_measured_peak(kind, dtype, bits):
+def test_estimate_covers_measured_peak(kind, dtype, bits, method):
     if not Path("/proc/self/clear_refs").exists():
         pytest.skip("needs Linux /proc to measure peak RSS")
     n = 1_000_000
-    r = subprocess.run([sys.executable, str(HUGE), "peak", kind, str(n), dtype, str(bits)], capture_output=True,
-                       text=True, timeout=300)
+    extra = [] if method is None else ["--method", method]
+    r = subprocess.run([sys.executable, str(HUGE), "peak", kind, str(n), dtype, str(bits), *extra],
+                       capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     m = json.loads(r.stdout.strip().splitlines()[-1])
     assert m["estimate"] is not None, "the build was not refused under ZORDER_MEMORY_LIMIT_BYTES=1"

@@ -29,26 +29,43 @@
 #include <string>
 
 #include "zorder/buffer.hpp"
+#include "zorder/detail/primitives.hpp"
 
 namespace zorder::detail {
 
 inline constexpr std::uint64_t memory_slack = std::uint64_t(8) << 20;      // fixed per build
 inline constexpr std::uint64_t memory_check_from = std::uint64_t(64) << 20;  // smaller builds: no check
 
-// Peak bytes per primitive of build_bvh (measured; see above). Triangle
-// sources add 13 bytes: the Python binding keeps a copy of the faces for
-// refit_triangles.
-inline std::uint64_t bvh_bytes(std::int64_t n, int morton_bits, std::size_t coord_bytes, bool triangles = false) {
+// Peak bytes per primitive of build_bvh (measured; see above), the larger of
+// the two methods: with 30-bit codes bvh_method::apetrei peaks ~8 bytes
+// higher than karras (86 vs 78 in float32, 134 vs 126 in float64), with
+// 63-bit codes they are the same (95 / 143). For triangles
+// (triangle_vertices >= 0) add what the Python binding keeps beside the tree:
+// a copy of the faces (refit_triangles) and of the vertices (the triangle
+// queries); C++ callers get that much slack.
+inline std::uint64_t bvh_bytes(std::int64_t n, int morton_bits, std::size_t coord_bytes,
+                               std::int64_t triangle_vertices = -1) {
   const bool f32 = coord_bytes <= 4;
-  const std::uint64_t per = morton_bits == 30 ? (f32 ? 84 : 133) : (f32 ? 101 : 150);
-  return std::uint64_t(n) * (per + (triangles ? 13 : 0)) + memory_slack;
+  const std::uint64_t per = morton_bits == 30 ? (f32 ? 91 : 141) : (f32 ? 101 : 150);
+  const std::uint64_t kept =
+      triangle_vertices < 0 ? 0 : std::uint64_t(n) * 13 + std::uint64_t(triangle_vertices) * (3 * coord_bytes + 1);
+  return std::uint64_t(n) * per + kept + memory_slack;
+}
+template <class Source>
+std::int64_t triangle_vertices(const Source&) {
+  return -1;
+}
+template <class T>
+std::int64_t triangle_vertices(const triangle_source<T>& s) {
+  return s.num_vertices;
 }
 
 // Peak bytes of build_kdtree: the BVH with its node ranges and prefix lengths,
-// plus the split planes (measured).
+// plus the split planes (measured; with 30-bit float32 codes the apetrei
+// method peaks at ~102 bytes, karras at ~94).
 inline std::uint64_t kdtree_bytes(std::int64_t n, int morton_bits, std::size_t coord_bytes) {
   const bool f32 = coord_bytes <= 4;
-  const std::uint64_t per = morton_bits == 30 ? (f32 ? 97 : 156) : (f32 ? 111 : 160);
+  const std::uint64_t per = morton_bits == 30 ? (f32 ? 107 : 156) : (f32 ? 111 : 160);
   return std::uint64_t(n) * per + memory_slack;
 }
 
