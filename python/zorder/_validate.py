@@ -140,3 +140,11 @@ def radii(name: str, r, m: int) -> np.ndarray:
     if np.any(np.isnan(rr)) or np.any(rr < 0):
         raise ValueError(f"{name}: radii must be >= 0 and not NaN")
     return rr
+
+
+def no_nan(name: str, q: np.ndarray) -> np.ndarray:
+    """Queries may be infinite (every distance is then inf) but not NaN."""
+    bad = np.isnan(q).any(axis=1)
+    if bad.any():
+        raise ValueError(f"{name}: query {int(np.argmax(bad))} has a NaN coordinate")
+    return q

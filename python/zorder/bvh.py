@@ -172,6 +172,7 @@ class BVH:
         neighbours at distance < distance_upper_bound only; missing ones are
         distance inf and index n; ties go to the lower input index."""
         q, single = _validate.query_points("points", points)
+        _validate.no_nan("points", q)
         k = _validate.neighbours(k)
         bound = _validate.upper_bound("distance_upper_bound", distance_upper_bound)
         d, i = self._core.nearest(q, k, bound, _validate.threads(threads))
@@ -185,6 +186,7 @@ class BVH:
         per query. Never truncated (count, then fill). ``return_sorted``:
         ascending indices per query, else the tree's (deterministic) order."""
         q, _ = _validate.query_points("points", points)
+        _validate.no_nan("points", q)
         rr = _validate.radii("r", r, q.shape[0])
         return self._core.radius(q, rr, bool(return_sorted), _validate.threads(threads))
 
@@ -212,6 +214,9 @@ class BVH:
     def refit_triangles(self, vertices, *, threads: int | None = None) -> None:
         """refit() for a triangle BVH: new vertex positions, the build's faces."""
         v = self._refit_arg("vertices", vertices, "triangles")
+        nv = self._core.num_vertices
+        if v.shape[0] != nv:
+            raise ValueError(f"vertices: expected shape ({nv}, 3), the build's vertex count, got {v.shape}")
         self._core.refit_triangles(v, _validate.threads(threads))
 
     def refit_points(self, points, *, threads: int | None = None) -> None:

@@ -394,6 +394,7 @@ NB_MODULE(_core, m) {
       .def("radius", &bvh_radius, "x"_a, "r"_a, "sorted"_a, "threads"_a)
       .def("__len__", [](const PyBVH& s) { return s.visit([](auto& t) { return t.n; }); })
       .def_prop_ro("kind", [](const PyBVH& s) { return s.kind; })
+      .def_prop_ro("num_vertices", [](const PyBVH& s) { return s.num_vertices; })
       .def_prop_ro("dtype", [](const PyBVH& s) { return s.dtype(); })
       .def_prop_ro("morton_bits", [](const PyBVH& s) { return s.visit([](auto& t) { return t.morton_bits; }); })
       .def_prop_ro("children", [](const PyBVH& s) {

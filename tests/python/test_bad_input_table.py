@@ -28,6 +28,7 @@ REQUIRED = {
     "BVH.from_boxes", "BVH.from_triangles", "BVH.from_points", "BVH.overlap_pairs", "BVH.query_boxes",
     "BVH.refit", "BVH.refit_triangles", "BVH.refit_points", "BVH.sah_cost", "Octree", "KDTree",
     "KDTree.query", "KDTree.query_ball_point", "KDTree.query_pairs", "python -m zorder bench",
+    "BVH.raycast", "BVH.occluded", "BVH.nearest", "BVH.query_radius", "python -m zorder render",
 }
 
 

@@ -405,7 +405,7 @@ def test_rays_need_a_triangle_bvh():
 @pytest.mark.parametrize(
     "args, kw, err, prefix",
     [
-        (([[np.nan, 0, 0]],), {"k": 1}, ValueError, "x:"),
+        (([[np.nan, 0, 0]],), {"k": 1}, ValueError, "points:"),
         (([[0, 0, 0]],), {"k": 0}, ValueError, "k:"),
         (([[0, 0, 0]],), {"k": 1.5}, TypeError, "k:"),
         (([[0, 0]],), {"k": 1}, ValueError, "points:"),

@@ -107,5 +107,5 @@ def test_refit_bad_input():
     with pytest.raises(ValueError, match="lower/upper"):
         b.refit(c + 0.2, c)
     t = zorder.BVH.from_triangles(c, rng.integers(0, 50, (20, 3)))
-    with pytest.raises(ValueError, match="faces"):
-        t.refit_triangles(c[:10])  # fewer vertices than the faces index
+    with pytest.raises(ValueError, match="^vertices: expected shape"):
+        t.refit_triangles(c[:10])  # not the build's vertex count
