@@ -136,6 +136,9 @@ int run_mesh(const std::string& name, const bench::mesh& m, const std::vector<in
   const zorder::point_source<float> pts{cen.data(), n};
   zorder::bvh_options bo;
   bo.morton_bits = Bits;
+  // The Karras builder: its radix tree ("build") and boxes are timed apart, as the
+  // comparison needs; the library default (apetrei) fuses them and reports boxes 0.
+  bo.method = zorder::bvh_method::karras;
   zorder::octree_options oo;
   oo.morton_bits = Bits;
   const int L = Bits / 3;
