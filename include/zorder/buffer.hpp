@@ -94,10 +94,14 @@ class block_cache {
   std::size_t limit_ = std::size_t(2) << 30;
 };
 
-inline void* allocate_bytes(std::size_t bytes, std::size_t& capacity) {
+// align: the element type's alignment; malloc's suffices up to
+// alignof(max_align_t), and cached blocks are at least page aligned.
+inline void* allocate_bytes(std::size_t bytes, std::size_t& capacity, std::size_t align_of = alignof(std::max_align_t)) {
   if (bytes < cached_block) {
     capacity = bytes;
-    void* p = std::malloc(bytes ? bytes : 1);
+    void* p = align_of <= alignof(std::max_align_t)
+                  ? std::malloc(bytes ? bytes : 1)
+                  : std::aligned_alloc(align_of, (bytes + align_of - 1) / align_of * align_of);
     if (!p) throw std::bad_alloc();
     return p;
   }
@@ -140,7 +144,8 @@ class buffer {
  public:
   buffer() = default;
   explicit buffer(std::size_t n) : size_(n) {
-    if (n) data_ = static_cast<T*>(detail::allocate_bytes(n * sizeof(T), capacity_));
+    static_assert(alignof(T) <= 4096, "buffer: cached blocks are page aligned at least");
+    if (n) data_ = static_cast<T*>(detail::allocate_bytes(n * sizeof(T), capacity_, alignof(T)));
   }
   buffer(buffer&& o) noexcept : data_(o.data_), size_(o.size_), capacity_(o.capacity_) {
     o.data_ = nullptr;
