@@ -184,7 +184,7 @@ double mt_hit(const mesh<T>& m, const double* o, const double* d, std::int64_t p
 template <class T>
 class Rays : public ::testing::Test {};
 using Precisions = ::testing::Types<float, double>;
-TYPED_TEST_SUITE(Rays, Precisions);
+TYPED_TEST_SUITE(Rays, Precisions, );  // the empty name generator: clang -Wpedantic wants the variadic argument
 
 TYPED_TEST(Rays, ClosestHitEqualsBruteForceExactly) {
   using T = TypeParam;
