@@ -461,7 +461,7 @@ def main(argv=None) -> int:
     # the work, counted up front for the progress display
     steps = 2 + len(geoms) * len(bits_list) * 2 + len(geoms) * len(bits_list)
     steps += len(meshes) + len(clouds) + len(clouds) + (1 if any(g.name == "stanford_dragon_871k" for g in meshes) else 0)
-    steps += 1 + (1 if quick else len(meshes) + len(meshes) + len(kd_clouds) + 1)
+    steps += 2 + (0 if quick else len(meshes) + len(meshes) + len(kd_clouds) + 1)  # paper, plots; C++ peers
     prog = Progress(steps)
     res: dict = {"machine": mach, "load_before": load0, "repeats": repeats, "quick": quick, "threads": threads,
                  "bits": bits_list, "table1": {}, "table2": {}, "quality": {}, "bvh_peers": {}, "kd_peers": {},
@@ -849,7 +849,9 @@ def render(res, plot_files, args, logfile) -> str:
     if res["embree"]:
         L += ["## BVH vs Embree 3 (`bench_embree`, C++, one process, rounds interleaved)", "",
               "Embree: `rtcCommitScene` of a fresh scene (LOW = its Morton builder, BVH8, 4-triangle leaves); "
-              "zorder: `build_bvh` total. Quality: Embree's tree is not accessible through its API — SAH **n/a**; "
+              "zorder: `build_bvh` total (the library's default builder). `other load` is the driver's measure of "
+              "what the rest of the machine ran meanwhile, in cores: zorder's 2-thread builds collapse when it is near "
+              "1 (a parallel pass waits for its descheduled thread), Embree's TBB builds do not. Quality: Embree's tree is not accessible through its API — SAH **n/a**; "
               "zorder's SAH is in Table 1.", "",
               "| mesh | thr | other load | zorder-30 | zorder-63 | LOW | MEDIUM | HIGH | 30/LOW | 63/LOW | 30/MEDIUM | 30/HIGH | SAH zorder | SAH Embree |",
               "|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|---|"]
@@ -959,7 +961,7 @@ def render(res, plot_files, args, logfile) -> str:
         L.append("")
     if res["queries"]:
         L += ["## Queries (`bench_queries` summary: rays vs Embree, broad phase vs FCL, refit, kNN vs nanoflann)", "",
-              "```", res["queries"], "```", ""]
+              "```", res["queries"].replace(str(REPO) + "/", ""), "```", ""]
     rows = peer_ratio_rows(res)
     if rows:
         L += ["## All zorder / peer ratios at full threads", "", "| tree | input | zorder | ms | peer | ms | zorder/peer |",
