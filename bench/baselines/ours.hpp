@@ -95,17 +95,7 @@ zorder::octree<T> octree(DedupRunner& dedup_run, Runner& run, const zorder::mort
   std::int64_t* of = off.data();
   run.kernel(nr, [=](std::int64_t r) { cn[r] = zorder::count_octree_nodes(r, m, rpar, rd, L); });
   const std::int64_t M = run.scan(cn, of, nr);
-  t.num_nodes = M;
-  const std::size_t uM = static_cast<std::size_t>(M);
-  t.level = buffer<std::int8_t>(uM);
-  t.code = buffer<std::uint64_t>(uM);
-  t.parent = buffer<index_t>(uM);
-  t.children = buffer<index_t>(8 * uM);
-  t.lower = buffer<T>(3 * uM);
-  t.upper = buffer<T>(3 * uM);
-  t.first = buffer<index_t>(uM);
-  t.count = buffer<index_t>(uM);
-  t.is_leaf = buffer<std::uint8_t>(uM);
+  t.allocate_nodes(M);
   index_t* och = t.children.data();
   run.kernel(8 * M, [=](std::int64_t i) { och[i] = -1; });
   std::int8_t* olev = t.level.data();

@@ -120,20 +120,10 @@ zorder::octree<T> build(DedupRunner& dedup_run, Runner& run, const zorder::morto
   const std::int64_t M = off[std::size_t(L) + 1];
   zorder::octree<T> t;
   t.n = n;
-  t.num_nodes = M;
   t.morton_bits = Bits;
   t.max_level = L;
   t.domain = dom;
-  const std::size_t uM = static_cast<std::size_t>(M);
-  t.level = zorder::buffer<std::int8_t>(uM);
-  t.code = zorder::buffer<std::uint64_t>(uM);
-  t.parent = zorder::buffer<index_t>(uM);
-  t.children = zorder::buffer<index_t>(8 * uM);
-  t.lower = zorder::buffer<T>(3 * uM);
-  t.upper = zorder::buffer<T>(3 * uM);
-  t.first = zorder::buffer<index_t>(uM);
-  t.count = zorder::buffer<index_t>(uM);
-  t.is_leaf = zorder::buffer<std::uint8_t>(uM);
+  t.allocate_nodes(M);
   t.point_leaf = zorder::buffer<index_t>(static_cast<std::size_t>(n));
   std::int8_t* olev = t.level.data();
   std::uint64_t* ocode = t.code.data();
@@ -165,18 +155,7 @@ zorder::octree<T> build(DedupRunner& dedup_run, Runner& run, const zorder::morto
       ofirst[v] = f[j];
       ocount[v] = index_t((j + 1 < ml ? std::int64_t(f[j + 1]) : n) - f[j]);
       oleaf[v] = l == L;
-      // zorder's cell box: lo + side * (cell / 2^level), the fraction exact.
-      const T scale = T(std::uint64_t(1) << l);
-      const T cx = T(zorder::detail::compact_bits(prefix >> 2)), cy = T(zorder::detail::compact_bits(prefix >> 1)),
-              cz = T(zorder::detail::compact_bits(prefix));
-      T* lo = olo + 3 * v;
-      T* hi = ohi + 3 * v;
-      lo[0] = dom.lo.x + dom.side * (cx / scale);
-      lo[1] = dom.lo.y + dom.side * (cy / scale);
-      lo[2] = dom.lo.z + dom.side * (cz / scale);
-      hi[0] = dom.lo.x + dom.side * ((cx + T(1)) / scale);
-      hi[1] = dom.lo.y + dom.side * ((cy + T(1)) / scale);
-      hi[2] = dom.lo.z + dom.side * ((cz + T(1)) / scale);
+      zorder::octree_cell_box(prefix, l, dom, olo + 3 * v, ohi + 3 * v);  // zorder's cell box, bit for bit
     });
   }
   index_t* pl = t.point_leaf.data();

@@ -51,6 +51,21 @@ struct octree {
   buffer<index_t> point_leaf;     // (N,) leaf node of each input point
   morton_domain<T> domain{};
   octree_timings timings;
+
+  // The M node arrays, uninitialised (every builder then writes them all).
+  void allocate_nodes(std::int64_t M) {
+    num_nodes = M;
+    const std::size_t uM = static_cast<std::size_t>(M);
+    level = buffer<std::int8_t>(uM);
+    code = buffer<std::uint64_t>(uM);
+    parent = buffer<index_t>(uM);
+    children = buffer<index_t>(8 * uM);
+    lower = buffer<T>(3 * uM);
+    upper = buffer<T>(3 * uM);
+    first = buffer<index_t>(uM);
+    count = buffer<index_t>(uM);
+    is_leaf = buffer<std::uint8_t>(uM);
+  }
 };
 
 namespace detail {
@@ -107,20 +122,10 @@ void build_octree_bits(const cpu& exec, const Source& prims, octree<T>& t,
   if (M >= std::int64_t(1) << 31)
     throw std::invalid_argument("points: the octree would have " + std::to_string(M) +
                                 " nodes, more than int32 node numbers allow; lower max_level");
-  t.num_nodes = M;
   check_memory(octree_node_bytes(n, M, sizeof(T)), "points", "the nodes of an octree", n);
 
   // (7) emit the nodes and link parents (and children), then each point's leaf.
-  const std::size_t uM = static_cast<std::size_t>(M);
-  t.level = buffer<std::int8_t>(uM);
-  t.code = buffer<std::uint64_t>(uM);
-  t.parent = buffer<index_t>(uM);
-  t.children = buffer<index_t>(8 * uM);
-  t.lower = buffer<T>(3 * uM);
-  t.upper = buffer<T>(3 * uM);
-  t.first = buffer<index_t>(uM);
-  t.count = buffer<index_t>(uM);
-  t.is_leaf = buffer<std::uint8_t>(uM);
+  t.allocate_nodes(M);
   index_t* och = t.children.data();
   exec::for_each(exec, 8 * M, [=](std::int64_t i) { och[i] = -1; });
   std::int8_t* olev = t.level.data();

@@ -284,6 +284,20 @@ neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const triangle_s
 // each row's j sorted, so the order is deterministic.
 namespace detail {
 
+// Rows of partners -> the (P, 2) pair array: row i is j[off[i] .. off[i+1]),
+// each becomes (i, j[e]).
+inline buffer<index_t> rows_to_pairs(const cpu& exec, const std::int64_t* off, const index_t* j, std::int64_t n) {
+  buffer<index_t> pairs(static_cast<std::size_t>(2 * off[n]));
+  index_t* p = pairs.data();
+  exec::for_each(exec, n, [=](std::int64_t i) {
+    for (std::int64_t e = off[i]; e < off[i + 1]; ++e) {
+      p[2 * e] = index_t(i);
+      p[2 * e + 1] = j[e];
+    }
+  });
+  return pairs;
+}
+
 // Every pair (i, j), i < j, that a per-leaf self query finds, as a sorted
 // (P, 2) array: count(s) / fill(s, row) run the query of the leaf at sorted
 // position s and report the j > order[s]. Rows are laid out by input index i
@@ -306,15 +320,7 @@ buffer<index_t> self_join(const cpu& exec, const bvh<T>& tree, Count count, Fill
     std::sort(row, row + m);
   });
 
-  buffer<index_t> pairs(static_cast<std::size_t>(2 * total));
-  index_t* p = pairs.data();
-  exec::for_each(exec, n, [=](std::int64_t i) {
-    for (std::int64_t e = off[i]; e < off[i + 1]; ++e) {
-      p[2 * e] = index_t(i);
-      p[2 * e + 1] = j[e];
-    }
-  });
-  return pairs;
+  return rows_to_pairs(exec, off, j, n);
 }
 
 }  // namespace detail
@@ -419,15 +425,7 @@ buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
   });
   exec::for_each(exec, n, [=](std::int64_t i) { std::sort(j + off[i], j + off[i + 1]); });
 
-  buffer<index_t> pairs(static_cast<std::size_t>(2 * total));
-  index_t* p = pairs.data();
-  exec::for_each(exec, n, [=](std::int64_t i) {
-    for (std::int64_t e = off[i]; e < off[i + 1]; ++e) {
-      p[2 * e] = index_t(i);
-      p[2 * e + 1] = j[e];
-    }
-  });
-  return pairs;
+  return detail::rows_to_pairs(exec, off, j, n);
 }
 
 // For each query box [lower[q], upper[q]] (nq x 3 each, the tree's precision),

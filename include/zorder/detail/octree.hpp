@@ -88,6 +88,23 @@ ZORDER_HD index_t count_octree_nodes(std::int64_t r, std::int64_t m, const index
   return index_t((dc + 3) / 3 - (dp + 3) / 3);
 }
 
+// Element function: the cell box of the octree node with Morton prefix
+// `prefix` at `level`: lo + side * (cell / 2^level) on each axis. The fraction
+// is exact (a power-of-two division), so there is a single rounding: no
+// overflow for huge domains, no subnormal cell size for tiny ones.
+template <class T>
+ZORDER_HD void octree_cell_box(std::uint64_t prefix, int level, const morton_domain<T>& dom, T* l, T* u) {
+  const T scale = T(std::uint64_t(1) << level);
+  const T cx = T(detail::compact_bits(prefix >> 2)), cy = T(detail::compact_bits(prefix >> 1)),
+          cz = T(detail::compact_bits(prefix));
+  l[0] = dom.lo.x + dom.side * (cx / scale);
+  l[1] = dom.lo.y + dom.side * (cy / scale);
+  l[2] = dom.lo.z + dom.side * (cz / scale);
+  u[0] = dom.lo.x + dom.side * ((cx + T(1)) / scale);
+  u[1] = dom.lo.y + dom.side * ((cy + T(1)) / scale);
+  u[2] = dom.lo.z + dom.side * ((cz + T(1)) / scale);
+}
+
 // Step 7, radix node r: write the octree nodes of its parent edge — level,
 // code, point range, cell box — and link each to its parent: the previous node
 // of the same edge, or else the deepest octree node of the nearest radix
@@ -127,20 +144,7 @@ ZORDER_HD void emit_octree_nodes(std::int64_t r, std::int64_t m, const index_t* 
     if (parent_out[o] >= 0) children_out[8 * std::int64_t(parent_out[o]) + (prefix & 7)] = o;
     first_out[o] = pfirst;
     count_out[o] = pcount;
-    // The cell box: lo + side * (cell / 2^level) on each axis. The fraction is
-    // exact (a power-of-two division), so there is a single rounding: no
-    // overflow for huge domains, no subnormal cell size for tiny ones.
-    const T scale = T(std::uint64_t(1) << level);
-    const T cx = T(detail::compact_bits(prefix >> 2)), cy = T(detail::compact_bits(prefix >> 1)),
-            cz = T(detail::compact_bits(prefix));
-    T* l = lower + 3 * std::int64_t(o);
-    T* u = upper + 3 * std::int64_t(o);
-    l[0] = dom.lo.x + dom.side * (cx / scale);
-    l[1] = dom.lo.y + dom.side * (cy / scale);
-    l[2] = dom.lo.z + dom.side * (cz / scale);
-    u[0] = dom.lo.x + dom.side * ((cx + T(1)) / scale);
-    u[1] = dom.lo.y + dom.side * ((cy + T(1)) / scale);
-    u[2] = dom.lo.z + dom.side * ((cz + T(1)) / scale);
+    octree_cell_box(prefix, level, dom, lower + 3 * std::int64_t(o), upper + 3 * std::int64_t(o));
   }
 }
 

@@ -59,21 +59,6 @@ void for_each(const cpu& c, std::int64_t n, F f) {
   for (std::int64_t i = 0; i < n; ++i) f(i);
 }
 
-// f(i) for every i in [0, n) where the tasks' costs vary widely (queries: a
-// ray that misses everything next to one that grazes a thousand boxes):
-// threads take chunks of 64 as they finish. The result is the same as
-// for_each's, since every task writes only its own output.
-template <class F>
-void for_each_uneven(const cpu& c, std::int64_t n, F f) {
-  const int p = thread_count(c);
-  if (p == 1 || n < 128) {
-    for (std::int64_t i = 0; i < n; ++i) f(i);
-    return;
-  }
-#pragma omp parallel for num_threads(p) schedule(dynamic, 64)
-  for (std::int64_t i = 0; i < n; ++i) f(i);
-}
-
 // f(i) for each of a few (m) large tasks, in parallel however few they are.
 template <class F>
 void for_each_task(const cpu& c, std::int64_t m, F f) {
@@ -86,10 +71,12 @@ void for_each_task(const cpu& c, std::int64_t m, F f) {
   for (std::int64_t i = 0; i < m; ++i) f(i);
 }
 
-// f(i, t) for every i in [0, n), as for_each_uneven, where t in
-// [0, thread_count(c)) names the thread running the task: for tasks that
-// append to per-thread output (whose order then depends on the schedule, so
-// the caller must put it in a canonical order afterwards).
+// f(i, t) for every i in [0, n) where the tasks' costs vary widely (queries:
+// a ray that misses everything next to one that grazes a thousand boxes):
+// threads take chunks of 64 as they finish. t in [0, thread_count(c)) names
+// the thread running the task, for tasks that append to per-thread output
+// (whose order then depends on the schedule, so the caller must put it in a
+// canonical order afterwards).
 template <class F>
 void for_each_uneven_tid(const cpu& c, std::int64_t n, F f) {
   const int p = thread_count(c);
@@ -99,6 +86,13 @@ void for_each_uneven_tid(const cpu& c, std::int64_t n, F f) {
   }
 #pragma omp parallel for num_threads(p) schedule(dynamic, 64)
   for (std::int64_t i = 0; i < n; ++i) f(i, thread_id());
+}
+
+// f(i) for every i in [0, n), scheduled as for_each_uneven_tid. The result is
+// the same as for_each's when every task writes only its own output.
+template <class F>
+void for_each_uneven(const cpu& c, std::int64_t n, F f) {
+  for_each_uneven_tid(c, n, [&](std::int64_t i, int) { f(i); });
 }
 
 // combine(... combine(combine(init, map(0)), map(1)) ...) with per-thread
