@@ -1,27 +1,26 @@
-// zorder — queries over a BVH. knn works on any BVH (the distance to a leaf
-// is the exact distance to its box, to its point for point BVHs); radius and
-// pair queries take the leaves as points (build_bvh(cpu{}, point_source...)),
-// the basis of a scipy.spatial.cKDTree-like API; overlap and box queries take
-// any BVH:
+// zorder — queries over a BVH. knn, radius and box queries work on any BVH
+// (distances to the points of a point BVH, to the boxes otherwise, or — given
+// the mesh — to the triangles); pair queries take the leaves as points
+// (build_bvh(cpu{}, point_source...)), the basis of a scipy.spatial.cKDTree-
+// like API; rays need a triangle BVH and its mesh:
 //
-//   knn(exec, tree, x, nq, k, distance_upper_bound)   ~ cKDTree.query
-//   radius_count(exec, tree, x, nq, r)                ~ query_ball_point(return_length=True)
-//   radius_fill(exec, tree, x, nq, r, sorted)         ~ query_ball_point (CSR)
+//   knn(exec, tree, [mesh,] x, nq, k, distance_upper_bound)  ~ cKDTree.query
+//   radius_count(exec, tree, [mesh,] x, nq, r, nr)           ~ query_ball_point(return_length=True)
+//   radius_fill(exec, tree, [mesh,] x, nq, r, nr, sorted)    ~ query_ball_point (CSR)
 //   pairs_within(exec, tree, r)                       ~ query_pairs (sorted (P, 2))
 //   overlap_pairs(exec, tree)                         the broad phase: overlapping boxes (P, 2)
 //   boxes_fill(exec, tree, lower, upper, nq, sorted)  primitives overlapping each query box (CSR)
-//   raycast(exec, tree, mesh, o, d, nr, tmin, tmax)   closest ray hits on a triangle BVH
-//   occluded(exec, tree, mesh, o, d, nr, tmin, tmax)  any hit (shadow rays)
+//   make_ray_scene(exec, tree, mesh)                  the packed copy rays traverse
+//   raycast(exec, scene, o, d, nr, tmin, tmax)        closest ray hits (also (exec, tree, mesh, ...))
+//   occluded(exec, scene, o, d, nr, tmin, tmax)       any hit (shadow rays)
 //
-// knn, radius_count and radius_fill also take the tree's triangle_source
-// (mesh) for triangle BVHs: distances are then exact distances to the
-// triangles, not to their boxes.
-//
-// Each runs one element function of detail/traverse.hpp per query through
-// exec::for_each; every query is independent, so results are identical for
-// every thread count. Distances are computed in double whatever T is.
-// Indices are INPUT indices (via tree.order). Inputs are validated here:
-// std::invalid_argument whose message starts with the argument's name.
+// Each runs one element function of detail/traverse.hpp per query (the broad
+// phase: per internal node) through the primitives of exec/cpu.hpp; every
+// query is independent, so results are identical for every thread count.
+// Distances are computed in double whatever T is. Indices are INPUT indices
+// (via tree.order). Inputs are validated here: std::invalid_argument whose
+// message starts with the argument's name. What each query answers, and why
+// its pruning is exact: docs/queries.md.
 #pragma once
 
 #include <algorithm>
