@@ -832,6 +832,18 @@ ZORDER_HD ray_hit<T> ray_search(const ray_view<T>& s, const detail::ray_data<T>&
     detail::ray_node_boxes(r, nd, detail::widen(best_t), tc, go);
     // Leaves now; entered internal slots sorted by entry distance (ties by
     // slot), the nearest taken next, the others pushed farthest first.
+#if !ZORDER_DEVICE_CODE && (defined(__GNUC__) || defined(__clang__))
+    // Rays are latency-bound: start fetching everything this node's entered
+    // slots lead to — a child node's two cache lines, a leaf's triangle —
+    // before working on any of it, so the fetches overlap.
+    for (int c = 0; c < ray_slots; ++c) {
+      if (!go[c]) continue;
+      const char* p = nd.child[c] < 0 ? reinterpret_cast<const char*>(s.tris + 9 * std::int64_t(~nd.child[c]))
+                                      : reinterpret_cast<const char*>(s.nodes + nd.child[c]);
+      __builtin_prefetch(p);
+      __builtin_prefetch(p + 64);
+    }
+#endif
     int m = 0;
     index_t next[ray_slots];
     T next_t[ray_slots];
