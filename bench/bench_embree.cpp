@@ -46,10 +46,13 @@
 #include <string>
 #include <vector>
 
+#include "machine_load.hpp"
 #include "mesh_io.hpp"
 #include "zorder/zorder.hpp"
 
 namespace {
+
+using bench::machine_busy_s;
 
 using clock_type = std::chrono::steady_clock;
 
@@ -73,17 +76,6 @@ int thread_count_now() {  // threads of this process (/proc/self/task)
   return n;
 }
 
-// Busy seconds of the whole machine so far (/proc/stat, all CPUs: user + nice
-// + system + irq + softirq + steal), to tell how much other tenants ran.
-double machine_busy_s() {
-  std::FILE* f = std::fopen("/proc/stat", "r");
-  if (!f) return 0;
-  unsigned long long u = 0, ni = 0, sy = 0, id = 0, io = 0, irq = 0, sirq = 0, st = 0;
-  const int got = std::fscanf(f, "cpu %llu %llu %llu %llu %llu %llu %llu %llu", &u, &ni, &sy, &id, &io, &irq, &sirq, &st);
-  std::fclose(f);
-  if (got < 8) return 0;
-  return double(u + ni + sy + irq + sirq + st) / double(sysconf(_SC_CLK_TCK));
-}
 
 double median(std::vector<double> v) {
   std::sort(v.begin(), v.end());

@@ -50,6 +50,7 @@
 #include <vector>
 
 #include "bench_common.hpp"
+#include "machine_load.hpp"
 #include "mesh_io.hpp"
 #include "zorder/query.hpp"
 #include "zorder/refit.hpp"
@@ -66,21 +67,13 @@
 
 namespace {
 
+using bench::machine_busy_s;
+
 using bench::clock_type;
 using bench::ms_since;
 using bench::stat;
 
-// Busy seconds of the whole machine (/proc/stat) and of this process, to
-// report how much other tenants ran during a section.
-double machine_busy_s() {
-  std::FILE* f = std::fopen("/proc/stat", "r");
-  if (!f) return 0;
-  unsigned long long u = 0, ni = 0, sy = 0, id = 0, io = 0, irq = 0, sirq = 0, st = 0;
-  const int got = std::fscanf(f, "cpu %llu %llu %llu %llu %llu %llu %llu %llu", &u, &ni, &sy, &id, &io, &irq, &sirq, &st);
-  std::fclose(f);
-  if (got < 8) return 0;
-  return double(u + ni + sy + irq + sirq + st) / double(sysconf(_SC_CLK_TCK));
-}
+// Busy seconds of this process, beside bench::machine_busy_s (machine_load.hpp).
 double process_cpu_s() {
   timespec ts{};
   clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
