@@ -254,7 +254,7 @@ void knn_suite(dist d, std::int64_t n, int bits) {
   const auto brute = brute_sorted(pts, qs);
   for (bool ranges : {false, true}) {
     const auto tree = build(pts, 1, bits, ranges);
-    for (std::int64_t k : {std::int64_t(1), std::int64_t(2), std::int64_t(8), n, n + 5})
+    for (std::int64_t k : {std::int64_t(1), std::int64_t(2), std::int64_t(8), std::int64_t(32), std::int64_t(33), n, n + 5})  // 32|33: the sorted-array | heap switch
     for (double ub : {inf, 1.0, 0.1, 0.0}) {
       SCOPED_TRACE("k=" + std::to_string(k) + " ub=" + std::to_string(ub) + (ranges ? " buckets" : ""));
       const auto r1 = knn(cpu{1}, tree, qs.data(), nq, k, ub);

@@ -198,6 +198,12 @@ ZORDER_HD void heap_sort(double* d2, index_t* idx, std::int64_t m) {
 }
 
 // The bounded candidate set of one k-NN query.
+//
+// For small k (<= knn_sorted_max) the candidates are kept as an ascending
+// array instead — insertion by shifting beats sifting a heap there — with the
+// worst at m - 1; finish() puts either form in ascending order.
+inline constexpr std::int64_t knn_sorted_max = 32;
+
 struct knn_heap {
   double* d2;
   index_t* idx;
@@ -205,12 +211,26 @@ struct knn_heap {
   std::int64_t m;
   double bound2;          // accept only d2 < bound2 (scipy's distance_upper_bound is strict)
 
+  ZORDER_HD bool sorted() const { return capacity <= knn_sorted_max; }
   ZORDER_HD bool full() const { return m == capacity; }
+  ZORDER_HD double worst() const { return sorted() ? d2[m - 1] : d2[0]; }
   // Could a point at squared distance >= d still enter? A node at exactly the
   // current k-th distance is NOT pruned: it may hold a tie with a lower index.
-  ZORDER_HD bool viable(double d) const { return d < bound2 && !(full() && d > d2[0]); }
+  ZORDER_HD bool viable(double d) const { return d < bound2 && !(full() && d > worst()); }
   ZORDER_HD void offer(double d, index_t j) {
     if (!(d < bound2)) return;
+    if (sorted()) {
+      if (full() && !candidate_less(d, j, d2[m - 1], idx[m - 1])) return;
+      std::int64_t pos = full() ? m - 1 : m++;
+      while (pos > 0 && candidate_less(d, j, d2[pos - 1], idx[pos - 1])) {
+        d2[pos] = d2[pos - 1];
+        idx[pos] = idx[pos - 1];
+        --pos;
+      }
+      d2[pos] = d;
+      idx[pos] = j;
+      return;
+    }
     if (!full()) {
       heap_push(d2, idx, m, d, j);
     } else if (candidate_less(d, j, d2[0], idx[0])) {
@@ -218,6 +238,10 @@ struct knn_heap {
       idx[0] = j;
       heap_sift_down(d2, idx, m, 0);
     }
+  }
+  // Ascending (d2, index) order.
+  ZORDER_HD void finish() {
+    if (!sorted()) heap_sort(d2, idx, m);
   }
 };
 
@@ -331,7 +355,7 @@ ZORDER_HD std::int64_t knn_search(const tree_view<T>& t, const vec3<double>& q, 
     }
     if (!pop()) break;
   }
-  detail::heap_sort(d2, idx, h.m);
+  h.finish();
   return h.m;
 }
 
