@@ -539,29 +539,35 @@ ray_scene<T> make_ray_scene(const cpu& exec, const bvh<T>& tree, const triangle_
   return s;
 }
 
-// The closest hit of each ray origins[i] + t directions[i], t in [tmin, tmax]
-// (both (nr, 3) row-major), on the triangles of a ray_scene, ties in t by
-// lower triangle index. Watertight (detail/geometry.hpp); both faces hit;
-// degenerate triangles are never hit.
-template <class T>
-ray_hits<T> raycast(const cpu& exec, const ray_scene<T>& scene, const T* origins, const T* directions,
-                    std::int64_t nr, T tmin = T(0), T tmax = T(INFINITY)) {
-  detail::check_rays(exec, origins, directions, nr, tmin, tmax);
+namespace detail {
+
+// The shared body of raycast and occluded, on rays already checked: out(i, h)
+// stores ray i's result.
+template <class T, class Out>
+void cast_rays(const cpu& exec, const ray_scene<T>& scene, const T* origins, const T* directions, std::int64_t nr,
+               T tmin, T tmax, bool any_hit, Out out) {
   if (scene.n <= 0) throw std::invalid_argument("scene: is empty");
+  const ray_view<T> s = scene.view();
+  exec::for_each_uneven(exec, nr, [=](std::int64_t i) {
+    const ray_data<T> r = make_ray(origins + 3 * i, directions + 3 * i, tmin);
+    out(i, ray_search(s, r, tmax, any_hit));
+  });
+}
+
+template <class T>
+ray_hits<T> closest_hits(const cpu& exec, const ray_scene<T>& scene, const T* origins, const T* directions,
+                         std::int64_t nr, T tmin, T tmax) {
   ray_hits<T> res;
   res.nr = nr;
   res.t = buffer<T>(static_cast<std::size_t>(nr));
   res.prim = buffer<index_t>(static_cast<std::size_t>(nr));
   res.u = buffer<T>(static_cast<std::size_t>(nr));
   res.v = buffer<T>(static_cast<std::size_t>(nr));
-  const ray_view<T> s = scene.view();
   T* ot = res.t.data();
   index_t* op = res.prim.data();
   T* ou = res.u.data();
   T* ov = res.v.data();
-  exec::for_each_uneven(exec, nr, [=](std::int64_t i) {
-    const detail::ray_data<T> r = detail::make_ray(origins + 3 * i, directions + 3 * i, tmin);
-    const ray_hit<T> h = ray_search(s, r, tmax, false);
+  cast_rays(exec, scene, origins, directions, nr, tmin, tmax, false, [=](std::int64_t i, const ray_hit<T>& h) {
     ot[i] = h.t;
     op[i] = h.prim;
     ou[i] = h.u;
@@ -570,37 +576,53 @@ ray_hits<T> raycast(const cpu& exec, const ray_scene<T>& scene, const T* origins
   return res;
 }
 
+template <class T>
+buffer<std::uint8_t> any_hits(const cpu& exec, const ray_scene<T>& scene, const T* origins, const T* directions,
+                              std::int64_t nr, T tmin, T tmax) {
+  buffer<std::uint8_t> hit(static_cast<std::size_t>(nr));
+  std::uint8_t* out = hit.data();
+  cast_rays(exec, scene, origins, directions, nr, tmin, tmax, true,
+            [=](std::int64_t i, const ray_hit<T>& h) { out[i] = h.prim >= 0 ? 1 : 0; });
+  return hit;
+}
+
+}  // namespace detail
+
+// The closest hit of each ray origins[i] + t directions[i], t in [tmin, tmax]
+// (both (nr, 3) row-major), on the triangles of a ray_scene, ties in t by
+// lower triangle index. Watertight (detail/geometry.hpp); both faces hit;
+// degenerate triangles are never hit.
+template <class T>
+ray_hits<T> raycast(const cpu& exec, const ray_scene<T>& scene, const T* origins, const T* directions,
+                    std::int64_t nr, T tmin = T(0), T tmax = T(INFINITY)) {
+  detail::check_rays(exec, origins, directions, nr, tmin, tmax);
+  return detail::closest_hits(exec, scene, origins, directions, nr, tmin, tmax);
+}
+
 // Whether each ray hits any triangle with t in [tmin, tmax] (shadow rays):
 // 1 or 0 per ray. Stops at the first hit found.
 template <class T>
 buffer<std::uint8_t> occluded(const cpu& exec, const ray_scene<T>& scene, const T* origins, const T* directions,
                               std::int64_t nr, T tmin = T(0), T tmax = T(INFINITY)) {
   detail::check_rays(exec, origins, directions, nr, tmin, tmax);
-  if (scene.n <= 0) throw std::invalid_argument("scene: is empty");
-  buffer<std::uint8_t> hit(static_cast<std::size_t>(nr));
-  const ray_view<T> s = scene.view();
-  std::uint8_t* out = hit.data();
-  exec::for_each_uneven(exec, nr, [=](std::int64_t i) {
-    const detail::ray_data<T> r = detail::make_ray(origins + 3 * i, directions + 3 * i, tmin);
-    out[i] = ray_search(s, r, tmax, true).prim >= 0 ? 1 : 0;
-  });
-  return hit;
+  return detail::any_hits(exec, scene, origins, directions, nr, tmin, tmax);
 }
 
 // The same on a triangle BVH and its mesh (the triangles it was built over or
-// refitted to), through a ray_scene made for the call.
+// refitted to), through a ray_scene made for the call — after the rays are
+// checked, so bad rays cost no scene.
 template <class T>
 ray_hits<T> raycast(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const T* origins,
                     const T* directions, std::int64_t nr, T tmin = T(0), T tmax = T(INFINITY)) {
   detail::check_rays(exec, origins, directions, nr, tmin, tmax);
-  return raycast(exec, make_ray_scene(exec, tree, mesh), origins, directions, nr, tmin, tmax);
+  return detail::closest_hits(exec, make_ray_scene(exec, tree, mesh), origins, directions, nr, tmin, tmax);
 }
 
 template <class T>
 buffer<std::uint8_t> occluded(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const T* origins,
                               const T* directions, std::int64_t nr, T tmin = T(0), T tmax = T(INFINITY)) {
   detail::check_rays(exec, origins, directions, nr, tmin, tmax);
-  return occluded(exec, make_ray_scene(exec, tree, mesh), origins, directions, nr, tmin, tmax);
+  return detail::any_hits(exec, make_ray_scene(exec, tree, mesh), origins, directions, nr, tmin, tmax);
 }
 
 }  // namespace zorder

@@ -314,6 +314,46 @@ TYPED_TEST(Rays, RaysInFacePlanesAndInsideBoxes) {
   }
 }
 
+// The node test (SSE for float on x86) against the scalar ray_slabs it
+// stands for, on random boxes and the NaN cases: zero direction components
+// with the origin on a face plane, empty boxes, tmin / tmax clipping.
+TEST(Rays, NodeSlabTestEqualsScalarSlabs) {
+  std::mt19937_64 rng(31);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  int hits = 0;
+  for (int it = 0; it < 20000; ++it) {
+    ray_node<float> nd;
+    for (int c = 0; c < ray_slots; ++c)
+      for (int a = 0; a < 3; ++a) {
+        float x = float(std::round(u(rng) * 4) / 4), y = float(std::round(u(rng) * 4) / 4);  // coarse: planes coincide
+        if (x > y) std::swap(x, y);
+        nd.lo[a][c] = c == 3 && it % 5 == 0 ? INFINITY : x;  // some empty slots
+        nd.hi[a][c] = c == 3 && it % 5 == 0 ? -INFINITY : y;
+      }
+    float o[3], d[3];
+    for (int a = 0; a < 3; ++a) {
+      o[a] = float(std::round(u(rng) * 8) / 4);
+      const int z = int(rng() % 4);
+      d[a] = z == 0 ? 0.0f : z == 1 ? -0.0f : float(u(rng));
+    }
+    if (d[0] == 0 && d[1] == 0 && d[2] == 0) d[0] = 1;
+    const float tmin = it % 3 == 0 ? 0.5f : 0.0f, tmax = it % 4 == 0 ? 1.5f : INFINITY;
+    const auto r = detail::make_ray(o, d, tmin);
+    float tn_node[ray_slots], tn_ref[ray_slots];
+    bool hit_node[ray_slots], hit_ref[ray_slots];
+    detail::ray_node_boxes(r, nd, tmax, tn_node, hit_node);
+    detail::ray_slabs<ray_slots>(r, nd.lo, nd.hi, tmax, tn_ref, hit_ref);
+    for (int c = 0; c < ray_slots; ++c) {
+      ASSERT_EQ(hit_node[c], hit_ref[c]) << "it " << it << " slot " << c;
+      if (hit_ref[c]) {
+        ASSERT_EQ(tn_node[c], tn_ref[c]) << "it " << it << " slot " << c;
+        ++hits;
+      }
+    }
+  }
+  EXPECT_GT(hits, 1000);  // the comparison covered entered boxes, not only misses
+}
+
 TEST(Rays, DegenerateTrianglesAreNeverHit) {
   mesh<double> m;
   m.v = {0, 0, 0, 1, 0, 0, 2, 0, 0, 0, 0, 0};  // collinear, and a repeated point

@@ -74,27 +74,36 @@ ZORDER_HD ray_data<T> make_ray(const T* o, const T* d, T tmin) {
   return r;
 }
 
-// Slab test against the closed box [l, u]: the parameter interval
-// [tnear, tfar] of the ray inside it, clipped to [ray.tmin, tmax]; returns
-// whether it is non-empty and writes tnear. A zero direction component gives
-// inv = +-inf: (l - o) * inv is then +-inf, or NaN when the origin lies on that
-// face's plane — and NaN is ignored by the selects below (comparisons with NaN
-// are false), which treats a ray lying in a face's plane as inside the closed
-// slab, as it is.
-template <class T>
-ZORDER_HD bool ray_box(const ray_data<T>& r, const T* l, const T* u, T tmax, T& tnear_out) {
-  T tnear = r.tmin, tfar = tmax;
+// Slab test of S boxes at once, boxes given as lo[a][s], hi[a][s]: for each,
+// the parameter interval [tnear, tfar] of the ray inside it, clipped to
+// [ray.tmin, tmax]; hit[s] says whether it is non-empty and tn[s] is tnear.
+// A zero direction component gives inv = +-inf: (l - o) * inv is then +-inf,
+// or NaN when the origin lies on that face's plane — and NaN is ignored by the
+// selects below (comparisons with NaN are false), which treats a ray lying in
+// a face's plane as inside the closed slab, as it is.
+template <int S, class T>
+ZORDER_HD void ray_slabs(const ray_data<T>& r, const T (&lo)[3][S], const T (&hi)[3][S], T tmax, T tn[S],
+                         bool hit[S]) {
   const T scale = slab_far_scale<T>();
-  for (int a = 0; a < 3; ++a) {
-    const T near_plane = r.near_hi[a] ? u[a] : l[a];
-    const T far_plane = r.near_hi[a] ? l[a] : u[a];
-    const T t0 = (near_plane - r.org[a]) * r.inv[a];
-    const T t1 = (far_plane - r.org[a]) * r.inv[a] * scale;
-    tnear = t0 > tnear ? t0 : tnear;
-    tfar = t1 < tfar ? t1 : tfar;
+  T tnear[S], tfar[S];
+  for (int c = 0; c < S; ++c) {
+    tnear[c] = r.tmin;
+    tfar[c] = tmax;
   }
-  tnear_out = tnear;
-  return tnear <= tfar;
+  for (int a = 0; a < 3; ++a) {
+    const T* near_plane = r.near_hi[a] ? hi[a] : lo[a];
+    const T* far_plane = r.near_hi[a] ? lo[a] : hi[a];
+    for (int c = 0; c < S; ++c) {
+      const T t0 = (near_plane[c] - r.org[a]) * r.inv[a];
+      const T t1 = (far_plane[c] - r.org[a]) * r.inv[a] * scale;
+      tnear[c] = t0 > tnear[c] ? t0 : tnear[c];
+      tfar[c] = t1 < tfar[c] ? t1 : tfar[c];
+    }
+  }
+  for (int c = 0; c < S; ++c) {
+    tn[c] = tnear[c];
+    hit[c] = tnear[c] <= tfar[c];
+  }
 }
 
 // A ray/triangle hit: t along the ray and Embree's barycentrics: the hit

@@ -769,11 +769,12 @@ ZORDER_HD T widen(T best) {
   return best + abs_(best) * (slab_far_scale<T>() - T(1));
 }
 
-// Slab tests of a node's four slots at once; the same arithmetic as ray_box.
-// For float on x86 the four slots are one SSE register per plane (compilers
-// do not vectorise the scalar loops below by themselves); max/min keep their
-// second operand when the first is NaN, which is exactly the scalar selects'
-// rule, so both paths give identical results.
+// Slab tests of a node's four slots at once: geometry.hpp's ray_slabs. For
+// float on x86 the four slots are one SSE register per plane instead
+// (compilers do not vectorise ray_slabs' loops by themselves); max/min keep
+// their second operand when the first is NaN, which is exactly ray_slabs'
+// select rule, so both give identical results (tests/cpp/test_ray.cpp checks
+// it, NaN cases included).
 template <class T>
 ZORDER_HD void ray_node_boxes(const ray_data<T>& r, const ray_node<T>& nd, T tmax, T tn[ray_slots],
                               bool hit[ray_slots]) {
@@ -796,26 +797,7 @@ ZORDER_HD void ray_node_boxes(const ray_data<T>& r, const ray_node<T>& nd, T tma
     return;
   }
 #endif
-  const T scale = slab_far_scale<T>();
-  T tnear[ray_slots], tfar[ray_slots];
-  for (int c = 0; c < ray_slots; ++c) {
-    tnear[c] = r.tmin;
-    tfar[c] = tmax;
-  }
-  for (int a = 0; a < 3; ++a) {
-    const T* near_plane = r.near_hi[a] ? nd.hi[a] : nd.lo[a];
-    const T* far_plane = r.near_hi[a] ? nd.lo[a] : nd.hi[a];
-    for (int c = 0; c < ray_slots; ++c) {
-      const T t0 = (near_plane[c] - r.org[a]) * r.inv[a];
-      const T t1 = (far_plane[c] - r.org[a]) * r.inv[a] * scale;
-      tnear[c] = t0 > tnear[c] ? t0 : tnear[c];
-      tfar[c] = t1 < tfar[c] ? t1 : tfar[c];
-    }
-  }
-  for (int c = 0; c < ray_slots; ++c) {
-    tn[c] = tnear[c];
-    hit[c] = tnear[c] <= tfar[c];
-  }
+  ray_slabs<ray_slots>(r, nd.lo, nd.hi, tmax, tn, hit);
 }
 
 }  // namespace detail
