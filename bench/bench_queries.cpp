@@ -381,6 +381,16 @@ int main(int argc, char** argv) {
     std::vector<float> et(static_cast<std::size_t>(nrays));
     std::vector<unsigned> ep(static_cast<std::size_t>(nrays));
     std::vector<std::uint8_t> eocc(static_cast<std::size_t>(nrays));
+    auto embree_ray = [&](RTCRay& r, std::int64_t i) {  // ray i, t in [0, inf)
+      r.org_x = org[3 * i], r.org_y = org[3 * i + 1], r.org_z = org[3 * i + 2];
+      r.dir_x = dir[3 * i], r.dir_y = dir[3 * i + 1], r.dir_z = dir[3 * i + 2];
+      r.tnear = 0.0f;
+      r.tfar = INFINITY;
+      r.time = 0.0f;
+      r.mask = 0xFFFFFFFFu;
+      r.id = 0;
+      r.flags = 0;
+    };
     auto intersect = [&](RTCScene scene) {
       auto c = clock_type::now();
 #pragma omp parallel num_threads(T)
@@ -390,14 +400,7 @@ int main(int argc, char** argv) {
 #pragma omp for schedule(static)
         for (std::int64_t i = 0; i < nrays; ++i) {
           RTCRayHit rh;
-          rh.ray.org_x = org[3 * i], rh.ray.org_y = org[3 * i + 1], rh.ray.org_z = org[3 * i + 2];
-          rh.ray.dir_x = dir[3 * i], rh.ray.dir_y = dir[3 * i + 1], rh.ray.dir_z = dir[3 * i + 2];
-          rh.ray.tnear = 0.0f;
-          rh.ray.tfar = INFINITY;
-          rh.ray.time = 0.0f;
-          rh.ray.mask = 0xFFFFFFFFu;
-          rh.ray.id = 0;
-          rh.ray.flags = 0;
+          embree_ray(rh.ray, i);
           rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
           rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
           rtcIntersect1(scene, &ctx, &rh);
@@ -417,14 +420,7 @@ int main(int argc, char** argv) {
 #pragma omp for schedule(static)
         for (std::int64_t i = 0; i < nrays; ++i) {
           RTCRay r;
-          r.org_x = org[3 * i], r.org_y = org[3 * i + 1], r.org_z = org[3 * i + 2];
-          r.dir_x = dir[3 * i], r.dir_y = dir[3 * i + 1], r.dir_z = dir[3 * i + 2];
-          r.tnear = 0.0f;
-          r.tfar = INFINITY;
-          r.time = 0.0f;
-          r.mask = 0xFFFFFFFFu;
-          r.id = 0;
-          r.flags = 0;
+          embree_ray(r, i);
           rtcOccluded1(scene, &ctx, &r);
           eocc[i] = r.tfar < 0 ? 1 : 0;
         }
