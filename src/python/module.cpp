@@ -219,7 +219,7 @@ struct coord_of<zorder::bvh<T>> {
 // Rays against a triangle BVH, in the tree's dtype: closest hits as
 // (t, prim, u, v), or any-hit flags (uint8) with any_hit.
 template <class T>
-nb::object cast_rays(const PyBVH& s, coords_in<T> origins, coords_in<T> directions, double tmin, double tmax,
+nb::object py_rays(const PyBVH& s, coords_in<T> origins, coords_in<T> directions, double tmin, double tmax,
                      bool any_hit, int threads) {
   const auto* tree = std::get_if<zorder::bvh<T>>(&s.tree);
   if (!tree) throw std::invalid_argument("origins: rays must have the tree's dtype");
@@ -386,9 +386,9 @@ NB_MODULE(_core, m) {
              return query_boxes(s, lower, upper, sorted, threads);
            },
            "lower"_a, "upper"_a, "sorted"_a, "threads"_a)
-      .def("raycast_f32", &cast_rays<float>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a,
+      .def("raycast_f32", &py_rays<float>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a,
            "threads"_a)
-      .def("raycast_f64", &cast_rays<double>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a,
+      .def("raycast_f64", &py_rays<double>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a,
            "threads"_a)
       .def("nearest", &bvh_nearest, "x"_a, "k"_a, "distance_upper_bound"_a, "threads"_a)
       .def("radius", &bvh_radius, "x"_a, "r"_a, "sorted"_a, "threads"_a)
