@@ -55,20 +55,31 @@ struct bvh_timings {
   double bounds = 0, morton = 0, sort = 0, build = 0, boxes = 0, total = 0;
 };
 
-template <class T>
-struct bvh {
+// Where a tree's arrays live: host_memory (buffer<>, this header) or
+// device_memory (device_buffer<>, cuda.hpp). One tree type over both, so the
+// builders are written once.
+struct host_memory {
+  template <class U>
+  using array = buffer<U>;
+};
+
+template <class T, class Memory>
+struct basic_bvh {
+  template <class U>
+  using array = typename Memory::template array<U>;
+
   std::int64_t n = 0;                 // primitives
   bool point_leaves = false;          // built over points: every leaf box is a point
   int morton_bits = 63;
-  buffer<index_t> children;           // (n-1, 2): left, right node numbers
-  buffer<index_t> parent;             // (2n-1,): -1 for the root
-  buffer<T> lower, upper;             // (2n-1, 3): box of every node
-  buffer<index_t> order;              // (n,): input index of leaf n-1+i
-  buffer<std::uint32_t> morton30;     // (n,) sorted codes when morton_bits == 30
-  buffer<std::uint64_t> morton63;     // (n,) sorted codes when morton_bits == 63
-  buffer<std::int32_t> node_delta;    // (n-1,) prefix lengths, if bvh_options::keep_node_delta
-  buffer<index_t> range_first;        // (n-1,) first sorted leaf of each internal node, if keep_ranges
-  buffer<index_t> range_last;         // (n-1,) last sorted leaf, if keep_ranges
+  array<index_t> children;            // (n-1, 2): left, right node numbers
+  array<index_t> parent;              // (2n-1,): -1 for the root
+  array<T> lower, upper;              // (2n-1, 3): box of every node
+  array<index_t> order;               // (n,): input index of leaf n-1+i
+  array<std::uint32_t> morton30;      // (n,) sorted codes when morton_bits == 30
+  array<std::uint64_t> morton63;      // (n,) sorted codes when morton_bits == 63
+  array<std::int32_t> node_delta;     // (n-1,) prefix lengths, if bvh_options::keep_node_delta
+  array<index_t> range_first;         // (n-1,) first sorted leaf of each internal node, if keep_ranges
+  array<index_t> range_last;          // (n-1,) last sorted leaf, if keep_ranges
   morton_domain<T> domain{};          // cube: [lo, lo + side]^3
   bvh_timings timings;
 
@@ -76,6 +87,10 @@ struct bvh {
   std::int64_t num_nodes() const { return 2 * n - 1; }
   std::int64_t num_internal() const { return n - 1; }
 };
+
+// A BVH in host memory (build_bvh(cpu{}, ...)); cuda.hpp has device_bvh<T>.
+template <class T>
+using bvh = basic_bvh<T, host_memory>;
 
 namespace detail {
 
@@ -189,43 +204,75 @@ inline void check_options(const cpu& exec, int morton_bits) {
     throw std::invalid_argument("threads: must be >= 1, got " + std::to_string(exec.threads));
 }
 
+}  // namespace detail
+
+namespace exec {
+// The CPU context's side of a builder written once (see exec.hpp): memory,
+// visit counter and clock, and the host-side checks.
+template <>
+struct traits<cpu> {
+  using memory = host_memory;
+  using visit = cpu_visit;
+  using clock = std::chrono::steady_clock::time_point;
+  static void check_options(const cpu& exec, int morton_bits) { zorder::detail::check_options(exec, morton_bits); }
+  static void check_memory(const cpu&, std::uint64_t need, const char* what, const char* structure, std::int64_t n) {
+    zorder::detail::check_memory(need, what, structure, n);
+  }
+  template <class Source>
+  [[noreturn]] static void throw_first_bad(const cpu&, const Source& prims) {
+    zorder::detail::throw_first_bad(prims);
+  }
+};
+template <class U>
+buffer<U> make_array(const cpu&, std::size_t n) {
+  return buffer<U>(n);
+}
+inline std::chrono::steady_clock::time_point start_clock(const cpu&) { return std::chrono::steady_clock::now(); }
+// Set p[0..n) = v (the root's parent, a few sentinels).
+template <class U>
+void fill(const cpu&, U* p, std::int64_t n, U v) {
+  for (std::int64_t i = 0; i < n; ++i) p[i] = v;
+}
+}  // namespace exec
+
+namespace detail {
+
 // Stage "bounds": validate every primitive and reduce the key points (box
 // centres) to the Morton domain.
-template <class T, class Source>
-morton_domain<T> reduce_domain(const cpu& exec, const Source& prims) {
+template <class T, class Exec, class Source>
+morton_domain<T> reduce_domain(const Exec& exec, const Source& prims) {
   const T inf = T(INFINITY);
   const bounds_acc<T> init{{{inf, inf, inf}, {-inf, -inf, -inf}}, 0u};
   const bounds_acc<T> acc = exec::reduce(
       exec, prims.size(), init,
-      [&](std::int64_t i) {
+      ZORDER_LAMBDA(std::int64_t i) {
         // On bad input the keys are garbage, but then we throw below.
         bounds_acc<T> a;
         const vec3<T> c = centre(checked_box(prims, i, a.flags));
         a.keys = {c, c};
         return a;
       },
-      [](const bounds_acc<T>& a, const bounds_acc<T>& b) {
+      ZORDER_LAMBDA(const bounds_acc<T>& a, const bounds_acc<T>& b) {
         return bounds_acc<T>{merge(a.keys, b.keys), a.flags | b.flags};
       });
-  if (acc.flags) throw_first_bad(prims);
+  if (acc.flags) exec::traits<Exec>::throw_first_bad(exec, prims);
   return make_domain(acc.keys);
 }
 
 // Stages "morton" and "sort", shared by every tree: one code per primitive
 // from the centre of its box, then (code, index) ascending, ties by index.
-template <int Bits, class T, class Source>
-void encode_and_sort(const cpu& exec, const Source& prims, const morton_domain<T>& dom,
-                     buffer<morton_code_t<Bits>>& sorted, buffer<index_t>& order, double& morton_ms,
-                     double& sort_ms, std::chrono::steady_clock::time_point& clock) {
+template <int Bits, class T, class Exec, class Source, class Codes, class Order, class Clock>
+void encode_and_sort(const Exec& exec, const Source& prims, const morton_domain<T>& dom, Codes& sorted,
+                     Order& order, double& morton_ms, double& sort_ms, Clock& clock) {
   using code_t = morton_code_t<Bits>;
   const std::int64_t n = prims.size();
-  buffer<code_t> codes(static_cast<std::size_t>(n));
+  auto codes = exec::make_array<code_t>(exec, static_cast<std::size_t>(n));
   code_t* c = codes.data();
-  exec::for_each(exec, n, [=](std::int64_t i) { c[i] = morton_encode<Bits>(centre(prims.box(i)), dom); });
+  exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) { c[i] = morton_encode<Bits>(centre(prims.box(i)), dom); });
   morton_ms = ms_since(clock);
 
-  sorted = buffer<code_t>(static_cast<std::size_t>(n));
-  order = buffer<index_t>(static_cast<std::size_t>(n));
+  sorted = exec::make_array<code_t>(exec, static_cast<std::size_t>(n));
+  order = exec::make_array<index_t>(exec, static_cast<std::size_t>(n));
   exec::sort_codes(exec, c, n, Bits, sorted.data(), order.data());
   sort_ms = ms_since(clock);
 }
@@ -238,21 +285,22 @@ inline void check_method(bvh_method m) {
 
 // Stages "build" and "boxes" fused (bvh_method::apetrei): one bottom-up pass,
 // one task per leaf, the same arrays as the two passes below.
-template <int Bits, class T, class Source>
-void build_bvh_agglomerative(const cpu& exec, const Source& prims, const bvh_options& opt, bvh<T>& t,
-                             const buffer<morton_code_t<Bits>>& sorted,
-                             std::chrono::steady_clock::time_point& clock) {
+template <int Bits, class Exec, class Source, class Tree, class Codes, class Clock>
+void build_bvh_agglomerative(const Exec& exec, const Source& prims, const bvh_options& opt, Tree& t,
+                             const Codes& sorted, Clock& clock) {
+  using T = std::remove_reference_t<decltype(*t.lower.data())>;
+  using visit_t = typename exec::traits<Exec>::visit;
   const std::int64_t n = t.n;
-  t.children = buffer<index_t>(static_cast<std::size_t>(2 * (n - 1)));
-  t.parent = buffer<index_t>(static_cast<std::size_t>(2 * n - 1));
-  t.lower = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
-  t.upper = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
-  t.node_delta = buffer<std::int32_t>(opt.keep_node_delta ? static_cast<std::size_t>(n - 1) : 0);
+  t.children = exec::make_array<index_t>(exec, static_cast<std::size_t>(2 * (n - 1)));
+  t.parent = exec::make_array<index_t>(exec, static_cast<std::size_t>(2 * n - 1));
+  t.lower = exec::make_array<T>(exec, static_cast<std::size_t>(3 * (2 * n - 1)));
+  t.upper = exec::make_array<T>(exec, static_cast<std::size_t>(3 * (2 * n - 1)));
+  t.node_delta = exec::make_array<std::int32_t>(exec, opt.keep_node_delta ? static_cast<std::size_t>(n - 1) : 0);
   const std::size_t nr = opt.keep_ranges ? static_cast<std::size_t>(n - 1) : 0;
-  t.range_first = buffer<index_t>(nr);
-  t.range_last = buffer<index_t>(nr);
-  buffer<std::uint32_t> visits(static_cast<std::size_t>(n - 1));
-  buffer<index_t> ends(static_cast<std::size_t>(2 * (n - 1)));
+  t.range_first = exec::make_array<index_t>(exec, nr);
+  t.range_last = exec::make_array<index_t>(exec, nr);
+  auto visits = exec::make_array<std::uint32_t>(exec, static_cast<std::size_t>(n - 1));
+  auto ends = exec::make_array<index_t>(exec, static_cast<std::size_t>(2 * (n - 1)));
   const morton_code_t<Bits>* k = sorted.data();
   const index_t* ord = t.order.data();
   index_t* ch = t.children.data();
@@ -264,60 +312,90 @@ void build_bvh_agglomerative(const cpu& exec, const Source& prims, const bvh_opt
   std::int32_t* nd = opt.keep_node_delta ? t.node_delta.data() : nullptr;
   index_t* rf = opt.keep_ranges ? t.range_first.data() : nullptr;
   index_t* rl = opt.keep_ranges ? t.range_last.data() : nullptr;
-  par[0] = -1;  // the root: internal node 0, or the single leaf when n == 1
+  exec::fill(exec, par, 1, index_t(-1));  // the root: internal node 0, or the single leaf when n == 1
   exec::for_each_bottom_up_flagged(
       exec, n, vis,
       [=](std::int64_t b, std::uint32_t* v) { flag_shared_splits<Bits>(b, k, n, v, exec::shared_visit_bit); },
-      [=](std::int64_t i, auto visit) {
-        build_agglomerative_leaf<Bits, T>(i, prims, k, n, ord, vis, end, ch, par, lo, hi, rf, rl,
-                                          nd, visit);
+      ZORDER_LAMBDA(std::int64_t i, visit_t visit) {
+        build_agglomerative_leaf<Bits, T>(i, prims, k, n, ord, vis, end, ch, par, lo, hi, rf, rl, nd, visit);
       });
   t.timings.build = ms_since(clock);
   t.timings.boxes = 0;
 }
 
-template <int Bits, class T, class Source>
-void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt, bvh<T>& t,
-                    std::chrono::steady_clock::time_point& clock) {
+template <int Bits, class Exec, class Source, class Tree, class Clock>
+void build_bvh_bits(const Exec& exec, const Source& prims, const bvh_options& opt, Tree& t, Clock& clock) {
   using code_t = morton_code_t<Bits>;
+  using T = std::remove_reference_t<decltype(*t.lower.data())>;
+  using visit_t = typename exec::traits<Exec>::visit;
   const std::int64_t n = t.n;
-  buffer<code_t>& sorted = [&]() -> buffer<code_t>& {
+  auto& sorted = [&]() -> auto& {
     if constexpr (Bits == 30) return t.morton30; else return t.morton63;
   }();
   encode_and_sort<Bits>(exec, prims, t.domain, sorted, t.order, t.timings.morton, t.timings.sort, clock);
   if (opt.method == bvh_method::apetrei) return build_bvh_agglomerative<Bits>(exec, prims, opt, t, sorted, clock);
 
   // Stage "build": the radix tree, one task per internal node (Figure 4).
-  t.children = buffer<index_t>(static_cast<std::size_t>(2 * (n - 1)));
-  t.parent = buffer<index_t>(static_cast<std::size_t>(2 * n - 1));
+  t.children = exec::make_array<index_t>(exec, static_cast<std::size_t>(2 * (n - 1)));
+  t.parent = exec::make_array<index_t>(exec, static_cast<std::size_t>(2 * n - 1));
   const code_t* k = sorted.data();
   index_t* ch = t.children.data();
   index_t* par = t.parent.data();
   const lmax_search search = opt.search;
-  par[0] = -1;  // the root: internal node 0, or the single leaf when n == 1
+  exec::fill(exec, par, 1, index_t(-1));  // the root: internal node 0, or the single leaf when n == 1
   // Prefix lengths per internal node only where asked (the k-d tree's planes).
-  t.node_delta = buffer<std::int32_t>(opt.keep_node_delta ? static_cast<std::size_t>(n - 1) : 0);
+  t.node_delta = exec::make_array<std::int32_t>(exec, opt.keep_node_delta ? static_cast<std::size_t>(n - 1) : 0);
   std::int32_t* nd = opt.keep_node_delta ? t.node_delta.data() : nullptr;
   const std::size_t nr = opt.keep_ranges ? static_cast<std::size_t>(n - 1) : 0;
-  t.range_first = buffer<index_t>(nr);
-  t.range_last = buffer<index_t>(nr);
+  t.range_first = exec::make_array<index_t>(exec, nr);
+  t.range_last = exec::make_array<index_t>(exec, nr);
   index_t* rf = opt.keep_ranges ? t.range_first.data() : nullptr;
   index_t* rl = opt.keep_ranges ? t.range_last.data() : nullptr;
-  exec::for_each(exec, n - 1, [=](std::int64_t i) { build_radix_node<Bits>(i, k, n, ch, par, search, rf, rl, nd); });
+  exec::for_each(exec, n - 1,
+                 ZORDER_LAMBDA(std::int64_t i) { build_radix_node<Bits>(i, k, n, ch, par, search, rf, rl, nd); });
   t.timings.build = ms_since(clock);
 
   // Stage "boxes": bottom-up, one task per leaf, atomic visit counters.
-  t.lower = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
-  t.upper = buffer<T>(static_cast<std::size_t>(3 * (2 * n - 1)));
-  buffer<std::uint32_t> visits(static_cast<std::size_t>(n - 1));
+  t.lower = exec::make_array<T>(exec, static_cast<std::size_t>(3 * (2 * n - 1)));
+  t.upper = exec::make_array<T>(exec, static_cast<std::size_t>(3 * (2 * n - 1)));
+  auto visits = exec::make_array<std::uint32_t>(exec, static_cast<std::size_t>(n - 1));
   std::uint32_t* vis = visits.data();
   T* lo = t.lower.data();
   T* hi = t.upper.data();
   const index_t* ord = t.order.data();
-  exec::for_each_bottom_up(exec, n, par, vis, [=](std::int64_t i, auto visit) {
+  exec::for_each_bottom_up(exec, n, par, vis, ZORDER_LAMBDA(std::int64_t i, visit_t visit) {
     propagate_boxes<T>(i, prims, n, ord, ch, par, vis, lo, hi, visit);
   });
   t.timings.boxes = ms_since(clock);
+}
+
+// The whole build, written once: exec is cpu{} or cuda{} (cuda.hpp), and
+// Tree is basic_bvh<T, exec's memory>.
+template <class T, class Exec, class Source>
+basic_bvh<T, typename exec::traits<Exec>::memory> build_bvh_on(const Exec& exec, const Source& prims,
+                                                                 const bvh_options& opt) {
+  static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
+  using backend = exec::traits<Exec>;
+  backend::check_options(exec, opt.morton_bits);
+  check_method(opt.method);
+  const std::int64_t n = prims.size();
+  check_size(n, "primitives");
+  backend::check_memory(exec, bvh_bytes(n, opt.morton_bits, sizeof(T), triangle_vertices(prims)), "primitives", "a BVH", n);
+
+  basic_bvh<T, typename exec::traits<Exec>::memory> t;
+  t.n = n;
+  t.point_leaves = std::is_same_v<Source, point_source<T>>;
+  t.morton_bits = opt.morton_bits;
+  auto clock = exec::start_clock(exec);
+  t.domain = reduce_domain<T>(exec, prims);
+  t.timings.bounds = ms_since(clock);
+  if (opt.morton_bits == 30)
+    build_bvh_bits<30>(exec, prims, opt, t, clock);
+  else
+    build_bvh_bits<63>(exec, prims, opt, t, clock);
+  // The stages are timed back to back, so the total is their sum.
+  t.timings.total = t.timings.bounds + t.timings.morton + t.timings.sort + t.timings.build + t.timings.boxes;
+  return t;
 }
 
 }  // namespace detail
@@ -331,27 +409,7 @@ void build_bvh_bits(const cpu& exec, const Source& prims, const bvh_options& opt
 // in fresh ones.
 template <class T, template <class> class Source>
 bvh<T> build_bvh(const cpu& exec, const Source<T>& prims, const bvh_options& opt = {}) {
-  static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
-  detail::check_options(exec, opt.morton_bits);
-  detail::check_method(opt.method);
-  const std::int64_t n = prims.size();
-  detail::check_size(n, "primitives");
-  detail::check_memory(detail::bvh_bytes(n, opt.morton_bits, sizeof(T), detail::triangle_vertices(prims)), "primitives", "a BVH", n);
-
-  bvh<T> t;
-  t.n = n;
-  t.point_leaves = std::is_same_v<Source<T>, point_source<T>>;
-  t.morton_bits = opt.morton_bits;
-  const auto start = std::chrono::steady_clock::now();
-  auto clock = start;
-  t.domain = detail::reduce_domain<T>(exec, prims);
-  t.timings.bounds = detail::ms_since(clock);
-  if (opt.morton_bits == 30)
-    detail::build_bvh_bits<30>(exec, prims, opt, t, clock);
-  else
-    detail::build_bvh_bits<63>(exec, prims, opt, t, clock);
-  t.timings.total = std::chrono::duration<double, std::milli>(clock - start).count();
-  return t;
+  return detail::build_bvh_on<T>(exec, prims, opt);
 }
 
 }  // namespace zorder

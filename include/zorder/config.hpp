@@ -16,6 +16,15 @@
 #define ZORDER_DEVICE_CODE 0
 #endif
 
+// The lambda that a builder written once over an execution context hands to
+// a primitive (exec::for_each and friends): under nvcc it must be callable on
+// the device (an extended lambda, --extended-lambda), elsewhere it is plain.
+#if defined(__CUDACC__)
+#define ZORDER_LAMBDA [=] __host__ __device__
+#else
+#define ZORDER_LAMBDA [=]
+#endif
+
 namespace zorder {
 
 // Node and primitive indices are int32 (as in the Python contract). A tree of

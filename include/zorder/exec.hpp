@@ -12,4 +12,20 @@ struct cpu {
   int threads = 0;
 };
 
+// Run on the current CUDA device, in order on `stream` (a cudaStream_t;
+// nullptr is the default stream). Declared here so that plain C++ can name
+// it; its entry points are in cuda.hpp, its primitives in exec/cuda.cuh.
+struct cuda {
+  void* stream = nullptr;
+};
+
+namespace exec {
+// What a builder written once over an execution context needs to know of it:
+//   memory  where its arrays live (host_memory: buffer<>, device_memory: device_buffer<>)
+//   visit   the bottom-up pass's visit-counter functor
+//   clock   the stage timer (detail::ms_since(clock) gives ms since the last call)
+template <class Exec>
+struct traits;
+}  // namespace exec
+
 }  // namespace zorder

@@ -20,42 +20,60 @@ struct kdtree_options {
   int morton_bits = 63;
 };
 
-template <class T>
-struct kdtree {
-  bvh<T> tree;                      // structure, boxes, order, codes, stage timings
-  buffer<std::int8_t> split_axis;   // (n-1,) 0/1/2, or -1 where the split is by index
-  buffer<T> split_value;            // (n-1,) world coordinate of the plane, NaN where axis is -1
+template <class T, class Memory>
+struct basic_kdtree {
+  template <class U>
+  using array = typename Memory::template array<U>;
+  basic_bvh<T, Memory> tree;        // structure, boxes, order, codes, stage timings
+  array<std::int8_t> split_axis;    // (n-1,) 0/1/2, or -1 where the split is by index
+  array<T> split_value;             // (n-1,) world coordinate of the plane, NaN where axis is -1
   double planes_ms = 0;             // time to read the planes off the tree
   std::int64_t size() const { return tree.n; }
 };
 
-template <class T, template <class> class Source>
-kdtree<T> build_kdtree(const cpu& exec, const Source<T>& points, const kdtree_options& opt = {}) {
+// A k-d tree in host memory; cuda.hpp has device_kdtree<T>.
+template <class T>
+using kdtree = basic_kdtree<T, host_memory>;
+
+namespace detail {
+
+// Written once over the execution context (see build_bvh_on).
+template <class T, class Exec, class Source>
+basic_kdtree<T, typename exec::traits<Exec>::memory> build_kdtree_on(const Exec& exec, const Source& points,
+                                                                       const kdtree_options& opt) {
   bvh_options bo;
   bo.morton_bits = opt.morton_bits;
   bo.keep_node_delta = true;
   bo.keep_ranges = true;  // lets queries scan small subtrees as buckets
-  kdtree<T> k;
-  detail::check_memory(detail::kdtree_bytes(points.size(), opt.morton_bits, sizeof(T)), "points", "a k-d tree", points.size());
-  k.tree = build_bvh(exec, points, bo);
-  auto clock = std::chrono::steady_clock::now();
+  basic_kdtree<T, typename exec::traits<Exec>::memory> k;
+  exec::traits<Exec>::check_memory(exec, kdtree_bytes(points.size(), opt.morton_bits, sizeof(T)), "points",
+                                   "a k-d tree", points.size());
+  k.tree = build_bvh_on<T>(exec, points, bo);
+  auto clock = exec::start_clock(exec);
   const std::int64_t m = k.tree.n - 1;
-  k.split_axis = buffer<std::int8_t>(static_cast<std::size_t>(m));
-  k.split_value = buffer<T>(static_cast<std::size_t>(m));
+  k.split_axis = exec::make_array<std::int8_t>(exec, static_cast<std::size_t>(m));
+  k.split_value = exec::make_array<T>(exec, static_cast<std::size_t>(m));
   std::int8_t* ax = k.split_axis.data();
   T* val = k.split_value.data();
   const std::int32_t* nd = k.tree.node_delta.data();
   const morton_domain<T> dom = k.tree.domain;
   if (opt.morton_bits == 30) {
     const std::uint32_t* c = k.tree.morton30.data();
-    exec::for_each(exec, m, [=](std::int64_t i) { kd_split<30, T>(i, c, nd, dom, ax, val); });
+    exec::for_each(exec, m, ZORDER_LAMBDA(std::int64_t i) { kd_split<30, T>(i, c, nd, dom, ax, val); });
   } else {
     const std::uint64_t* c = k.tree.morton63.data();
-    exec::for_each(exec, m, [=](std::int64_t i) { kd_split<63, T>(i, c, nd, dom, ax, val); });
+    exec::for_each(exec, m, ZORDER_LAMBDA(std::int64_t i) { kd_split<63, T>(i, c, nd, dom, ax, val); });
   }
-  k.planes_ms = detail::ms_since(clock);
+  k.planes_ms = ms_since(clock);
   k.tree.timings.total += k.planes_ms;
   return k;
+}
+
+}  // namespace detail
+
+template <class T, template <class> class Source>
+kdtree<T> build_kdtree(const cpu& exec, const Source<T>& points, const kdtree_options& opt = {}) {
+  return detail::build_kdtree_on<T>(exec, points, opt);
 }
 
 }  // namespace zorder
