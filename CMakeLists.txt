@@ -14,6 +14,8 @@ endif()
 option(ZORDER_BUILD_TESTS "Build the C++ tests" ${ZORDER_TOP_LEVEL})
 option(ZORDER_BUILD_BENCH "Build the C++ benchmarks" ${ZORDER_TOP_LEVEL})
 option(ZORDER_BUILD_PYTHON "Build the Python module" OFF)
+set(ZORDER_CUDA AUTO CACHE STRING "Build the CUDA backend (library zorder::cuda): AUTO (where nvcc is found), ON, OFF")
+set_property(CACHE ZORDER_CUDA PROPERTY STRINGS AUTO ON OFF)
 
 if(ZORDER_TOP_LEVEL AND NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
@@ -29,6 +31,47 @@ target_include_directories(zorder INTERFACE
 target_compile_features(zorder INTERFACE cxx_std_17)
 target_link_libraries(zorder INTERFACE OpenMP::OpenMP_CXX)
 
+# The CUDA backend: the builders of include/zorder/ instantiated for the GPU
+# (src/cuda/*.cu), behind the plain-C++ declarations of zorder/cuda.hpp. It
+# compiles wherever nvcc is, GPU or not; running it needs a device.
+set(ZORDER_HAVE_CUDA OFF)
+if(NOT ZORDER_CUDA STREQUAL "OFF")
+  if(NOT CMAKE_CUDA_COMPILER AND NOT DEFINED ENV{CUDACXX})
+    find_program(ZORDER_NVCC_PATH nvcc HINTS ENV CUDA_HOME ENV CUDA_PATH /usr/local/cuda PATH_SUFFIXES bin)
+    if(ZORDER_NVCC_PATH)
+      set(CMAKE_CUDA_COMPILER ${ZORDER_NVCC_PATH})
+    endif()
+  endif()
+  include(CheckLanguage)
+  check_language(CUDA)
+  if(CMAKE_CUDA_COMPILER)
+    if(NOT DEFINED CMAKE_CUDA_ARCHITECTURES)
+      set(CMAKE_CUDA_ARCHITECTURES 80 90)  # A100, H100 (override with -DCMAKE_CUDA_ARCHITECTURES=...)
+    endif()
+    enable_language(CUDA)
+    find_package(CUDAToolkit REQUIRED)
+    set(ZORDER_HAVE_CUDA ON)
+  elseif(ZORDER_CUDA STREQUAL "ON")
+    message(FATAL_ERROR "ZORDER_CUDA=ON but no CUDA compiler (nvcc) was found; set CMAKE_CUDA_COMPILER or CUDACXX")
+  else()
+    message(STATUS "zorder: nvcc not found, building without the CUDA backend")
+  endif()
+endif()
+if(ZORDER_HAVE_CUDA)
+  add_library(zorder_cuda STATIC src/cuda/runtime.cu src/cuda/build.cu)
+  add_library(zorder::cuda ALIAS zorder_cuda)
+  target_link_libraries(zorder_cuda PUBLIC zorder CUDA::cudart_static)
+  target_compile_definitions(zorder_cuda PUBLIC ZORDER_HAVE_CUDA=1)
+  target_compile_features(zorder_cuda PUBLIC cuda_std_17)
+  set_target_properties(zorder_cuda PROPERTIES POSITION_INDEPENDENT_CODE ON CUDA_RUNTIME_LIBRARY Static)
+  # --extended-lambda: the builders hand __host__ __device__ lambdas to the
+  # primitives (ZORDER_LAMBDA); -fopenmp keeps the host-side inline code of
+  # exec/cpu.hpp identical to the C++ translation units' (one definition).
+  target_compile_options(zorder_cuda PRIVATE
+    $<$<COMPILE_LANGUAGE:CUDA>:--extended-lambda -Xcompiler=-fopenmp>)
+  message(STATUS "zorder: CUDA backend for architectures ${CMAKE_CUDA_ARCHITECTURES}")
+endif()
+
 if(ZORDER_BUILD_PYTHON)
   # Built by scikit-build-core (pip install .); see pyproject.toml.
   find_package(Python 3.9 REQUIRED COMPONENTS Interpreter Development.Module)
@@ -37,12 +80,19 @@ if(ZORDER_BUILD_PYTHON)
   # stage 2-3x slower than the same headers at -O3 (measured, dragon 871K).
   nanobind_add_module(_core NB_STATIC NOMINSIZE src/python/module.cpp)
   target_link_libraries(_core PRIVATE zorder::zorder)
+  if(ZORDER_HAVE_CUDA)
+    target_link_libraries(_core PRIVATE zorder::cuda)  # device="cuda"; without it that raises RuntimeError
+  endif()
   install(TARGETS _core LIBRARY DESTINATION zorder)
 else()
   include(GNUInstallDirs)
   include(CMakePackageConfigHelpers)
   install(DIRECTORY include/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
   install(TARGETS zorder EXPORT zorderTargets)
+  if(ZORDER_HAVE_CUDA)
+    set_target_properties(zorder_cuda PROPERTIES EXPORT_NAME cuda)
+    install(TARGETS zorder_cuda EXPORT zorderTargets ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
+  endif()
   install(EXPORT zorderTargets NAMESPACE zorder:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/zorder)
   configure_package_config_file(cmake/zorderConfig.cmake.in
     ${CMAKE_CURRENT_BINARY_DIR}/zorderConfig.cmake

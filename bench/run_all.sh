@@ -12,7 +12,7 @@ out=${1:-build/bench-results}
 data=${ZORDER_DATA:-../shared/data}
 mkdir -p "$out" build/raw
 
-cmake -S . -B build/bench -DCMAKE_BUILD_TYPE=Release -DZORDER_BUILD_TESTS=OFF > /dev/null
+cmake -S . -B build/bench -DCMAKE_BUILD_TYPE=Release -DZORDER_BUILD_TESTS=OFF -DZORDER_CUDA=OFF > /dev/null
 cmake --build build/bench -j"$(nproc)" > /dev/null
 
 # Raw meshes for the C++ drivers (bench/mesh_io.hpp): the conversion bench/suite.py uses too.

@@ -166,7 +166,7 @@ def build_drivers(build_dir: Path, wanted, log) -> tuple[dict, str]:
     if shutil.which("cmake") is None:
         return have, "cmake not found: C++ drivers skipped"
     r = run(["cmake", "-S", REPO, "-B", build_dir, "-DCMAKE_BUILD_TYPE=Release", "-DZORDER_BUILD_BENCH=ON",
-             "-DZORDER_BUILD_TESTS=OFF", "-DZORDER_BUILD_PYTHON=OFF"], log, timeout=600)
+             "-DZORDER_BUILD_TESTS=OFF", "-DZORDER_BUILD_PYTHON=OFF", "-DZORDER_CUDA=OFF"], log, timeout=600)
     if r is None or r.returncode != 0:
         return have, "cmake configure failed: C++ drivers skipped (see the log)"
     h = run(["cmake", "--build", build_dir, "--target", "help"], log, timeout=120)

@@ -15,7 +15,7 @@ mkdir -p build
 
 run_build() {  # name, extra cmake args...
   local name=$1; shift
-  cmake -S . -B "build/$name" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DZORDER_BUILD_BENCH=OFF "$@" \
+  cmake -S . -B "build/$name" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DZORDER_BUILD_BENCH=OFF -DZORDER_CUDA=OFF "$@" \
     > "build/$name.log" 2>&1 || { cat "build/$name.log"; exit 1; }
   cmake --build "build/$name" -j"$jobs" >> "build/$name.log" 2>&1 || { cat "build/$name.log"; exit 1; }
 }

@@ -9,6 +9,16 @@ endif()
 include(GoogleTest)
 gtest_discover_tests(zorder_tests DISCOVERY_TIMEOUT 60)
 
+# The CUDA backend against the CPU backend (GPU cases skip without a device).
+if(TARGET zorder::cuda)
+  add_executable(zorder_cuda_tests test_cuda.cpp)
+  target_link_libraries(zorder_cuda_tests PRIVATE zorder::cuda GTest::gtest GTest::gtest_main)
+  if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(zorder_cuda_tests PRIVATE -Wall -Wextra -Wpedantic -Werror)
+  endif()
+  gtest_discover_tests(zorder_cuda_tests DISCOVERY_TIMEOUT 60)
+endif()
+
 # Device-code compile check of the element functions (no GPU needed).
 find_program(ZORDER_NVCC nvcc HINTS /usr/local/cuda/bin)
 if(ZORDER_NVCC)

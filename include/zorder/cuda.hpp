@@ -1,0 +1,141 @@
+// zorder — the CUDA backend's public face: plain C++, no nvcc needed.
+//
+//   zorder::cuda gpu{stream};                                  // exec.hpp
+//   auto tree = zorder::build_bvh(gpu, zorder::triangle_source<float>{dv, df, nf, nv});  // device pointers
+//   zorder::bvh<float> host = zorder::to_host(tree);           // the same arrays as a CPU build, bit for bit
+//
+// Every stage runs the element functions of include/zorder/detail/ that the
+// CPU backend runs, launched by the CUDA primitives of exec/cuda.cuh; the
+// builders themselves (bvh.hpp, kdtree.hpp) are written once over an
+// execution context. The entry points below are defined in src/cuda/*.cu and
+// explicitly instantiated for float/double and for box, triangle and point
+// sources (both Morton widths and both BVH methods are run-time options), and
+// linked from the library target zorder::cuda (CMake option ZORDER_CUDA).
+//
+// Include order for .cu files: "zorder/exec/cuda.cuh" (the primitives)
+// before this header or any builder header, so that the builders' calls to
+// exec:: primitives see the CUDA overloads.
+//
+// Memory: a device tree owns its arrays in device_buffer<>, allocated from the
+// device's stream-ordered pool (cudaMallocAsync), whose release threshold is
+// raised on first use so blocks freed by one build serve the next (the GPU
+// counterpart of buffer.hpp's block cache; CUB's temporary storage comes from
+// the same pool). Every CUDA call is checked and throws std::runtime_error
+// with the call, file and line.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+#include <utility>
+
+#include "zorder/buffer.hpp"
+#include "zorder/device_buffer.hpp"
+#include "zorder/bvh.hpp"
+#include "zorder/config.hpp"
+#include "zorder/detail/atomic.hpp"
+#include "zorder/exec.hpp"
+#include "zorder/kdtree.hpp"
+#include "zorder/detail/primitives.hpp"
+
+namespace zorder {
+
+template <class T>
+using device_bvh = basic_bvh<T, device_memory>;
+
+
+namespace detail {
+
+
+inline void check_options(const cuda&, int morton_bits) {
+  if (morton_bits != 30 && morton_bits != 63)
+    throw std::invalid_argument("morton_bits: must be 30 or 63, got " + std::to_string(morton_bits));
+  cuda_rt::require_device("device='cuda'");
+}
+
+// Device memory, against what the device has free now.
+inline void check_memory(const cuda&, std::uint64_t need, const char* what, const char* structure, std::int64_t n) {
+  const std::uint64_t free_bytes = cuda_rt::free_device_bytes();
+  if (need <= free_bytes) return;
+  throw std::invalid_argument(std::string(what) + ": building " + structure + " over " + std::to_string(n) + " " +
+                              what + " on the GPU needs about " + gib(need) + " GiB of device memory, only " +
+                              gib(free_bytes) + " GiB free");
+}
+
+// The error path of a device build: copy the input to the host and name the
+// first bad primitive there, exactly as the CPU backend does.
+template <class T>
+[[noreturn]] void throw_first_bad(const cuda& c, const box_source<T>& s) {
+  auto lo = device_copy_to_host(s.lower, 3 * s.n, c.stream);
+  auto hi = device_copy_to_host(s.upper, 3 * s.n, c.stream);
+  throw_first_bad(box_source<T>{lo.data(), hi.data(), s.n});
+}
+template <class T>
+[[noreturn]] void throw_first_bad(const cuda& c, const triangle_source<T>& s) {
+  auto v = device_copy_to_host(s.vertices, 3 * s.num_vertices, c.stream);
+  auto f = device_copy_to_host(s.faces, 3 * s.n, c.stream);
+  throw_first_bad(triangle_source<T>{v.data(), f.data(), s.n, s.num_vertices});
+}
+template <class T>
+[[noreturn]] void throw_first_bad(const cuda& c, const point_source<T>& s) {
+  auto p = device_copy_to_host(s.points, 3 * s.n, c.stream);
+  throw_first_bad(point_source<T>{p.data(), s.n});
+}
+
+}  // namespace detail
+
+namespace exec {
+template <>
+struct traits<cuda> {
+  using memory = device_memory;
+  using visit = device_visit;
+  using clock = cuda_rt::event_clock;
+  static void check_options(const cuda& exec, int morton_bits) { zorder::detail::check_options(exec, morton_bits); }
+  static void check_memory(const cuda& exec, std::uint64_t need, const char* what, const char* structure,
+                           std::int64_t n) {
+    zorder::detail::check_memory(exec, need, what, structure, n);
+  }
+  template <class Source>
+  [[noreturn]] static void throw_first_bad(const cuda& exec, const Source& prims) {
+    zorder::detail::throw_first_bad(exec, prims);
+  }
+};
+}  // namespace exec
+
+// Build a BVH on the GPU. `prims` holds device pointers (or pointers the
+// device can read: managed or mapped memory). The result's arrays are
+// bit-identical to build_bvh(cpu{}, ...) over the same input; its timings
+// are GPU time from CUDA events. Throws as the CPU builder, plus
+// std::runtime_error when no device is usable or a CUDA call fails.
+template <class T, template <class> class Source>
+device_bvh<T> build_bvh(const cuda& exec, const Source<T>& prims, const bvh_options& opt = {});
+
+// A k-d tree on the GPU (kdtree.hpp), arrays in device memory.
+template <class T>
+using device_kdtree = basic_kdtree<T, device_memory>;
+template <class T, template <class> class Source>
+device_kdtree<T> build_kdtree(const cuda& exec, const Source<T>& points, const kdtree_options& opt = {});
+
+// Copies for host use: every array, byte for byte, as a CPU tree.
+template <class T>
+bvh<T> to_host(const device_bvh<T>& d);
+template <class T>
+kdtree<T> to_host(const device_kdtree<T>& d);
+
+#define ZORDER_CUDA_EXTERN(T, S)                                                                     \
+  extern template device_bvh<T> build_bvh<T, S>(const cuda&, const S<T>&, const bvh_options&);      \
+  extern template device_kdtree<T> build_kdtree<T, S>(const cuda&, const S<T>&, const kdtree_options&);
+ZORDER_CUDA_EXTERN(float, box_source)
+ZORDER_CUDA_EXTERN(double, box_source)
+ZORDER_CUDA_EXTERN(float, triangle_source)
+ZORDER_CUDA_EXTERN(double, triangle_source)
+ZORDER_CUDA_EXTERN(float, point_source)
+ZORDER_CUDA_EXTERN(double, point_source)
+#undef ZORDER_CUDA_EXTERN
+extern template bvh<float> to_host(const device_bvh<float>&);
+extern template bvh<double> to_host(const device_bvh<double>&);
+extern template kdtree<float> to_host(const device_kdtree<float>&);
+extern template kdtree<double> to_host(const device_kdtree<double>&);
+
+}  // namespace zorder

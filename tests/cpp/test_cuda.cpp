@@ -1,0 +1,167 @@
+// The CUDA backend against the CPU backend: the same input must give the
+// same arrays, byte for byte (children, parent, order, codes, boxes, prefix
+// lengths, ranges, k-d planes), for every source, precision, Morton width,
+// method and size. Compiled (by the C++ compiler, against zorder::cuda)
+// wherever nvcc is; the GPU cases skip cleanly when no device is usable,
+// and the no-device behaviour is checked instead.
+#include <gtest/gtest.h>
+
+#include <cstring>
+#include <random>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "reference.hpp"
+#include "zorder/cuda.hpp"
+#include "zorder/zorder.hpp"
+
+using namespace zorder;
+
+namespace {
+
+bool have_gpu() { return cuda_rt::device_count() > 0; }
+
+template <class U>
+device_buffer<U> upload(const std::vector<U>& v) {
+  return device_buffer<U>::from_host(v.data(), v.size(), nullptr);
+}
+
+template <class A, class B>
+void expect_same(const A& cpu_array, const B& gpu_array_on_host, const char* name) {
+  ASSERT_EQ(cpu_array.size(), gpu_array_on_host.size()) << name;
+  if (cpu_array.size() == 0) return;
+  EXPECT_EQ(0, std::memcmp(cpu_array.data(), gpu_array_on_host.data(), cpu_array.size() * sizeof(cpu_array[0])))
+      << name << " differs between the CPU and CUDA backends";
+}
+
+template <class T>
+void expect_same_tree(const bvh<T>& c, const bvh<T>& g) {
+  ASSERT_EQ(c.n, g.n);
+  EXPECT_EQ(c.point_leaves, g.point_leaves);
+  expect_same(c.children, g.children, "children");
+  expect_same(c.parent, g.parent, "parent");
+  expect_same(c.lower, g.lower, "lower");
+  expect_same(c.upper, g.upper, "upper");
+  expect_same(c.order, g.order, "order");
+  expect_same(c.morton30, g.morton30, "morton30");
+  expect_same(c.morton63, g.morton63, "morton63");
+  expect_same(c.node_delta, g.node_delta, "node_delta");
+  expect_same(c.range_first, g.range_first, "range_first");
+  expect_same(c.range_last, g.range_last, "range_last");
+  EXPECT_EQ(0, std::memcmp(&c.domain, &g.domain, sizeof c.domain)) << "domain";
+}
+
+template <class T>
+void compare_points(const std::vector<T>& p) {
+  const std::int64_t n = std::int64_t(p.size() / 3);
+  const auto dp = upload(p);
+  for (int bits : {30, 63})
+    for (auto method : {bvh_method::karras, bvh_method::apetrei}) {
+      SCOPED_TRACE("n=" + std::to_string(n) + " bits=" + std::to_string(bits) + " method=" + std::to_string(int(method)));
+      bvh_options opt;
+      opt.morton_bits = bits;
+      opt.method = method;
+      opt.keep_node_delta = opt.keep_ranges = (method == bvh_method::karras);
+      const auto c = build_bvh(cpu{}, point_source<T>{p.data(), n}, opt);
+      const auto g = build_bvh(cuda{}, point_source<T>{dp.data(), n}, opt);
+      expect_same_tree(c, to_host(g));
+      kdtree_options ko;
+      ko.morton_bits = bits;
+      const auto kc = build_kdtree(cpu{}, point_source<T>{p.data(), n}, ko);
+      const auto kg = to_host(build_kdtree(cuda{}, point_source<T>{dp.data(), n}, ko));
+      expect_same_tree(kc.tree, kg.tree);
+      expect_same(kc.split_axis, kg.split_axis, "split_axis");
+      expect_same(kc.split_value, kg.split_value, "split_value");
+    }
+}
+
+}  // namespace
+
+TEST(Cuda, WithoutADeviceBuildsRaiseAClearError) {
+  if (have_gpu()) GTEST_SKIP() << "a CUDA device is present: " << cuda_rt::device_name();
+  EXPECT_FALSE(cuda_rt::unavailable_reason().empty());
+  const float p[3] = {1, 2, 3};
+  try {
+    build_bvh(cuda{}, point_source<float>{p, 1});
+    FAIL() << "expected std::runtime_error";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("CUDA device"), std::string::npos) << e.what();
+  }
+}
+
+class CudaMatchesCpu : public ::testing::TestWithParam<std::tuple<ref::dist, std::int64_t>> {};
+
+TEST_P(CudaMatchesCpu, PointsBvhAndKdTree) {
+  if (!have_gpu()) GTEST_SKIP() << "no CUDA device: " << cuda_rt::unavailable_reason();
+  const auto [d, n] = GetParam();
+  compare_points(ref::make_points<float>(d, n, 3));
+  compare_points(ref::make_points<double>(d, n, 4));
+}
+
+INSTANTIATE_TEST_SUITE_P(Inputs, CudaMatchesCpu,
+                         ::testing::Combine(::testing::Values(ref::dist::uniform, ref::dist::clustered,
+                                                              ref::dist::all_equal, ref::dist::grid),
+                                            ::testing::Values<std::int64_t>(1, 2, 3, 33, 1025, 70001, 300000)));
+
+TEST(CudaMatchesCpuTriangles, SoupWithSharedAndDegenerateTriangles) {
+  if (!have_gpu()) GTEST_SKIP() << "no CUDA device: " << cuda_rt::unavailable_reason();
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(-1.f, 1.f);
+  const int nv = 5000, nf = 40000;
+  std::vector<float> v(3 * nv);
+  for (auto& x : v) x = u(rng);
+  std::vector<index_t> f(3 * nf);
+  std::uniform_int_distribution<int> pick(0, nv - 1);
+  for (int i = 0; i < nf; ++i) {
+    f[3 * i] = pick(rng);
+    f[3 * i + 1] = i % 17 == 0 ? f[3 * i] : pick(rng);  // some degenerate
+    f[3 * i + 2] = pick(rng);
+  }
+  const auto dv = upload(v);
+  const auto df = upload(f);
+  for (int bits : {30, 63})
+    for (auto method : {bvh_method::karras, bvh_method::apetrei}) {
+      bvh_options opt;
+      opt.morton_bits = bits;
+      opt.method = method;
+      const auto c = build_bvh(cpu{}, triangle_source<float>{v.data(), f.data(), nf, nv}, opt);
+      const auto g = build_bvh(cuda{}, triangle_source<float>{dv.data(), df.data(), nf, nv}, opt);
+      expect_same_tree(c, to_host(g));
+    }
+}
+
+TEST(CudaMatchesCpuBoxes, SignedZerosAndDuplicates) {
+  if (!have_gpu()) GTEST_SKIP() << "no CUDA device: " << cuda_rt::unavailable_reason();
+  auto p = ref::make_points<double>(ref::dist::clustered, 100000, 7);
+  std::vector<double> lo(p), hi(p);
+  for (std::size_t i = 0; i < lo.size(); i += 7) lo[i] = -0.0, hi[i] = 0.0;
+  for (std::size_t i = 3; i < hi.size(); i += 5) hi[i] += 0.01;
+  const std::int64_t n = std::int64_t(p.size() / 3);
+  const auto dl = upload(lo), dh = upload(hi);
+  for (auto method : {bvh_method::karras, bvh_method::apetrei}) {
+    bvh_options opt;
+    opt.method = method;
+    const auto c = build_bvh(cpu{}, box_source<double>{lo.data(), hi.data(), n}, opt);
+    const auto g = build_bvh(cuda{}, box_source<double>{dl.data(), dh.data(), n}, opt);
+    expect_same_tree(c, to_host(g));
+  }
+}
+
+TEST(CudaBadInput, SameMessagesAsTheCpu) {
+  if (!have_gpu()) GTEST_SKIP() << "no CUDA device: " << cuda_rt::unavailable_reason();
+  std::vector<float> p = {0, 0, 0, 1, 1, 1, 2, 2, 2};
+  p[4] = std::nanf("");
+  const auto dp = upload(p);
+  std::string cpu_msg, gpu_msg;
+  try { build_bvh(cpu{}, point_source<float>{p.data(), 3}); } catch (const std::invalid_argument& e) { cpu_msg = e.what(); }
+  try { build_bvh(cuda{}, point_source<float>{dp.data(), 3}); } catch (const std::invalid_argument& e) { gpu_msg = e.what(); }
+  EXPECT_FALSE(cpu_msg.empty());
+  EXPECT_EQ(cpu_msg, gpu_msg);
+  std::vector<index_t> f = {0, 1, 2, 0, 1, 7};
+  const auto df = upload(f);
+  std::vector<float> q = {0, 0, 0, 1, 0, 0, 0, 1, 0};
+  const auto dq = upload(q);
+  try { build_bvh(cuda{}, triangle_source<float>{dq.data(), df.data(), 2, 3}); FAIL(); }
+  catch (const std::invalid_argument& e) { EXPECT_NE(std::string(e.what()).find("faces: face 1"), std::string::npos) << e.what(); }
+}
