@@ -7,13 +7,13 @@
 """
 from __future__ import annotations
 
-from . import _core
+from . import _core, cuda
 from .bvh import BVH, RayHits
 from .kdtree import KDTree
 from .octree import Octree
 
 __version__ = "0.1.0"
-__all__ = ["BVH", "RayHits", "KDTree", "Octree", "max_threads", "cached_bytes", "set_cache_limit", "__version__"]
+__all__ = ["BVH", "RayHits", "KDTree", "Octree", "cuda", "max_threads", "cached_bytes", "set_cache_limit", "__version__"]
 
 
 def max_threads() -> int:

@@ -148,3 +148,56 @@ def no_nan(name: str, q: np.ndarray) -> np.ndarray:
     if bad.any():
         raise ValueError(f"{name}: query {int(np.argmax(bad))} has a NaN coordinate")
     return q
+
+
+DEVICES = ("cpu", "cuda")
+_DLPACK_CUDA = (2, 13)  # kDLCUDA, kDLCUDAManaged
+
+
+def device(d) -> str:
+    """'cpu' (the default) or 'cuda' (the GPU backend; RuntimeError if it is
+    not built in or no device is usable)."""
+    if not isinstance(d, str):
+        raise TypeError(f"device: expected 'cpu' or 'cuda', got {d!r}")
+    if d not in DEVICES:
+        raise ValueError(f"device: expected 'cpu' or 'cuda', got {d!r}")
+    if d == "cuda":
+        from . import _core
+
+        why = _core.cuda_status()
+        if why:
+            raise RuntimeError(f"device='cuda': {why}")
+    return d
+
+
+def is_cuda_array(a) -> bool:
+    """True for an array that lives on a CUDA device and speaks DLPack (CuPy, PyTorch, JAX)."""
+    dev = getattr(a, "__dlpack_device__", None)
+    if dev is None or isinstance(a, np.ndarray):
+        return False
+    try:
+        return int(dev()[0]) in _DLPACK_CUDA
+    except Exception:  # noqa: BLE001 - a foreign object's method; treat it as not a CUDA array
+        return False
+
+
+def device_coords(name: str, a, dtype=None):
+    """coords() for device="cuda": a CUDA array is passed through (shape checked
+    here, dtype and contiguity by the core), anything else goes through coords()."""
+    if not is_cuda_array(a):
+        return coords(name, a, dtype)
+    shape = tuple(getattr(a, "shape", ()))
+    if len(shape) != 2 or shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (n, 3), got {shape}")
+    count(name, shape[0])
+    return a
+
+
+def device_faces(name: str, f, num_vertices: int):
+    if not is_cuda_array(f):
+        return faces(name, f, num_vertices)
+    shape = tuple(getattr(f, "shape", ()))
+    if len(shape) != 2 or shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (F, 3), got {shape}")
+    count(name, shape[0])
+    return f

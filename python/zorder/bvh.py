@@ -6,6 +6,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import _common, _core, _validate
+from . import cuda as _cuda
 
 
 class RayHits(NamedTuple):
@@ -54,14 +55,22 @@ class BVH:
     # -- builders --------------------------------------------------------
     @classmethod
     def from_boxes(
-        cls, lower, upper, *, morton_bits: int = 63, threads: int | None = None, method: str | None = None
+        cls, lower, upper, *, morton_bits: int = 63, threads: int | None = None, method: str | None = None,
+        device: str = "cpu",
     ) -> "BVH":
         """BVH over n axis-aligned boxes given by (n, 3) lower and upper corners.
 
         ``method``: 'karras' (radix tree, then boxes) or 'apetrei' (one fused
         bottom-up pass, timed as ``build`` with ``boxes`` 0); the trees are
         bit-identical, only the build time differs. None: the library's
-        default, the faster of the two on our machine (docs/benchmarks.md)."""
+        default, the faster of the two on our machine (docs/benchmarks.md).
+
+        ``device``: 'cpu' (default) or 'cuda': build on the GPU and return a
+        :class:`zorder.cuda.DeviceBVH` (arrays in device memory, DLPack; the
+        inputs may be numpy arrays or CUDA arrays such as CuPy's or PyTorch's;
+        ``threads`` is ignored). Raises RuntimeError where no GPU is usable."""
+        if _validate.device(device) == "cuda":
+            return _cuda.build_boxes(lower, upper, _validate.morton_bits(morton_bits), _validate.method(method))
         lower = _validate.coords("lower", lower)
         upper = _validate.coords("upper", upper, dtype=lower.dtype)
         if upper.shape != lower.shape:
@@ -74,10 +83,13 @@ class BVH:
 
     @classmethod
     def from_triangles(
-        cls, vertices, faces, *, morton_bits: int = 63, threads: int | None = None, method: str | None = None
+        cls, vertices, faces, *, morton_bits: int = 63, threads: int | None = None, method: str | None = None,
+        device: str = "cpu",
     ) -> "BVH":
         """BVH over a triangle mesh: vertices (V, 3) float, faces (F, 3) integer
         indices. ``method`` as in :meth:`from_boxes`."""
+        if _validate.device(device) == "cuda":
+            return _cuda.build_triangles(vertices, faces, _validate.morton_bits(morton_bits), _validate.method(method))
         vertices = _validate.coords("vertices", vertices)
         faces = _validate.faces("faces", faces, vertices.shape[0])
         return cls(
@@ -88,10 +100,13 @@ class BVH:
 
     @classmethod
     def from_points(
-        cls, points, *, morton_bits: int = 63, threads: int | None = None, method: str | None = None
+        cls, points, *, morton_bits: int = 63, threads: int | None = None, method: str | None = None,
+        device: str = "cpu",
     ) -> "BVH":
         """BVH over n points (n, 3); each leaf box is the point itself.
         ``method`` as in :meth:`from_boxes`."""
+        if _validate.device(device) == "cuda":
+            return _cuda.build_points(points, _validate.morton_bits(morton_bits), _validate.method(method))
         points = _validate.coords("points", points)
         return cls(
             _core.build_points(

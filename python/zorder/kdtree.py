@@ -42,7 +42,23 @@ class KDTree:
 
     __slots__ = ("_core", "_n")
 
-    def __init__(self, points, *, morton_bits: int = 63, threads: int | None = None):
+    def __new__(cls, points=None, *, morton_bits: int = 63, threads: int | None = None, device: str = "cpu"):
+        if _validate.device(device) == "cuda":
+            from . import cuda
+
+            return cuda.build_kdtree(points, _validate.morton_bits(morton_bits))
+        return super().__new__(cls)
+
+    @classmethod
+    def _from_core(cls, core) -> "KDTree":
+        self = super().__new__(cls)
+        self._core = core
+        self._n = len(core)
+        return self
+
+    def __init__(self, points, *, morton_bits: int = 63, threads: int | None = None, device: str = "cpu"):
+        """``device='cuda'`` builds on the GPU and returns a
+        :class:`zorder.cuda.DeviceKDTree` instead (see :mod:`zorder.cuda`)."""
         pts = _validate.coords("points", points)
         self._n = pts.shape[0]
         self._core = _core.build_kdtree(pts, _validate.morton_bits(morton_bits), _validate.threads(threads))

@@ -20,6 +20,7 @@
 #include "zorder/kdtree.hpp"
 #include "zorder/octree.hpp"
 #include "zorder/query.hpp"
+#include "cuda_bindings.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -315,6 +316,112 @@ double time_sort(nb::ndarray<const Code, nb::ndim<1>, nb::c_contig, nb::device::
   return best;
 }
 
+
+#if defined(ZORDER_HAVE_CUDA)
+// device="cuda" builders: Coords/Faces are host (numpy) or CUDA (DLPack) arrays.
+template <class T, class Lo, class Hi>
+pycuda::DeviceBVH cuda_build_boxes(const Lo& lower, const Hi& upper, int morton_bits, const std::string& method) {
+  pycuda::require("device='cuda'");
+  if (lower.shape(0) != upper.shape(0)) throw std::invalid_argument("upper: must have as many rows as lower");
+  const auto opt = make_options(morton_bits, method);
+  nb::gil_scoped_release release;
+  pycuda::device_input<T> lo(lower), hi(upper);
+  return pycuda::DeviceBVH{{zorder::build_bvh(zorder::cuda{}, zorder::box_source<T>{lo.ptr, hi.ptr, std::int64_t(lo.rows)}, opt)}, "boxes"};
+}
+
+template <class T, class V, class F>
+pycuda::DeviceBVH cuda_build_triangles(const V& vertices, const F& faces, int morton_bits, const std::string& method) {
+  pycuda::require("device='cuda'");
+  const auto opt = make_options(morton_bits, method);
+  nb::gil_scoped_release release;
+  pycuda::device_input<T> dv(vertices);
+  pycuda::device_input<zorder::index_t> df(faces);
+  const std::int64_t nf = std::int64_t(df.rows), nv = std::int64_t(dv.rows);
+  pycuda::DeviceBVH b{{zorder::build_bvh(zorder::cuda{}, zorder::triangle_source<T>{dv.ptr, df.ptr, nf, nv}, opt)}, "triangles"};
+  b.faces = pycuda::host_copy_of<zorder::index_t>(faces, std::size_t(3 * nf));
+  if constexpr (std::is_same_v<T, float>) b.vertices_f = pycuda::host_copy_of<T>(vertices, std::size_t(3 * nv));
+  else b.vertices_d = pycuda::host_copy_of<T>(vertices, std::size_t(3 * nv));
+  b.num_vertices = nv;
+  return b;
+}
+
+template <class T, class P>
+pycuda::DeviceBVH cuda_build_points(const P& points, int morton_bits, const std::string& method) {
+  pycuda::require("device='cuda'");
+  const auto opt = make_options(morton_bits, method);
+  nb::gil_scoped_release release;
+  pycuda::device_input<T> dp(points);
+  return pycuda::DeviceBVH{{zorder::build_bvh(zorder::cuda{}, zorder::point_source<T>{dp.ptr, std::int64_t(dp.rows)}, opt)}, "points"};
+}
+
+template <class T, class P>
+pycuda::DeviceKDTree cuda_build_kdtree(const P& points, int morton_bits) {
+  pycuda::require("device='cuda'");
+  zorder::kdtree_options o;
+  o.morton_bits = morton_bits;
+  nb::gil_scoped_release release;
+  pycuda::device_input<T> dp(points);
+  return pycuda::DeviceKDTree{{zorder::build_kdtree(zorder::cuda{}, zorder::point_source<T>{dp.ptr, std::int64_t(dp.rows)}, o)}};
+}
+
+// The host copy of a device BVH: a full zorder BVH (every query).
+PyBVH bvh_to_host(const pycuda::DeviceBVH& d) {
+  return d.visit([&](const auto& t) {
+    using T = std::decay_t<decltype(*t.lower.data())>;
+    PyBVH b{{zorder::to_host(t)}, d.kind, zorder::buffer<zorder::index_t>(d.faces.size())};
+    std::copy(d.faces.begin(), d.faces.end(), b.faces.begin());
+    if (d.kind == "triangles") {
+      if constexpr (std::is_same_v<T, float>) b.keep_vertices(d.vertices_f.data(), d.num_vertices);
+      else b.keep_vertices(d.vertices_d.data(), d.num_vertices);
+    }
+    return b;
+  });
+}
+
+template <class Tree>
+nb::dict timings_of(const Tree& t) {
+  nb::dict d;
+  d["bounds"] = t.timings.bounds;
+  d["morton"] = t.timings.morton;
+  d["sort"] = t.timings.sort;
+  d["build"] = t.timings.build;
+  d["boxes"] = t.timings.boxes;
+  d["total"] = t.timings.total;
+  return d;
+}
+
+// The arrays every BVH-shaped device class exposes, from its basic_bvh.
+template <class Cls, class Get>
+void device_tree_arrays(Cls& cls, Get get) {
+  using Self = typename Cls::Type;
+  cls.def_prop_ro("children", [get](const Self& s) {
+       return s.visit([&](auto& o) { auto& t = get(o); return pycuda::device_view(s, t.children.data(), std::size_t(t.n - 1), 2); });
+     })
+      .def_prop_ro("parent", [get](const Self& s) {
+        return s.visit([&](auto& o) { auto& t = get(o); return pycuda::device_view(s, t.parent.data(), std::size_t(2 * t.n - 1), 0); });
+      })
+      .def_prop_ro("lower", [get](const Self& s) {
+        return s.visit([&](auto& o) { auto& t = get(o); return pycuda::device_view(s, t.lower.data(), std::size_t(2 * t.n - 1), 3); });
+      })
+      .def_prop_ro("upper", [get](const Self& s) {
+        return s.visit([&](auto& o) { auto& t = get(o); return pycuda::device_view(s, t.upper.data(), std::size_t(2 * t.n - 1), 3); });
+      })
+      .def_prop_ro("order", [get](const Self& s) {
+        return s.visit([&](auto& o) { auto& t = get(o); return pycuda::device_view(s, t.order.data(), std::size_t(t.n), 0); });
+      })
+      .def_prop_ro("morton", [get](const Self& s) {
+        return s.visit([&](auto& o) {
+          auto& t = get(o);
+          return t.morton_bits == 30 ? pycuda::device_view(s, t.morton30.data(), std::size_t(t.n), 0)
+                                     : pycuda::device_view(s, t.morton63.data(), std::size_t(t.n), 0);
+        });
+      })
+      .def_prop_ro("dtype", [](const Self& s) { return s.dtype(); })
+      .def_prop_ro("morton_bits", [get](const Self& s) { return s.visit([&](auto& o) { return get(o).morton_bits; }); })
+      .def("__len__", [get](const Self& s) { return s.visit([&](auto& o) { return get(o).n; }); });
+}
+#endif  // ZORDER_HAVE_CUDA
+
 }  // namespace
 
 NB_MODULE(_core, m) {
@@ -591,6 +698,64 @@ NB_MODULE(_core, m) {
   m.def("build_points", &build_points<double>, "points"_a, "morton_bits"_a, "threads"_a, "method"_a = "");
   m.def("time_sort", &time_sort<std::uint32_t>, "codes"_a, "bits"_a, "threads"_a, "repeats"_a);
   m.def("time_sort", &time_sort<std::uint64_t>, "codes"_a, "bits"_a, "threads"_a, "repeats"_a);
+
+  // The CUDA backend (device="cuda"); see cuda_bindings.hpp.
+  m.def("cuda_status", [] { return pycuda::status(); });
+#if defined(ZORDER_HAVE_CUDA)
+  m.def("cuda_compiled", [] { return true; });
+  m.def("cuda_device_name", [] { pycuda::require("device='cuda'"); return zorder::cuda_rt::device_name(); });
+  {
+    auto dbvh = nb::class_<pycuda::DeviceBVH>(m, "DeviceBVHCore");
+    device_tree_arrays(dbvh, [](auto& t) -> auto& { return t; });
+    dbvh.def_prop_ro("kind", [](const pycuda::DeviceBVH& s) { return s.kind; })
+        .def_prop_ro("domain_lo_side", [](const pycuda::DeviceBVH& s) { return s.visit([](auto& t) { return domain_tuple(t.domain); }); })
+        .def_prop_ro("timings", [](const pycuda::DeviceBVH& s) { return s.visit([](auto& t) { return timings_of(t); }); })
+        .def("to_host", [](const pycuda::DeviceBVH& s) {
+          nb::gil_scoped_release release;
+          return bvh_to_host(s);
+        });
+    auto dkd = nb::class_<pycuda::DeviceKDTree>(m, "DeviceKDTreeCore");
+    device_tree_arrays(dkd, [](auto& k) -> auto& { return k.tree; });
+    dkd.def_prop_ro("split_axis", [](const pycuda::DeviceKDTree& s) {
+         return s.visit([&](auto& k) { return pycuda::device_view(s, k.split_axis.data(), std::size_t(k.tree.n - 1), 0); });
+       })
+        .def_prop_ro("split_value", [](const pycuda::DeviceKDTree& s) {
+          return s.visit([&](auto& k) { return pycuda::device_view(s, k.split_value.data(), std::size_t(k.tree.n - 1), 0); });
+        })
+        .def_prop_ro("timings", [](const pycuda::DeviceKDTree& s) {
+          return s.visit([](auto& k) {
+            nb::dict d = timings_of(k.tree);
+            d["planes"] = k.planes_ms;
+            return d;
+          });
+        })
+        .def("to_host", [](const pycuda::DeviceKDTree& s) {
+          nb::gil_scoped_release release;
+          return s.visit([](auto& k) { return PyKDTree{{zorder::to_host(k)}}; });
+        });
+  }
+  // Host (numpy) and device (DLPack) inputs, each precision.
+#define ZORDER_CUDA_DEFS(T)                                                                                         \
+  m.def("cuda_build_boxes", &cuda_build_boxes<T, pycuda::host_coords<T>, pycuda::host_coords<T>>, "lower"_a,      \
+        "upper"_a, "morton_bits"_a, "method"_a = "");                                                              \
+  m.def("cuda_build_boxes", &cuda_build_boxes<T, pycuda::device_coords<T>, pycuda::device_coords<T>>, "lower"_a,  \
+        "upper"_a, "morton_bits"_a, "method"_a = "");                                                              \
+  m.def("cuda_build_triangles", &cuda_build_triangles<T, pycuda::host_coords<T>, pycuda::host_faces>,              \
+        "vertices"_a, "faces"_a, "morton_bits"_a, "method"_a = "");                                                \
+  m.def("cuda_build_triangles", &cuda_build_triangles<T, pycuda::device_coords<T>, pycuda::device_faces>,          \
+        "vertices"_a, "faces"_a, "morton_bits"_a, "method"_a = "");                                                \
+  m.def("cuda_build_points", &cuda_build_points<T, pycuda::host_coords<T>>, "points"_a, "morton_bits"_a,           \
+        "method"_a = "");                                                                                           \
+  m.def("cuda_build_points", &cuda_build_points<T, pycuda::device_coords<T>>, "points"_a, "morton_bits"_a,         \
+        "method"_a = "");                                                                                           \
+  m.def("cuda_build_kdtree", &cuda_build_kdtree<T, pycuda::host_coords<T>>, "points"_a, "morton_bits"_a);          \
+  m.def("cuda_build_kdtree", &cuda_build_kdtree<T, pycuda::device_coords<T>>, "points"_a, "morton_bits"_a);
+  ZORDER_CUDA_DEFS(float)
+  ZORDER_CUDA_DEFS(double)
+#undef ZORDER_CUDA_DEFS
+#else
+  m.def("cuda_compiled", [] { return false; });
+#endif
   m.def("max_threads", [] { return zorder::exec::thread_count(zorder::cpu{}); });
   m.def("cache_limit", [] { return zorder::cache_limit(); });
   m.def("set_cache_limit", [](std::size_t bytes) { zorder::set_cache_limit(bytes); }, "bytes"_a);

@@ -1,0 +1,143 @@
+"""The CUDA backend (``device="cuda"``): trees built on the GPU by the same
+element functions and builders as the CPU backend, bit for bit the same arrays.
+
+A device tree's arrays stay in device memory. Each property returns a
+zero-copy array that speaks DLPack (``__dlpack__``/``__dlpack_device__``), so
+``cupy.from_dlpack(tree.children)`` or ``torch.from_dlpack(tree.lower)`` use it
+in place; :meth:`to_numpy` copies every array to the host, and :meth:`cpu`
+gives the equivalent CPU tree (:class:`zorder.BVH` / :class:`zorder.KDTree`)
+with all of its queries. Timings are GPU time per stage, from CUDA events.
+"""
+from __future__ import annotations
+
+from . import _core, _validate
+
+_ARRAYS = ("children", "parent", "lower", "upper", "order", "morton")
+
+
+def available() -> bool:
+    """True when the CUDA backend is built in and a device is usable."""
+    return _core.cuda_status() == ""
+
+
+def status() -> str:
+    """Why ``device='cuda'`` is unavailable ('' when it is available)."""
+    return _core.cuda_status()
+
+
+def device_name() -> str:
+    """The current CUDA device, e.g. 'NVIDIA H100 80GB HBM3 (sm_90)'."""
+    return _core.cuda_device_name()
+
+
+def _call(fn, name: str, *args):
+    try:
+        return fn(*args)
+    except TypeError as e:
+        if "incompatible function arguments" in str(e):
+            raise TypeError(
+                f"{name}: expected C-contiguous float32/float64 (n, 3) arrays of one dtype "
+                "(int32 faces), on the host or on a CUDA device"
+            ) from None
+        raise
+
+
+class DeviceBVH:
+    """A BVH in GPU memory (``zorder.BVH.from_*(..., device="cuda")``).
+
+    Arrays as :class:`zorder.BVH`'s (``children``, ``parent``, ``lower``,
+    ``upper``, ``order``, ``morton``), as device arrays (DLPack)."""
+
+    __slots__ = ("_core",)
+    device = "cuda"
+
+    def __init__(self, core):
+        self._core = core
+
+    children = property(lambda self: self._core.children)
+    parent = property(lambda self: self._core.parent)
+    lower = property(lambda self: self._core.lower)
+    upper = property(lambda self: self._core.upper)
+    order = property(lambda self: self._core.order)
+    morton = property(lambda self: self._core.morton)
+    timings = property(lambda self: self._core.timings)
+    kind = property(lambda self: self._core.kind)
+    morton_bits = property(lambda self: self._core.morton_bits)
+
+    def cpu(self):
+        """The same tree as a host :class:`zorder.BVH` (a copy), with every query."""
+        from .bvh import BVH
+
+        return BVH(self._core.to_host())
+
+    def to_numpy(self) -> dict:
+        """Host copies of every array, as numpy arrays keyed by name."""
+        host = self.cpu()
+        return {k: getattr(host, k) for k in _ARRAYS}
+
+    def __len__(self) -> int:
+        return len(self._core)
+
+    def __repr__(self) -> str:
+        return f"DeviceBVH(n={len(self)}, kind={self.kind}, dtype={self._core.dtype}, device='cuda')"
+
+
+class DeviceKDTree:
+    """A k-d tree in GPU memory (``zorder.KDTree(points, device="cuda")``):
+    ``split_axis``, ``split_value`` and the BVH arrays, as device arrays."""
+
+    __slots__ = ("_core",)
+    device = "cuda"
+
+    def __init__(self, core):
+        self._core = core
+
+    children = property(lambda self: self._core.children)
+    parent = property(lambda self: self._core.parent)
+    lower = property(lambda self: self._core.lower)
+    upper = property(lambda self: self._core.upper)
+    order = property(lambda self: self._core.order)
+    morton = property(lambda self: self._core.morton)
+    split_axis = property(lambda self: self._core.split_axis)
+    split_value = property(lambda self: self._core.split_value)
+    timings = property(lambda self: self._core.timings)
+
+    def cpu(self):
+        """The same tree as a host :class:`zorder.KDTree` (a copy), with every query."""
+        from .kdtree import KDTree
+
+        return KDTree._from_core(self._core.to_host())
+
+    def to_numpy(self) -> dict:
+        host = self.cpu()
+        return {k: getattr(host, k) for k in _ARRAYS + ("split_axis", "split_value")}
+
+    def __len__(self) -> int:
+        return len(self._core)
+
+    def __repr__(self) -> str:
+        return f"DeviceKDTree(n={len(self)}, dtype={self._core.dtype}, device='cuda')"
+
+
+def build_boxes(lower, upper, morton_bits, method):
+    lower = _validate.device_coords("lower", lower)
+    upper = _validate.device_coords("upper", upper, dtype=None if _validate.is_cuda_array(lower) else lower.dtype)
+    if tuple(upper.shape) != tuple(lower.shape):
+        raise ValueError(f"upper: shape {tuple(upper.shape)} differs from lower's {tuple(lower.shape)}")
+    return DeviceBVH(_call(_core.cuda_build_boxes, "lower/upper", lower, upper, morton_bits, method))
+
+
+def build_triangles(vertices, faces, morton_bits, method):
+    vertices = _validate.device_coords("vertices", vertices)
+    faces = _validate.device_faces("faces", faces, int(vertices.shape[0]))
+    return DeviceBVH(_call(_core.cuda_build_triangles, "vertices/faces", vertices, faces, morton_bits, method))
+
+
+def build_points(points, morton_bits, method):
+    points = _validate.device_coords("points", points)
+    return DeviceBVH(_call(_core.cuda_build_points, "points", points, morton_bits, method))
+
+
+def build_kdtree(points, morton_bits):
+    points = _validate.device_coords("points", points)
+    return DeviceKDTree(_call(_core.cuda_build_kdtree, "points", points, morton_bits))

@@ -1,0 +1,141 @@
+"""device="cuda": the GPU backend against the CPU backend, array for array.
+
+On a machine without a usable GPU (or a build without nvcc) every
+device="cuda" entry point must raise RuntimeError saying why; with one, the
+device trees must equal the CPU trees byte for byte (the arrays, and their
+host copies through cpu() / to_numpy()), and the device arrays must speak
+DLPack. The GPU cases skip cleanly without a device."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import zorder
+from zorder import cuda
+
+GPU = cuda.available()
+needs_gpu = pytest.mark.skipif(not GPU, reason=f"no CUDA device: {cuda.status()}")
+
+ARRAYS = ("children", "parent", "lower", "upper", "order", "morton")
+
+
+def rng_points(n, dtype, seed=0, dup=False):
+    r = np.random.default_rng(seed)
+    p = r.random((n, 3)).astype(dtype)
+    if dup:
+        p[::3] = p[0]
+    return p
+
+
+@pytest.mark.skipif(GPU, reason="a CUDA device is present")
+def test_without_a_device_every_builder_raises_runtime_error():
+    p = rng_points(100, np.float32)
+    v = p[:10].copy()
+    f = np.array([[0, 1, 2], [3, 4, 5]], dtype=np.int32)
+    calls = [
+        lambda: zorder.BVH.from_points(p, device="cuda"),
+        lambda: zorder.BVH.from_boxes(p, p + 1, device="cuda"),
+        lambda: zorder.BVH.from_triangles(v, f, device="cuda"),
+        lambda: zorder.KDTree(p, device="cuda"),
+    ]
+    for call in calls:
+        with pytest.raises(RuntimeError, match=r"^device='cuda': "):
+            call()
+    assert cuda.status() and not cuda.available()
+
+
+def test_device_argument_checked():
+    p = rng_points(10, np.float64)
+    with pytest.raises(ValueError, match="device: expected 'cpu' or 'cuda', got 'gpu'"):
+        zorder.BVH.from_points(p, device="gpu")
+    with pytest.raises(TypeError, match="device: expected"):
+        zorder.KDTree(p, device=None)
+    assert isinstance(zorder.BVH.from_points(p, device="cpu"), zorder.BVH)
+
+
+def same(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def check_same_bvh(host: zorder.BVH, dev):
+    got = dev.to_numpy()
+    for k in ARRAYS:
+        assert same(getattr(host, k), got[k]), k
+    back = dev.cpu()
+    assert isinstance(back, zorder.BVH)
+    for k in ARRAYS:
+        assert same(getattr(host, k), getattr(back, k)), k
+    for k in ARRAYS:
+        arr = getattr(dev, k)
+        assert hasattr(arr, "__dlpack__") and arr.__dlpack_device__()[0] == 2, k
+    assert set(dev.timings) >= {"morton", "sort", "build", "boxes", "total"}
+
+
+@needs_gpu
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("bits", [30, 63])
+@pytest.mark.parametrize("method", ["karras", "apetrei"])
+@pytest.mark.parametrize("n", [1, 2, 3, 1000, 100_001])
+def test_points_and_boxes_equal_cpu(dtype, bits, method, n):
+    p = rng_points(n, dtype, seed=n, dup=True)
+    check_same_bvh(zorder.BVH.from_points(p, morton_bits=bits, method=method),
+                   zorder.BVH.from_points(p, morton_bits=bits, method=method, device="cuda"))
+    hi = p + dtype(0.001)
+    check_same_bvh(zorder.BVH.from_boxes(p, hi, morton_bits=bits, method=method),
+                   zorder.BVH.from_boxes(p, hi, morton_bits=bits, method=method, device="cuda"))
+
+
+@needs_gpu
+@pytest.mark.parametrize("bits", [30, 63])
+def test_triangles_equal_cpu_and_cpu_copy_casts_rays(bits, bunny):
+    v, f = bunny
+    host = zorder.BVH.from_triangles(v, f, morton_bits=bits)
+    dev = zorder.BVH.from_triangles(v, f, morton_bits=bits, device="cuda")
+    check_same_bvh(host, dev)
+    o = np.tile(v.mean(axis=0) + 1.0, (100, 1)).astype(v.dtype)
+    d = (v[:100] - o).astype(v.dtype)
+    a, b = host.raycast(o, d), dev.cpu().raycast(o, d)
+    assert same(a.t, b.t) and same(a.prim, b.prim)
+
+
+@needs_gpu
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("bits", [30, 63])
+def test_kdtree_equal_cpu(dtype, bits):
+    p = rng_points(50_000, dtype, seed=5, dup=True)
+    host = zorder.KDTree(p, morton_bits=bits)
+    dev = zorder.KDTree(p, morton_bits=bits, device="cuda")
+    got = dev.to_numpy()
+    for k in ARRAYS + ("split_axis", "split_value"):
+        assert same(getattr(host, k), got[k]), k
+    q = p[:500]
+    assert same(host.query(q, k=4)[1], dev.cpu().query(q, k=4)[1])
+
+
+@needs_gpu
+def test_bad_input_same_message_as_cpu():
+    p = rng_points(100, np.float32)
+    p[17, 1] = np.nan
+    with pytest.raises(ValueError) as cpu_err:
+        zorder.BVH.from_points(p)
+    with pytest.raises(ValueError) as gpu_err:
+        zorder.BVH.from_points(p, device="cuda")
+    assert str(cpu_err.value) == str(gpu_err.value)
+
+
+@needs_gpu
+def test_cuda_arrays_used_in_place():
+    cupy = pytest.importorskip("cupy")
+    p = rng_points(10_000, np.float32, seed=9)
+    dev = zorder.BVH.from_points(cupy.asarray(p), device="cuda")
+    check_same_bvh(zorder.BVH.from_points(p), dev)
+    assert same(cupy.asnumpy(cupy.from_dlpack(dev.order)), zorder.BVH.from_points(p).order)
+
+
+@pytest.fixture(scope="module")
+def bunny():
+    from zorder import io
+
+    g = io.load(io.shipped_mesh_path())
+    return np.ascontiguousarray(g.vertices, dtype=np.float32), np.ascontiguousarray(g.faces, dtype=np.int32)
