@@ -117,6 +117,13 @@ using device_kdtree = basic_kdtree<T, device_memory>;
 template <class T, template <class> class Source>
 device_kdtree<T> build_kdtree(const cuda& exec, const Source<T>& points, const kdtree_options& opt = {});
 
+// The sort stage alone on device codes (CUB's radix sort over the low
+// key_bits bits, values = input index): the baseline of the GPU benchmark.
+template <class Code>
+void sort_codes(const cuda& exec, const Code* codes, std::int64_t n, int key_bits, Code* sorted, index_t* order);
+extern template void sort_codes(const cuda&, const std::uint32_t*, std::int64_t, int, std::uint32_t*, index_t*);
+extern template void sort_codes(const cuda&, const std::uint64_t*, std::int64_t, int, std::uint64_t*, index_t*);
+
 // Copies for host use: every array, byte for byte, as a CPU tree.
 template <class T>
 bvh<T> to_host(const device_bvh<T>& d);

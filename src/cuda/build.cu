@@ -19,6 +19,13 @@ device_kdtree<T> build_kdtree(const cuda& exec, const Source<T>& points, const k
   return detail::build_kdtree_on<T>(exec, points, opt);
 }
 
+template <class Code>
+void sort_codes(const cuda& exec, const Code* codes, std::int64_t n, int key_bits, Code* sorted, index_t* order) {
+  exec::sort_codes(exec, codes, n, key_bits, sorted, order);
+}
+template void sort_codes(const cuda&, const std::uint32_t*, std::int64_t, int, std::uint32_t*, index_t*);
+template void sort_codes(const cuda&, const std::uint64_t*, std::int64_t, int, std::uint64_t*, index_t*);
+
 namespace {
 template <class U>
 buffer<U> host_copy(const device_buffer<U>& d) {
