@@ -47,6 +47,10 @@ if [ -d "$data" ]; then
     [ -f "build/raw/$m.faces.i32" ] && meshes+=("build/raw/$m")
   done
   ./build/gpu/bench/bench_cuda --rounds 20 "${meshes[@]}" | tee -a "$report" || status=1
+  step "python -m zorder bench --device cuda (dragon, 30 and 63 bits)"
+  for bits in 30 63; do
+    build/gpu-venv/bin/python -m zorder bench --device cuda --bits $bits --repeats 10 "$data/stanford_dragon_871k.npz" | tee -a "$report" || status=1
+  done
 else
   step "no $data: benchmark skipped"
 fi

@@ -123,8 +123,50 @@ def print_table(name: str, kind: str, bits: int, rows: list[dict], out=sys.stdou
         print(f"speed-up {base['threads']} -> {last['threads']} threads: {sp}", file=out)
 
 
+def bench_cuda(files, bits: int, repeats: int) -> int:
+    """Table 1 on the GPU (device='cuda'): GPU time per stage from CUDA events,
+    beside the CPU build at every core, best of `repeats` after a warm-up."""
+    from . import cuda
+
+    if not cuda.available():
+        print(f"zorder bench: device='cuda': {cuda.status()}", file=sys.stderr)
+        return 2
+    print(f"zorder bench — GPU {cuda.device_name()}; CPU {_cpu_name()} x {max_threads()} threads; "
+          f"milliseconds, best of {repeats} after a warm-up (GPU times from CUDA events)")
+    stages = STAGES["bvh"]
+    for path in files:
+        geom = io.load(path)
+
+        def build(device):
+            if geom.faces is not None:
+                return BVH.from_triangles(geom.vertices, geom.faces, morton_bits=bits, method="karras", device=device)
+            return BVH.from_points(geom.points, morton_bits=bits, method="karras", device=device)
+
+        rows = {}
+        for device in ("cuda", "cpu"):
+            build(device)
+            best = None
+            for _ in range(repeats):
+                t = build(device).timings
+                if best is None or t["total"] < best["total"]:
+                    best = dict(t)
+            rows[device] = best
+        n = len(geom)
+        print(f"\n{geom.name}: BVH, {n:,} {geom.kind}, {bits}-bit Morton codes", file=sys.stdout)
+        print("device " + "".join(f"{s:>9}" for s in stages) + f"{'Mprims/s':>10}")
+        for device, r in rows.items():
+            print(f"{device:>6} " + "".join(f"{r[s]:>9.3f}" for s in stages) + f"{n / r['total'] / 1e3:>10.1f}")
+        print(f"CPU / GPU total: {rows['cpu']['total'] / rows['cuda']['total']:.1f}x")
+    return 0
+
+
 def cmd_bench(args) -> int:
     files = args.files or [io.shipped_mesh_path()]
+    if args.device == "cuda":
+        if args.tree != "bvh":
+            print("zorder bench: --device cuda benchmarks the BVH (the octree has no GPU build yet)", file=sys.stderr)
+            return 2
+        return bench_cuda(files, args.bits, args.repeats)
     threads = _parse_threads(args.threads)
     print(f"zorder bench — {_cpu_name()}, {max_threads()} threads available; "
           f"milliseconds, best of {args.repeats} after a warm-up")
@@ -177,6 +219,8 @@ def main(argv=None) -> int:
     b.add_argument("--threads", default=None, help="thread count or list, e.g. 2 or 1,2 (default: 1 and all cores)")
     b.add_argument("--bits", type=int, choices=(30, 63), default=63, help="Morton code width (default 63)")
     b.add_argument("--repeats", type=int, default=7, help="builds per configuration; the best is reported (default 7)")
+    b.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                   help="cpu (default) or cuda: Table 1 on the GPU beside the CPU build (docs/cuda.md)")
     b.add_argument("--tree", choices=("bvh", "octree"), default="bvh",
                    help="bvh (Table 1, default) or octree over the key points (Table 2)")
     b.set_defaults(func=cmd_bench)

@@ -139,3 +139,14 @@ def bunny():
 
     g = io.load(io.shipped_mesh_path())
     return np.ascontiguousarray(g.vertices, dtype=np.float32), np.ascontiguousarray(g.faces, dtype=np.int32)
+
+
+def test_cli_bench_on_the_gpu(capsys):
+    from zorder.__main__ import main
+
+    rc = main(["bench", "--device", "cuda", "--repeats", "2"])
+    out = capsys.readouterr()
+    if GPU:
+        assert rc == 0 and "CPU / GPU total" in out.out
+    else:
+        assert rc == 2 and "device='cuda': " in out.err
