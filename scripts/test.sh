@@ -7,7 +7,7 @@ jobs=$(nproc 2>/dev/null || echo 2)
 
 mkdir -p build
 echo "== C++ tests (GoogleTest via CTest)"
-cmake -S . -B build/tests -DCMAKE_BUILD_TYPE=Release -DZORDER_BUILD_BENCH=ON > build/tests.log 2>&1 \
+cmake -S . -B build/tests -DCMAKE_BUILD_TYPE=Release -DZORDER_BUILD_BENCH=ON -DCMAKE_CUDA_ARCHITECTURES=80 > build/tests.log 2>&1 \
   || { cat build/tests.log; exit 1; }
 cmake --build build/tests -j"$jobs" >> build/tests.log 2>&1 || { cat build/tests.log; exit 1; }
 
