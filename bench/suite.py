@@ -568,6 +568,7 @@ def main(argv=None) -> int:
         else:
             res["notes"].append("bench_queries: not present or not built — skipped")
         prog.step("bench_queries")
+    res["gpu"] = gpu_rows(meshes if quick else [g for g in meshes if g.name in paper_meshes], repeats)
     res["load_after"] = loadavg()
     res["seconds"] = time.time() - started
     res["drivers"] = {k: (str(v) if v else None) for k, v in drivers.items()}
@@ -765,6 +766,26 @@ def make_plots(res, plots: Path) -> list[str]:
 # ---------------------------------------------------------------------------
 # the markdown
 # ---------------------------------------------------------------------------
+def gpu_rows(meshes, repeats) -> dict:
+    """Table 1 on the GPU where one is usable (device='cuda', GPU time per stage
+    from CUDA events), beside the CPU build at every core; else the reason."""
+    from zorder import BVH, cuda
+
+    if not cuda.available():
+        return {"status": cuda.status(), "rows": []}
+    rows = []
+    for g in meshes:
+        for bits in (30, 63):
+            best = {}
+            for device in ("cuda", "cpu"):
+                BVH.from_triangles(g.vertices, g.faces, morton_bits=bits, method="karras", device=device)
+                t = [BVH.from_triangles(g.vertices, g.faces, morton_bits=bits, method="karras", device=device).timings
+                     for _ in range(max(repeats, 5))]
+                best[device] = min(t, key=lambda x: x["total"])
+            rows.append({"mesh": g.name, "bits": bits, **best})
+    return {"status": cuda.device_name(), "rows": rows}
+
+
 def render(res, plot_files, args, logfile) -> str:
     from zorder.__main__ import STAGES
 
@@ -793,6 +814,20 @@ def render(res, plot_files, args, logfile) -> str:
     L.append("")
     if res["notes"]:
         L += ["Notes: " + "; ".join(res["notes"]), ""]
+
+    gpu = res.get("gpu") or {"status": "not measured", "rows": []}
+    L += ["## GPU (device='cuda')", ""]
+    if not gpu["rows"]:
+        L += [f"No GPU in this run: {gpu['status']}.", ""]
+    else:
+        L += [f"GPU: **{gpu['status']}**; BVH (karras, so build and boxes are separate), ms, GPU time per stage "
+              "from CUDA events, best by total; the CPU column is the same build at every core.", "",
+              "| mesh | bits | morton | sort | build | boxes | GPU total | CPU total | CPU / GPU |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in gpu["rows"]:
+            c, g = r["cuda"], r["cpu"]
+            L.append(f"| {r['mesh']} | {r['bits']} | {fmt(c['morton'], 3)} | {fmt(c['sort'], 3)} | {fmt(c['build'], 3)} | "
+                     f"{fmt(c['boxes'], 3)} | {fmt(c['total'], 3)} | {fmt(g['total'])} | {fmt(div(g['total'], c['total']), 1)} |")
+        L.append("")
 
     tg = targets(res)
     if tg:
