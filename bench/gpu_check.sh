@@ -24,19 +24,34 @@ step() { echo "== $*" | tee -a "$report"; }
 } >> "$report"
 
 step "build (ZORDER_CUDA=ON, CMAKE_CUDA_ARCHITECTURES=native)"
-cmake -S . -B build/gpu -DCMAKE_BUILD_TYPE=Release -DZORDER_CUDA=ON -DCMAKE_CUDA_ARCHITECTURES=native \
-  -DZORDER_BUILD_TESTS=ON -DZORDER_BUILD_BENCH=ON > "$out/build.log" 2>&1 &&
-  cmake --build build/gpu -j"$jobs" --target zorder_cuda_tests bench_cuda >> "$out/build.log" 2>&1 ||
+cfg() { cmake -S . -B build/gpu -DCMAKE_BUILD_TYPE=Release -DZORDER_CUDA=ON -DCMAKE_CUDA_ARCHITECTURES=native \
+          -DZORDER_BUILD_BENCH=ON "$@" >> "$out/build.log" 2>&1; }
+targets="zorder_cuda_tests bench_cuda"
+if ! cfg -DZORDER_BUILD_TESTS=ON; then  # no GoogleTest here: the benchmark alone
+  echo "(configure with tests failed, GoogleTest missing? building bench_cuda only)" | tee -a "$report"
+  rm -rf build/gpu && cfg -DZORDER_BUILD_TESTS=OFF || { tail -n 40 "$out/build.log" | tee -a "$report"; exit 1; }
+  targets="bench_cuda"
+fi
+cmake --build build/gpu -j"$jobs" --target $targets >> "$out/build.log" 2>&1 ||
   { tail -n 40 "$out/build.log" | tee -a "$report"; exit 1; }
 
-step "C++ GPU tests (CPU == CUDA, byte for byte)"
-./build/gpu/tests/cpp/zorder_cuda_tests --gtest_brief=1 > "$out/cuda_tests.txt" 2>&1 || status=1
-tail -n 5 "$out/cuda_tests.txt" | tee -a "$report"
+if [ -x build/gpu/tests/cpp/zorder_cuda_tests ]; then
+  step "C++ GPU tests (CPU == CUDA, byte for byte)"
+  ./build/gpu/tests/cpp/zorder_cuda_tests --gtest_brief=1 > "$out/cuda_tests.txt" 2>&1 || status=1
+  tail -n 5 "$out/cuda_tests.txt" | tee -a "$report"
+fi
 
 step "Python GPU tests (device='cuda' == device='cpu')"
-python3 -m venv --system-site-packages build/gpu-venv > /dev/null 2>&1 &&
-  build/gpu-venv/bin/pip install -q -C cmake.define.CMAKE_CUDA_ARCHITECTURES=native ".[test]" > "$out/pip.log" 2>&1 &&
+# The GPU machine may have no network: build offline against what is installed
+# first (scikit-build-core, nanobind, numpy, pytest), then try the registry.
+python3 -m venv --system-site-packages build/gpu-venv > /dev/null 2>&1
+pipx() { build/gpu-venv/bin/pip install -q -C cmake.define.CMAKE_CUDA_ARCHITECTURES=native "$@" > "$out/pip.log" 2>&1; }
+if pipx --no-build-isolation --no-deps . || pipx ".[test]"; then
   build/gpu-venv/bin/python -m pytest -q tests/python/test_cuda.py > "$out/pytest_cuda.txt" 2>&1 || status=1
+else
+  echo "pip install failed (offline, and no scikit-build-core/nanobind here?): see $out/pip.log" | tee -a "$report"
+  status=1
+fi
 tail -n 3 "$out/pytest_cuda.txt" 2>/dev/null | tee -a "$report"
 
 if [ -d "$data" ]; then
@@ -49,7 +64,7 @@ if [ -d "$data" ]; then
   ./build/gpu/bench/bench_cuda --rounds 20 "${meshes[@]}" | tee -a "$report" || status=1
   step "python -m zorder bench --device cuda (dragon, 30 and 63 bits)"
   for bits in 30 63; do
-    build/gpu-venv/bin/python -m zorder bench --device cuda --bits $bits --repeats 10 "$data/stanford_dragon_871k.npz" | tee -a "$report" || status=1
+    [ -x build/gpu-venv/bin/python ] && build/gpu-venv/bin/python -m zorder bench --device cuda --bits $bits --repeats 10 "$data/stanford_dragon_871k.npz" | tee -a "$report" || status=1
   done
 else
   step "no $data: benchmark skipped"

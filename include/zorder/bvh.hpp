@@ -215,6 +215,9 @@ struct traits<cpu> {
   using visit = cpu_visit;
   using clock = std::chrono::steady_clock::time_point;
   static void check_options(const cpu& exec, int morton_bits) { zorder::detail::check_options(exec, morton_bits); }
+  static void check_exec(const cpu& exec) {
+    if (exec.threads < 0) throw std::invalid_argument("threads: must be >= 1, got " + std::to_string(exec.threads));
+  }
   static void check_memory(const cpu&, std::uint64_t need, const char* what, const char* structure, std::int64_t n) {
     zorder::detail::check_memory(need, what, structure, n);
   }
@@ -232,6 +235,11 @@ inline std::chrono::steady_clock::time_point start_clock(const cpu&) { return st
 template <class U>
 void fill(const cpu&, U* p, std::int64_t n, U v) {
   for (std::int64_t i = 0; i < n; ++i) p[i] = v;
+}
+// *p, read by the host (for an error message or a total).
+template <class U>
+U load(const cpu&, const U* p) {
+  return *p;
 }
 }  // namespace exec
 

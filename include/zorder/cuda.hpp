@@ -37,6 +37,8 @@
 #include "zorder/detail/atomic.hpp"
 #include "zorder/exec.hpp"
 #include "zorder/kdtree.hpp"
+#include "zorder/octree.hpp"
+#include "zorder/query.hpp"
 #include "zorder/detail/primitives.hpp"
 
 namespace zorder {
@@ -51,7 +53,7 @@ namespace detail {
 inline void check_options(const cuda&, int morton_bits) {
   if (morton_bits != 30 && morton_bits != 63)
     throw std::invalid_argument("morton_bits: must be 30 or 63, got " + std::to_string(morton_bits));
-  cuda_rt::require_device("device='cuda'");
+  cuda_rt::require_device("zorder::cuda");
 }
 
 // Device memory, against what the device has free now.
@@ -92,6 +94,7 @@ struct traits<cuda> {
   using visit = device_visit;
   using clock = cuda_rt::event_clock;
   static void check_options(const cuda& exec, int morton_bits) { zorder::detail::check_options(exec, morton_bits); }
+  static void check_exec(const cuda&) { cuda_rt::require_device("zorder::cuda"); }
   static void check_memory(const cuda& exec, std::uint64_t need, const char* what, const char* structure,
                            std::int64_t n) {
     zorder::detail::check_memory(exec, need, what, structure, n);
@@ -124,15 +127,63 @@ void sort_codes(const cuda& exec, const Code* codes, std::int64_t n, int key_bit
 extern template void sort_codes(const cuda&, const std::uint32_t*, std::int64_t, int, std::uint32_t*, index_t*);
 extern template void sort_codes(const cuda&, const std::uint64_t*, std::int64_t, int, std::uint64_t*, index_t*);
 
+// An octree on the GPU (octree.hpp's seven steps; CUB scans for the compaction
+// and the node allocation), arrays in device memory.
+template <class T>
+using device_octree = basic_octree<T, device_memory>;
+template <class T, template <class> class Source>
+device_octree<T> build_octree(const cuda& exec, const Source<T>& points, const octree_options& opt = {});
+
+// Queries on the GPU, one thread per query, the same element functions and
+// query bodies (query.hpp: knn_with, radius_*_with) as on the CPU, so the
+// results equal the CPU's bit for bit. x (nq, 3) and r (nr = 1 or nq) are
+// device pointers (float64); results stay on the device. Triangle versions
+// take the mesh as device pointers.
+using device_knn_result = basic_knn_result<device_memory>;
+using device_neighbor_lists = basic_neighbor_lists<device_memory>;
+template <class T>
+device_knn_result knn(const cuda& exec, const device_bvh<T>& tree, const double* x, std::int64_t nq, std::int64_t k,
+                      double distance_upper_bound);
+template <class T>
+device_knn_result knn(const cuda& exec, const device_bvh<T>& tree, const triangle_source<T>& mesh, const double* x,
+                      std::int64_t nq, std::int64_t k, double distance_upper_bound);
+template <class T>
+device_buffer<std::int64_t> radius_count(const cuda& exec, const device_bvh<T>& tree, const double* x,
+                                         std::int64_t nq, const double* r, std::int64_t nr);
+template <class T>
+device_neighbor_lists radius_fill(const cuda& exec, const device_bvh<T>& tree, const double* x, std::int64_t nq,
+                                  const double* r, std::int64_t nr, bool sorted);
+template <class T>
+device_neighbor_lists radius_fill(const cuda& exec, const device_bvh<T>& tree, const triangle_source<T>& mesh,
+                                  const double* x, std::int64_t nq, const double* r, std::int64_t nr, bool sorted);
+
+#define ZORDER_CUDA_QUERY_EXTERN(T)                                                                                  \
+  extern template device_knn_result knn(const cuda&, const device_bvh<T>&, const double*, std::int64_t,             \
+                                        std::int64_t, double);                                                      \
+  extern template device_knn_result knn(const cuda&, const device_bvh<T>&, const triangle_source<T>&, const double*, \
+                                        std::int64_t, std::int64_t, double);                                        \
+  extern template device_buffer<std::int64_t> radius_count(const cuda&, const device_bvh<T>&, const double*,        \
+                                                           std::int64_t, const double*, std::int64_t);              \
+  extern template device_neighbor_lists radius_fill(const cuda&, const device_bvh<T>&, const double*, std::int64_t, \
+                                                    const double*, std::int64_t, bool);                             \
+  extern template device_neighbor_lists radius_fill(const cuda&, const device_bvh<T>&, const triangle_source<T>&,   \
+                                                    const double*, std::int64_t, const double*, std::int64_t, bool);
+ZORDER_CUDA_QUERY_EXTERN(float)
+ZORDER_CUDA_QUERY_EXTERN(double)
+#undef ZORDER_CUDA_QUERY_EXTERN
+
 // Copies for host use: every array, byte for byte, as a CPU tree.
 template <class T>
 bvh<T> to_host(const device_bvh<T>& d);
 template <class T>
 kdtree<T> to_host(const device_kdtree<T>& d);
+template <class T>
+octree<T> to_host(const device_octree<T>& d);
 
 #define ZORDER_CUDA_EXTERN(T, S)                                                                     \
   extern template device_bvh<T> build_bvh<T, S>(const cuda&, const S<T>&, const bvh_options&);      \
-  extern template device_kdtree<T> build_kdtree<T, S>(const cuda&, const S<T>&, const kdtree_options&);
+  extern template device_kdtree<T> build_kdtree<T, S>(const cuda&, const S<T>&, const kdtree_options&); \
+  extern template device_octree<T> build_octree<T, S>(const cuda&, const S<T>&, const octree_options&);
 ZORDER_CUDA_EXTERN(float, box_source)
 ZORDER_CUDA_EXTERN(double, box_source)
 ZORDER_CUDA_EXTERN(float, triangle_source)
@@ -144,5 +195,7 @@ extern template bvh<float> to_host(const device_bvh<float>&);
 extern template bvh<double> to_host(const device_bvh<double>&);
 extern template kdtree<float> to_host(const device_kdtree<float>&);
 extern template kdtree<double> to_host(const device_kdtree<double>&);
+extern template octree<float> to_host(const device_octree<float>&);
+extern template octree<double> to_host(const device_octree<double>&);
 
 }  // namespace zorder

@@ -35,99 +35,108 @@ struct octree_timings {
   double bounds = 0, morton = 0, sort = 0, dedup = 0, build = 0, convert = 0, total = 0;
 };
 
-template <class T>
-struct octree {
+template <class T, class Memory>
+struct basic_octree {
+  template <class U>
+  using array = typename Memory::template array<U>;
+
   std::int64_t n = 0;             // points
   std::int64_t num_nodes = 0;     // M
   int morton_bits = 63, max_level = 21;
-  buffer<std::int8_t> level;      // (M,) root 0
-  buffer<std::uint64_t> code;     // (M,) the node's 3*level leading code bits as an integer
-  buffer<index_t> parent;         // (M,) -1 for the root
-  buffer<index_t> children;       // (M, 8) child per octant (x highest bit), -1 where empty
-  buffer<T> lower, upper;         // (M, 3) the cell (a cube)
-  buffer<index_t> first, count;   // (M,) points order[first : first + count]
-  buffer<std::uint8_t> is_leaf;   // (M,)
-  buffer<index_t> order;          // (N,) point permutation into Morton order
-  buffer<index_t> point_leaf;     // (N,) leaf node of each input point
+  array<std::int8_t> level;       // (M,) root 0
+  array<std::uint64_t> code;      // (M,) the node's 3*level leading code bits as an integer
+  array<index_t> parent;          // (M,) -1 for the root
+  array<index_t> children;        // (M, 8) child per octant (x highest bit), -1 where empty
+  array<T> lower, upper;          // (M, 3) the cell (a cube)
+  array<index_t> first, count;    // (M,) points order[first : first + count]
+  array<std::uint8_t> is_leaf;    // (M,)
+  array<index_t> order;           // (N,) point permutation into Morton order
+  array<index_t> point_leaf;      // (N,) leaf node of each input point
   morton_domain<T> domain{};
   octree_timings timings;
 
   // The M node arrays, uninitialised (every builder then writes them all).
-  void allocate_nodes(std::int64_t M) {
+  template <class Exec>
+  void allocate_nodes(const Exec& exec, std::int64_t M) {
     num_nodes = M;
     const std::size_t uM = static_cast<std::size_t>(M);
-    level = buffer<std::int8_t>(uM);
-    code = buffer<std::uint64_t>(uM);
-    parent = buffer<index_t>(uM);
-    children = buffer<index_t>(8 * uM);
-    lower = buffer<T>(3 * uM);
-    upper = buffer<T>(3 * uM);
-    first = buffer<index_t>(uM);
-    count = buffer<index_t>(uM);
-    is_leaf = buffer<std::uint8_t>(uM);
+    level = exec::make_array<std::int8_t>(exec, uM);
+    code = exec::make_array<std::uint64_t>(exec, uM);
+    parent = exec::make_array<index_t>(exec, uM);
+    children = exec::make_array<index_t>(exec, 8 * uM);
+    lower = exec::make_array<T>(exec, 3 * uM);
+    upper = exec::make_array<T>(exec, 3 * uM);
+    first = exec::make_array<index_t>(exec, uM);
+    count = exec::make_array<index_t>(exec, uM);
+    is_leaf = exec::make_array<std::uint8_t>(exec, uM);
   }
+  void allocate_nodes(std::int64_t M) { allocate_nodes(cpu{}, M); }
 };
+
+// An octree in host memory; cuda.hpp has device_octree<T>.
+template <class T>
+using octree = basic_octree<T, host_memory>;
 
 namespace detail {
 
-template <int Bits, class T, class Source>
-void build_octree_bits(const cpu& exec, const Source& prims, octree<T>& t,
-                       std::chrono::steady_clock::time_point& clock) {
+template <int Bits, class T, class Exec, class Source, class Tree, class Clock>
+void build_octree_bits(const Exec& exec, const Source& prims, Tree& t, Clock& clock) {
   using code_t = morton_code_t<Bits>;
   const std::int64_t n = t.n;
   const int L = t.max_level;
 
   // (1) Morton codes, (2) sort.
-  buffer<code_t> sorted;
+  typename Tree::template array<code_t> sorted;
   encode_and_sort<Bits>(exec, prims, t.domain, sorted, t.order, t.timings.morton, t.timings.sort, clock);
   const code_t* k = sorted.data();
 
   // (3) flag duplicates (same cell at max_level), (4) compact by a prefix sum.
-  buffer<std::int32_t> flag(static_cast<std::size_t>(n));
-  buffer<index_t> pos(static_cast<std::size_t>(n));
+  auto flag = exec::make_array<std::int32_t>(exec, static_cast<std::size_t>(n));
+  auto pos = exec::make_array<index_t>(exec, static_cast<std::size_t>(n));
   std::int32_t* fl = flag.data();
   index_t* ps = pos.data();
-  exec::for_each(exec, n, [=](std::int64_t i) { fl[i] = flag_unique<Bits>(i, k, L); });
+  exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) { fl[i] = flag_unique<Bits>(i, k, L); });
   const std::int64_t m = exec::exclusive_scan(exec, fl, ps, n);
-  buffer<code_t> cell_code(static_cast<std::size_t>(m));
-  buffer<index_t> cell_first(static_cast<std::size_t>(m + 1));
+  auto cell_code = exec::make_array<code_t>(exec, static_cast<std::size_t>(m));
+  auto cell_first = exec::make_array<index_t>(exec, static_cast<std::size_t>(m + 1));
   code_t* cc = cell_code.data();
   index_t* cf = cell_first.data();
-  exec::for_each(exec, n, [=](std::int64_t i) { compact_unique<Bits>(i, k, fl, ps, L, cc, cf); });
-  cf[m] = index_t(n);
+  exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) { compact_unique<Bits>(i, k, fl, ps, L, cc, cf); });
+  exec::fill(exec, cf + m, 1, index_t(n));
   t.timings.dedup = ms_since(clock);
 
   // (5) radix tree over the unique codes, keeping ranges and prefix lengths.
   const std::int64_t nr = 2 * m - 1;  // radix nodes
-  buffer<index_t> rchildren(static_cast<std::size_t>(2 * (m - 1)));
-  buffer<index_t> rparent(static_cast<std::size_t>(nr));
-  buffer<index_t> rfirst(static_cast<std::size_t>(m - 1)), rlast(static_cast<std::size_t>(m - 1));
-  buffer<std::int32_t> rdelta(static_cast<std::size_t>(m - 1));
+  auto rchildren = exec::make_array<index_t>(exec, static_cast<std::size_t>(2 * (m - 1)));
+  auto rparent = exec::make_array<index_t>(exec, static_cast<std::size_t>(nr));
+  auto rfirst = exec::make_array<index_t>(exec, static_cast<std::size_t>(m - 1));
+  auto rlast = exec::make_array<index_t>(exec, static_cast<std::size_t>(m - 1));
+  auto rdelta = exec::make_array<std::int32_t>(exec, static_cast<std::size_t>(m - 1));
   index_t* rch = rchildren.data();
   index_t* rpar = rparent.data();
   index_t* rf = rfirst.data();
   index_t* rl = rlast.data();
   std::int32_t* rd = rdelta.data();
-  rpar[0] = -1;
-  exec::for_each(exec, m - 1, [=](std::int64_t i) { build_radix_node<Bits>(i, cc, m, rch, rpar, {}, rf, rl, rd); });
+  exec::fill(exec, rpar, 1, index_t(-1));
+  exec::for_each(exec, m - 1, ZORDER_LAMBDA(std::int64_t i) { build_radix_node<Bits>(i, cc, m, rch, rpar, {}, rf, rl, rd); });
   t.timings.build = ms_since(clock);
 
   // (6) octree nodes per radix edge, allocated by a prefix sum.
-  buffer<index_t> cnt(static_cast<std::size_t>(nr));
-  buffer<std::int64_t> off(static_cast<std::size_t>(nr));
+  auto cnt = exec::make_array<index_t>(exec, static_cast<std::size_t>(nr));
+  auto off = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(nr));
   index_t* cn = cnt.data();
   std::int64_t* of = off.data();
-  exec::for_each(exec, nr, [=](std::int64_t r) { cn[r] = count_octree_nodes(r, m, rpar, rd, L); });
+  exec::for_each(exec, nr, ZORDER_LAMBDA(std::int64_t r) { cn[r] = count_octree_nodes(r, m, rpar, rd, L); });
   const std::int64_t M = exec::exclusive_scan(exec, cn, of, nr);
   if (M >= std::int64_t(1) << 31)
     throw std::invalid_argument("points: the octree would have " + std::to_string(M) +
                                 " nodes, more than int32 node numbers allow; lower max_level");
-  check_memory(octree_node_bytes(n, M, sizeof(T)), "points", "the nodes of an octree", n);
+  exec::traits<Exec>::check_memory(exec, octree_node_bytes(n, M, sizeof(T)), "points", "the nodes of an octree", n);
 
   // (7) emit the nodes and link parents (and children), then each point's leaf.
-  t.allocate_nodes(M);
+  t.allocate_nodes(exec, M);
   index_t* och = t.children.data();
-  exec::for_each(exec, 8 * M, [=](std::int64_t i) { och[i] = -1; });
+  exec::for_each(exec, 8 * M, ZORDER_LAMBDA(std::int64_t i) { och[i] = -1; });
   std::int8_t* olev = t.level.data();
   std::uint64_t* ocode = t.code.data();
   index_t* opar = t.parent.data();
@@ -136,21 +145,55 @@ void build_octree_bits(const cpu& exec, const Source& prims, octree<T>& t,
   T* olo = t.lower.data();
   T* ohi = t.upper.data();
   const morton_domain<T> dom = t.domain;
-  exec::for_each(exec, nr, [=](std::int64_t r) {
+  exec::for_each(exec, nr, ZORDER_LAMBDA(std::int64_t r) {
     emit_octree_nodes<Bits, T>(r, m, rpar, rd, rf, rl, cn, of, cc, cf, dom, L, olev, ocode, opar, och, ofirst,
                                ocount, olo, ohi);
   });
   std::uint8_t* leaf = t.is_leaf.data();
-  exec::for_each(exec, M, [=](std::int64_t o) { leaf[o] = olev[o] == L; });
-  t.point_leaf = buffer<index_t>(static_cast<std::size_t>(n));
+  exec::for_each(exec, M, ZORDER_LAMBDA(std::int64_t o) { leaf[o] = olev[o] == L; });
+  t.point_leaf = exec::make_array<index_t>(exec, static_cast<std::size_t>(n));
   index_t* pl = t.point_leaf.data();
   const index_t* ord = t.order.data();
-  exec::for_each(exec, n, [=](std::int64_t i) {
+  exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) {
     const std::int64_t u = ps[i] + fl[i] - 1;  // the unique cell of sorted point i
     const std::int64_t r = m - 1 + u;          // its radix leaf, whose edge ends in the octree leaf
     pl[ord[i]] = index_t(of[r] + cn[r] - 1);
   });
   t.timings.convert = ms_since(clock);
+}
+
+}  // namespace detail
+
+namespace detail {
+
+// The whole build, written once over the execution context (see build_bvh_on).
+template <class T, class Exec, class Source>
+basic_octree<T, typename exec::traits<Exec>::memory> build_octree_on(const Exec& exec, const Source& prims,
+                                                                       const octree_options& opt) {
+  static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
+  exec::traits<Exec>::check_options(exec, opt.morton_bits);
+  const int full = opt.morton_bits / 3;
+  if (opt.max_level < -1 || opt.max_level > full)
+    throw std::invalid_argument("max_level: must be in 0.." + std::to_string(full) + " for " +
+                                std::to_string(opt.morton_bits) + "-bit codes, got " + std::to_string(opt.max_level));
+  const std::int64_t n = prims.size();
+  check_size(n, "points");
+
+  basic_octree<T, typename exec::traits<Exec>::memory> t;
+  t.n = n;
+  t.morton_bits = opt.morton_bits;
+  t.max_level = opt.max_level < 0 ? full : opt.max_level;
+  auto clock = exec::start_clock(exec);
+  t.domain = reduce_domain<T>(exec, prims);
+  t.timings.bounds = ms_since(clock);
+  if (opt.morton_bits == 30)
+    build_octree_bits<30, T>(exec, prims, t, clock);
+  else
+    build_octree_bits<63, T>(exec, prims, t, clock);
+  // The stages are timed back to back, so the total is their sum.
+  t.timings.total = t.timings.bounds + t.timings.morton + t.timings.sort + t.timings.dedup + t.timings.build +
+                    t.timings.convert;
+  return t;
 }
 
 }  // namespace detail
@@ -161,29 +204,7 @@ void build_octree_bits(const cpu& exec, const Source& prims, octree<T>& t,
 // max_level outside 0..morton_bits/3).
 template <class T, template <class> class Source>
 octree<T> build_octree(const cpu& exec, const Source<T>& prims, const octree_options& opt = {}) {
-  static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
-  detail::check_options(exec, opt.morton_bits);
-  const int full = opt.morton_bits / 3;
-  if (opt.max_level < -1 || opt.max_level > full)
-    throw std::invalid_argument("max_level: must be in 0.." + std::to_string(full) + " for " +
-                                std::to_string(opt.morton_bits) + "-bit codes, got " + std::to_string(opt.max_level));
-  const std::int64_t n = prims.size();
-  detail::check_size(n, "points");
-
-  octree<T> t;
-  t.n = n;
-  t.morton_bits = opt.morton_bits;
-  t.max_level = opt.max_level < 0 ? full : opt.max_level;
-  const auto start = std::chrono::steady_clock::now();
-  auto clock = start;
-  t.domain = detail::reduce_domain<T>(exec, prims);
-  t.timings.bounds = detail::ms_since(clock);
-  if (opt.morton_bits == 30)
-    detail::build_octree_bits<30>(exec, prims, t, clock);
-  else
-    detail::build_octree_bits<63>(exec, prims, t, clock);
-  t.timings.total = std::chrono::duration<double, std::milli>(clock - start).count();
-  return t;
+  return detail::build_octree_on<T>(exec, prims, opt);
 }
 
 }  // namespace zorder

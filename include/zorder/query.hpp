@@ -44,34 +44,47 @@ namespace zorder {
 
 // k-NN result: row q of `distances` / `indices` (both (nq, k) row-major) is
 // query q's neighbours by ascending distance, ties by lower input index;
-// missing neighbours are distance inf, index n (scipy's convention).
-struct knn_result {
+// missing neighbours are distance inf, index n (scipy's convention). Memory:
+// host_memory (knn_result) or device_memory (a query on the GPU, cuda.hpp).
+template <class Memory>
+struct basic_knn_result {
   std::int64_t nq = 0, k = 0;
-  buffer<double> distances;
-  buffer<index_t> indices;
+  typename Memory::template array<double> distances;
+  typename Memory::template array<index_t> indices;
 };
+using knn_result = basic_knn_result<host_memory>;
 
 // Neighbour lists in CSR form: query q's input indices are
 // indices[offsets[q] .. offsets[q+1]); offsets has nq + 1 entries.
-struct neighbor_lists {
-  buffer<std::int64_t> offsets;
-  buffer<index_t> indices;
+template <class Memory>
+struct basic_neighbor_lists {
+  typename Memory::template array<std::int64_t> offsets;
+  typename Memory::template array<index_t> indices;
 };
+using neighbor_lists = basic_neighbor_lists<host_memory>;
 
 namespace detail {
 
-template <class T>
-tree_view<T> view_of(const bvh<T>& t) {
-  const bool ranges = !t.range_first.empty();
+template <class T, class Memory>
+tree_view<T> view_of(const basic_bvh<T, Memory>& t) {
+  const bool ranges = t.range_first.size() != 0;
   return {t.lower.data(), t.upper.data(), t.children.data(), t.order.data(), t.n,
           ranges ? t.range_first.data() : nullptr, ranges ? t.range_last.data() : nullptr, t.point_leaves};
 }
 
-template <class T, class Q>
-void check_query_common(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq) {
+// The first i in [0, n) with bad(i), or n: one reduction on any context (the
+// queries and radii of a GPU query live on the device).
+template <class Exec, class Bad>
+std::int64_t first_bad(const Exec& exec, std::int64_t n, Bad bad) {
+  return exec::reduce(
+      exec, n, n, ZORDER_LAMBDA(std::int64_t i) { return bad(i) ? i : n; },
+      ZORDER_LAMBDA(std::int64_t a, std::int64_t b) { return a < b ? a : b; });
+}
+
+template <class T, class Exec, class Memory, class Q>
+void check_query_common(const Exec& exec, const basic_bvh<T, Memory>& tree, const Q* x, std::int64_t nq) {
   static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
-  if (exec.threads < 0)
-    throw std::invalid_argument("threads: must be >= 1, got " + std::to_string(exec.threads));
+  exec::traits<Exec>::check_exec(exec);
   if (tree.n <= 0 || tree.lower.size() != std::size_t(3 * (2 * tree.n - 1)) ||
       tree.order.size() != std::size_t(tree.n))
     throw std::invalid_argument("tree: is empty or not built");
@@ -79,26 +92,55 @@ void check_query_common(const cpu& exec, const bvh<T>& tree, const Q* x, std::in
   if (nq > 0 && !x) throw std::invalid_argument("x: is null");
   // NaN queries have no meaningful neighbours (infinite ones are allowed:
   // every distance is then inf).
-  for (std::int64_t q = 0; q < nq; ++q)
-    for (int a = 0; a < 3; ++a)
-      if (std::isnan(x[3 * q + a]))
-        throw std::invalid_argument("x: query " + std::to_string(q) + " has a NaN coordinate");
+  const std::int64_t q = first_bad(exec, nq, ZORDER_LAMBDA(std::int64_t i) {
+    return (x[3 * i] != x[3 * i]) | (x[3 * i + 1] != x[3 * i + 1]) | (x[3 * i + 2] != x[3 * i + 2]);
+  });
+  if (q < nq) throw std::invalid_argument("x: query " + std::to_string(q) + " has a NaN coordinate");
 }
 
 // r: one radius for every query (nr == 1) or one per query (nr == nq).
-inline void check_radii(const double* r, std::int64_t nr, std::int64_t nq) {
+template <class Exec>
+void check_radii(const Exec& exec, const double* r, std::int64_t nr, std::int64_t nq) {
   if (nr != 1 && nr != nq)
     throw std::invalid_argument("r: has " + std::to_string(nr) + " values, expected 1 or one per query (" +
                                 std::to_string(nq) + ")");
   if (!r) throw std::invalid_argument("r: is null");
-  for (std::int64_t q = 0; q < nr; ++q)
-    if (!(r[q] >= 0))  // also NaN
-      throw std::invalid_argument("r: must be >= 0, got " + std::to_string(r[q]) +
-                                  (nr > 1 ? " for query " + std::to_string(q) : std::string()));
+  const std::int64_t q = first_bad(exec, nr, ZORDER_LAMBDA(std::int64_t i) { return !(r[i] >= 0); });  // also NaN
+  if (q < nr)
+    throw std::invalid_argument("r: must be >= 0, got " + std::to_string(exec::load(exec, r + q)) +
+                                (nr > 1 ? " for query " + std::to_string(q) : std::string()));
+}
+inline void check_radii(const double* r, std::int64_t nr, std::int64_t nq) { check_radii(cpu{1}, r, nr, nq); }
+
+// A row of neighbour indices in ascending order: std::sort on the host, an
+// in-place heapsort (no recursion, no scratch) in a GPU thread.
+ZORDER_HD void sort_indices(index_t* a, std::int64_t m) {
+#if defined(__CUDA_ARCH__)
+  auto sift = [a](std::int64_t root, std::int64_t end) {
+    while (2 * root + 1 < end) {
+      std::int64_t c = 2 * root + 1;
+      if (c + 1 < end && a[c] < a[c + 1]) ++c;
+      if (!(a[root] < a[c])) return;
+      const index_t t = a[root];
+      a[root] = a[c];
+      a[c] = t;
+      root = c;
+    }
+  };
+  for (std::int64_t i = m / 2 - 1; i >= 0; --i) sift(i, m);
+  for (std::int64_t end = m - 1; end > 0; --end) {
+    const index_t t = a[0];
+    a[0] = a[end];
+    a[end] = t;
+    sift(0, end);
+  }
+#else
+  std::sort(a, a + m);
+#endif
 }
 
 template <class Q>
-vec3<double> query_point(const Q* x, std::int64_t q) {
+ZORDER_HD vec3<double> query_point(const Q* x, std::int64_t q) {
   return {double(x[3 * q]), double(x[3 * q + 1]), double(x[3 * q + 2])};
 }
 
@@ -108,9 +150,9 @@ namespace detail {
 
 // The shared body of every k-NN query; leaf_for(t, q) makes the leaf
 // distance of query point q (leaf_box_dist or leaf_triangle_dist).
-template <class T, class Q, class LeafFor>
-knn_result knn_with(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq, std::int64_t k,
-                    double distance_upper_bound, LeafFor leaf_for) {
+template <class T, class Exec, class Memory, class Q, class LeafFor>
+basic_knn_result<Memory> knn_with(const Exec& exec, const basic_bvh<T, Memory>& tree, const Q* x, std::int64_t nq,
+                                  std::int64_t k, double distance_upper_bound, LeafFor leaf_for) {
   check_query_common(exec, tree, x, nq);
   if (k < 1) throw std::invalid_argument("k: must be >= 1, got " + std::to_string(k));
   if (nq > 0 && k > std::numeric_limits<std::int64_t>::max() / 16 / nq)
@@ -120,15 +162,15 @@ knn_result knn_with(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_
   // d < ub  <=>  d2 < ub^2 for ub > 0; nothing qualifies for ub <= 0.
   const double bound2 = distance_upper_bound > 0 ? distance_upper_bound * distance_upper_bound : 0.0;
 
-  knn_result res;
+  basic_knn_result<Memory> res;
   res.nq = nq;
   res.k = k;
-  res.distances = buffer<double>(std::size_t(nq * k));
-  res.indices = buffer<index_t>(std::size_t(nq * k));
+  res.distances = exec::make_array<double>(exec, std::size_t(nq * k));
+  res.indices = exec::make_array<index_t>(exec, std::size_t(nq * k));
   const tree_view<T> t = view_of(tree);
   double* dist = res.distances.data();
   index_t* idx = res.indices.data();
-  exec::for_each_uneven(exec, nq, [=](std::int64_t q) {
+  exec::for_each_uneven(exec, nq, ZORDER_LAMBDA(std::int64_t q) {
     const vec3<double> p = query_point(x, q);
     knn_row(t, p, k, bound2, dist + q * k, idx + q * k, leaf_for(&t, p));
   });
@@ -149,8 +191,8 @@ struct triangle_leaves {
 
 // The mesh of a triangle query must be the tree's: as many triangles, and
 // faces within its vertices (refit keeps the face array, moves the vertices).
-template <class T>
-void check_mesh(const bvh<T>& tree, const triangle_source<T>& mesh) {
+template <class T, class Memory>
+void check_mesh(const basic_bvh<T, Memory>& tree, const triangle_source<T>& mesh) {
   if (tree.point_leaves) throw std::invalid_argument("tree: was built over points, not triangles");
   if (mesh.n != tree.n)
     throw std::invalid_argument("mesh: has " + std::to_string(mesh.n) + " triangles, the tree " +
@@ -183,16 +225,17 @@ knn_result knn(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& me
 
 namespace detail {
 
-template <class T, class Q, class LeafFor>
-buffer<std::int64_t> radius_count_with(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq,
-                                       const double* r, std::int64_t nr, LeafFor leaf_for) {
+template <class T, class Exec, class Memory, class Q, class LeafFor>
+typename Memory::template array<std::int64_t> radius_count_with(const Exec& exec, const basic_bvh<T, Memory>& tree,
+                                                                const Q* x, std::int64_t nq, const double* r,
+                                                                std::int64_t nr, LeafFor leaf_for) {
   check_query_common(exec, tree, x, nq);
-  check_radii(r, nr, nq);
-  buffer<std::int64_t> counts(static_cast<std::size_t>(nq));
+  check_radii(exec, r, nr, nq);
+  auto counts = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(nq));
   const tree_view<T> t = view_of(tree);
   std::int64_t* c = counts.data();
   const std::int64_t step = nr == 1 ? 0 : 1;
-  exec::for_each_uneven(exec, nq, [=](std::int64_t q) {
+  exec::for_each_uneven(exec, nq, ZORDER_LAMBDA(std::int64_t q) {
     const double rq = r[q * step];
     const vec3<double> p = query_point(x, q);
     c[q] = ball_count_one(t, p, rq * rq, leaf_for(&t, p));
@@ -200,30 +243,32 @@ buffer<std::int64_t> radius_count_with(const cpu& exec, const bvh<T>& tree, cons
   return counts;
 }
 
-template <class T, class Q, class LeafFor>
-neighbor_lists radius_fill_with(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq,
-                                const double* r, std::int64_t nr, bool sorted, LeafFor leaf_for) {
+template <class T, class Exec, class Memory, class Q, class LeafFor>
+basic_neighbor_lists<Memory> radius_fill_with(const Exec& exec, const basic_bvh<T, Memory>& tree, const Q* x,
+                                              std::int64_t nq, const double* r, std::int64_t nr, bool sorted,
+                                              LeafFor leaf_for) {
   check_query_common(exec, tree, x, nq);
-  check_radii(r, nr, nq);
-  neighbor_lists res;
-  res.offsets = buffer<std::int64_t>(static_cast<std::size_t>(nq + 1));
+  check_radii(exec, r, nr, nq);
+  basic_neighbor_lists<Memory> res;
+  res.offsets = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(nq + 1));
   const tree_view<T> t = view_of(tree);
   std::int64_t* off = res.offsets.data();
   const std::int64_t step = nr == 1 ? 0 : 1;
-  exec::for_each_uneven(exec, nq, [=](std::int64_t q) {
+  exec::for_each_uneven(exec, nq, ZORDER_LAMBDA(std::int64_t q) {
     const double rq = r[q * step];
     const vec3<double> p = query_point(x, q);
     off[q] = ball_count_one(t, p, rq * rq, leaf_for(&t, p));
   });
-  off[nq] = exec::exclusive_scan(exec, off, off, nq);
-  res.indices = buffer<index_t>(static_cast<std::size_t>(off[nq]));
+  const std::int64_t total = exec::exclusive_scan(exec, off, off, nq);
+  exec::fill(exec, off + nq, 1, total);
+  res.indices = exec::make_array<index_t>(exec, static_cast<std::size_t>(total));
   index_t* out = res.indices.data();
-  exec::for_each_uneven(exec, nq, [=](std::int64_t q) {
+  exec::for_each_uneven(exec, nq, ZORDER_LAMBDA(std::int64_t q) {
     const double rq = r[q * step];
     const vec3<double> p = query_point(x, q);
     index_t* row = out + off[q];
     const std::int64_t m = ball_fill_one(t, p, rq * rq, row, leaf_for(&t, p));
-    if (sorted) std::sort(row, row + m);
+    if (sorted) sort_indices(row, m);
   });
   return res;
 }
@@ -329,7 +374,7 @@ buffer<index_t> self_join(const cpu& exec, const bvh<T>& tree, Count count, Fill
 // (scipy's query_pairs, output_type='ndarray').
 template <class T>
 buffer<index_t> pairs_within(const cpu& exec, const bvh<T>& tree, double r) {
-  detail::check_query_common<T, T>(exec, tree, nullptr, 0);
+  detail::check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
   if (!tree.point_leaves) throw std::invalid_argument("tree: pairs_within needs a BVH over points");
   detail::check_radii(&r, 1, 1);
   const double r2 = r * r;
@@ -382,7 +427,7 @@ struct chunked_list {
 // output does not depend on which thread found what.
 template <class T>
 buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
-  detail::check_query_common<T, T>(exec, tree, nullptr, 0);
+  detail::check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
   const std::int64_t n = tree.n;
   const tree_view<T> t = detail::view_of(tree);
   const index_t* order = tree.order.data();
@@ -433,7 +478,7 @@ buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
 template <class T>
 neighbor_lists boxes_fill(const cpu& exec, const bvh<T>& tree, const T* lower, const T* upper, std::int64_t nq,
                           bool sorted = true) {
-  detail::check_query_common<T, T>(exec, tree, nullptr, 0);
+  detail::check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
   if (nq < 0) throw std::invalid_argument("lower: number of query boxes must be >= 0, got " + std::to_string(nq));
   for (std::int64_t q = 0; q < nq; ++q)
     for (int a = 0; a < 3; ++a) {
@@ -520,7 +565,7 @@ struct ray_scene {
 
 template <class T>
 ray_scene<T> make_ray_scene(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh) {
-  detail::check_query_common<T, T>(exec, tree, nullptr, 0);
+  detail::check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
   detail::check_mesh(tree, mesh);
   ray_scene<T> s;
   s.n = tree.n;

@@ -30,6 +30,41 @@ def device_name() -> str:
     return _core.cuda_device_name()
 
 
+def to_numpy(a):
+    """A numpy copy of a device array (a tree's array or a GPU query's result);
+    numpy arrays pass through."""
+    if _validate.is_cuda_array(a):
+        return _core.cuda_to_numpy(a)
+    import numpy as np
+
+    return np.asarray(a)
+
+
+def _queries(name: str, x):
+    """(nq, 3) float64 query points: a CUDA array as it is, else validated as on the CPU."""
+    if _validate.is_cuda_array(x):
+        shape = tuple(getattr(x, "shape", ()))
+        if len(shape) != 2 or shape[1] != 3:
+            raise ValueError(f"{name}: expected shape (m, 3), got {shape}")
+        return x, shape[0]
+    q, _ = _validate.query_points(name, x)
+    _validate.no_nan(name, q)
+    return q, q.shape[0]
+
+
+def _nearest(core, name, x, k, distance_upper_bound, method):
+    q, _ = _queries(name, x)
+    k = _validate.neighbours(k)
+    bound = _validate.upper_bound("distance_upper_bound", distance_upper_bound)
+    return _call(getattr(core, method), name, q, k, bound)
+
+
+def _radius(core, name, x, r, return_sorted, method):
+    q, m = _queries(name, x)
+    rr = _validate.radii("r", r, m)
+    return _call(getattr(core, method), name, q, rr, bool(return_sorted))
+
+
 def _call(fn, name: str, *args):
     try:
         return fn(*args)
@@ -63,6 +98,17 @@ class DeviceBVH:
     timings = property(lambda self: self._core.timings)
     kind = property(lambda self: self._core.kind)
     morton_bits = property(lambda self: self._core.morton_bits)
+
+    def nearest(self, points, k: int = 1, *, distance_upper_bound: float = float("inf")):
+        """:meth:`zorder.BVH.nearest` on the GPU, one thread per query:
+        ``(distances, indices)``, each (m, k) device arrays (not squeezed for
+        k = 1), equal to the CPU's. ``points``: numpy or CUDA float64 (m, 3)."""
+        return _nearest(self._core, "points", points, k, distance_upper_bound, "nearest")
+
+    def query_radius(self, points, r, *, return_sorted: bool = True):
+        """:meth:`zorder.BVH.query_radius` on the GPU: CSR ``(offsets, indices)``
+        as device arrays, equal to the CPU's."""
+        return _radius(self._core, "points", points, r, return_sorted, "radius")
 
     def cpu(self):
         """The same tree as a host :class:`zorder.BVH` (a copy), with every query."""
@@ -102,6 +148,16 @@ class DeviceKDTree:
     split_value = property(lambda self: self._core.split_value)
     timings = property(lambda self: self._core.timings)
 
+    def query(self, x, k: int = 1, *, distance_upper_bound: float = float("inf")):
+        """:meth:`zorder.KDTree.query` on the GPU: ``(distances, indices)``, each
+        (m, k) device arrays (not squeezed for k = 1), equal to the CPU's."""
+        return _nearest(self._core, "x", x, k, distance_upper_bound, "knn")
+
+    def query_ball_point(self, x, r, *, return_sorted: bool = False):
+        """:meth:`zorder.KDTree.query_ball_point` on the GPU: CSR ``(offsets,
+        indices)`` as device arrays."""
+        return _radius(self._core, "x", x, r, return_sorted, "ball_point")
+
     def cpu(self):
         """The same tree as a host :class:`zorder.KDTree` (a copy), with every query."""
         from .kdtree import KDTree
@@ -117,6 +173,47 @@ class DeviceKDTree:
 
     def __repr__(self) -> str:
         return f"DeviceKDTree(n={len(self)}, dtype={self._core.dtype}, device='cuda')"
+
+
+_OCTREE_ARRAYS = ("level", "code", "parent", "children", "lower", "upper", "first", "count", "is_leaf", "order",
+                  "point_leaf")
+
+
+class DeviceOctree:
+    """An octree in GPU memory (``zorder.Octree(points, device="cuda")``): the
+    arrays of :class:`zorder.Octree`, as device arrays (DLPack)."""
+
+    __slots__ = ("_core",)
+    device = "cuda"
+
+    def __init__(self, core):
+        self._core = core
+
+    def __getattr__(self, name):
+        if name in _OCTREE_ARRAYS or name in ("timings", "max_level", "n"):
+            return getattr(self._core, name)
+        raise AttributeError(name)
+
+    def cpu(self):
+        """The same tree as a host :class:`zorder.Octree` (a copy)."""
+        from .octree import Octree
+
+        return Octree._from_core(self._core.to_host())
+
+    def to_numpy(self) -> dict:
+        host = self.cpu()
+        return {k: getattr(host, k) for k in _OCTREE_ARRAYS}
+
+    def __len__(self) -> int:
+        return len(self._core)
+
+    def __repr__(self) -> str:
+        return f"DeviceOctree({len(self)} nodes, n={self.n}, max_level={self.max_level}, device='cuda')"
+
+
+def build_octree(points, max_level, morton_bits):
+    points = _validate.device_coords("points", points)
+    return DeviceOctree(_call(_core.cuda_build_octree, "points", points, max_level, morton_bits))
 
 
 def build_boxes(lower, upper, morton_bits, method):

@@ -40,16 +40,37 @@ class Octree:
 
     __slots__ = ("_core",)
 
-    def __init__(self, points, *, max_level=None, morton_bits: int = 63, threads: int | None = None):
-        bits = _validate.morton_bits(morton_bits)
+    def __new__(cls, points=None, *, max_level=None, morton_bits: int = 63, threads: int | None = None,
+                device: str = "cpu"):
+        if _validate.device(device) == "cuda":
+            from . import cuda
+
+            bits = _validate.morton_bits(morton_bits)
+            return cuda.build_octree(points, cls._level(max_level, bits), bits)
+        return super().__new__(cls)
+
+    @classmethod
+    def _from_core(cls, core) -> "Octree":
+        self = super().__new__(cls)
+        self._core = core
+        return self
+
+    @staticmethod
+    def _level(max_level, bits: int) -> int:
         if max_level is None:
-            level = -1
-        else:
-            if isinstance(max_level, bool) or not isinstance(max_level, numbers.Integral):
-                raise TypeError(f"max_level: expected None or an int, got {max_level!r}")
-            if not 0 <= max_level <= bits // 3:
-                raise ValueError(f"max_level: must be in 0..{bits // 3} for {bits}-bit codes, got {max_level}")
-            level = int(max_level)
+            return -1
+        if isinstance(max_level, bool) or not isinstance(max_level, numbers.Integral):
+            raise TypeError(f"max_level: expected None or an int, got {max_level!r}")
+        if not 0 <= max_level <= bits // 3:
+            raise ValueError(f"max_level: must be in 0..{bits // 3} for {bits}-bit codes, got {max_level}")
+        return int(max_level)
+
+    def __init__(self, points, *, max_level=None, morton_bits: int = 63, threads: int | None = None,
+                 device: str = "cpu"):
+        """``device='cuda'`` builds on the GPU and returns a
+        :class:`zorder.cuda.DeviceOctree` instead (see :mod:`zorder.cuda`)."""
+        bits = _validate.morton_bits(morton_bits)
+        level = self._level(max_level, bits)
         pts = _validate.coords("points", points)
         self._core = _core.build_octree(pts, level, bits, _validate.threads(threads))
 

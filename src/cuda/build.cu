@@ -1,5 +1,5 @@
-// zorder — the builders on the GPU: the very functions of bvh.hpp and
-// kdtree.hpp (build_bvh_on / build_kdtree_on), instantiated with the CUDA
+// zorder — the builders on the GPU: the very functions of bvh.hpp,
+// kdtree.hpp and octree.hpp (build_bvh_on / build_kdtree_on / build_octree_on), instantiated with the CUDA
 // execution context, so the element functions and the orchestration are the
 // CPU backend's. Explicit instantiations for float/double x box, triangle,
 // point sources; the Morton width and the method are run-time options.
@@ -25,6 +25,11 @@ void sort_codes(const cuda& exec, const Code* codes, std::int64_t n, int key_bit
 }
 template void sort_codes(const cuda&, const std::uint32_t*, std::int64_t, int, std::uint32_t*, index_t*);
 template void sort_codes(const cuda&, const std::uint64_t*, std::int64_t, int, std::uint64_t*, index_t*);
+
+template <class T, template <class> class Source>
+device_octree<T> build_octree(const cuda& exec, const Source<T>& points, const octree_options& opt) {
+  return detail::build_octree_on<T>(exec, points, opt);
+}
 
 namespace {
 template <class U>
@@ -64,9 +69,33 @@ kdtree<T> to_host(const device_kdtree<T>& d) {
   return h;
 }
 
+template <class T>
+octree<T> to_host(const device_octree<T>& d) {
+  octree<T> h;
+  h.n = d.n;
+  h.num_nodes = d.num_nodes;
+  h.morton_bits = d.morton_bits;
+  h.max_level = d.max_level;
+  h.level = host_copy(d.level);
+  h.code = host_copy(d.code);
+  h.parent = host_copy(d.parent);
+  h.children = host_copy(d.children);
+  h.lower = host_copy(d.lower);
+  h.upper = host_copy(d.upper);
+  h.first = host_copy(d.first);
+  h.count = host_copy(d.count);
+  h.is_leaf = host_copy(d.is_leaf);
+  h.order = host_copy(d.order);
+  h.point_leaf = host_copy(d.point_leaf);
+  h.domain = d.domain;
+  h.timings = d.timings;
+  return h;
+}
+
 #define ZORDER_CUDA_INSTANTIATE(T, S)                                                        \
   template device_bvh<T> build_bvh<T, S>(const cuda&, const S<T>&, const bvh_options&);    \
-  template device_kdtree<T> build_kdtree<T, S>(const cuda&, const S<T>&, const kdtree_options&);
+  template device_kdtree<T> build_kdtree<T, S>(const cuda&, const S<T>&, const kdtree_options&); \
+  template device_octree<T> build_octree<T, S>(const cuda&, const S<T>&, const octree_options&);
 ZORDER_CUDA_INSTANTIATE(float, box_source)
 ZORDER_CUDA_INSTANTIATE(double, box_source)
 ZORDER_CUDA_INSTANTIATE(float, triangle_source)
@@ -78,5 +107,7 @@ template bvh<float> to_host(const device_bvh<float>&);
 template bvh<double> to_host(const device_bvh<double>&);
 template kdtree<float> to_host(const device_kdtree<float>&);
 template kdtree<double> to_host(const device_kdtree<double>&);
+template octree<float> to_host(const device_octree<float>&);
+template octree<double> to_host(const device_octree<double>&);
 
 }  // namespace zorder

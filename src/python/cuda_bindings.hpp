@@ -59,8 +59,28 @@ struct device_input {
       held = zorder::device_buffer<V>::from_host(a.data(), count, nullptr);
       ptr = held.data();
     }
+    size = count;
+  }
+  std::size_t size = 0;
+  // A device copy the caller owns: the upload itself, or a copy of a CUDA
+  // array (whose owner may free it while the tree lives).
+  zorder::device_buffer<V> own() {
+    if (held.data()) return std::move(held);
+    zorder::device_buffer<V> d(size, nullptr);
+    if (size) zorder::cuda_rt::copy(d.data(), ptr, size * sizeof(V), zorder::cuda_rt::copy_kind::device_to_device, nullptr);
+    return d;
   }
 };
+
+// A device array that owns a buffer moved out of C++ (query results).
+template <class V>
+nb::object device_owned(zorder::device_buffer<V>&& b, std::size_t rows, std::size_t cols) {
+  auto* heap = new zorder::device_buffer<V>(std::move(b));
+  nb::capsule del(heap, [](void* p) noexcept { delete static_cast<zorder::device_buffer<V>*>(p); });
+  const std::size_t shape[2] = {rows, cols};
+  return nb::cast(nb::ndarray<V, nb::device::cuda>(heap->data(), cols ? 2 : 1, shape, del, nullptr, nb::dtype<V>(),
+                                                   nb::device::cuda::value, 0));
+}
 
 template <template <class> class Tree>
 struct device_either {
@@ -80,9 +100,20 @@ struct DeviceBVH : device_either<zorder::device_bvh> {
   zorder::buffer<float> vertices_f;
   zorder::buffer<double> vertices_d;
   std::int64_t num_vertices = 0;
+  // ... and device copies, for triangle distances on the GPU.
+  zorder::device_buffer<zorder::index_t> device_faces;
+  zorder::device_buffer<float> device_vertices_f;
+  zorder::device_buffer<double> device_vertices_d;
+  template <class T>
+  zorder::triangle_source<T> device_mesh() const {
+    const T* v;
+    if constexpr (std::is_same_v<T, float>) v = device_vertices_f.data(); else v = device_vertices_d.data();
+    return {v, device_faces.data(), std::int64_t(device_faces.size() / 3), num_vertices};
+  }
 };
 
 struct DeviceKDTree : device_either<zorder::device_kdtree> {};
+struct DeviceOctree : device_either<zorder::device_octree> {};
 
 // A device array view of a tree array, kept alive by the tree's Python object.
 template <class Owner, class V>

@@ -15,6 +15,7 @@
 #include <string>
 #include <type_traits>
 #include <variant>
+#include <vector>
 
 #include "zorder/zorder.hpp"
 #include "zorder/kdtree.hpp"
@@ -342,6 +343,9 @@ pycuda::DeviceBVH cuda_build_triangles(const V& vertices, const F& faces, int mo
   if constexpr (std::is_same_v<T, float>) b.vertices_f = pycuda::host_copy_of<T>(vertices, std::size_t(3 * nv));
   else b.vertices_d = pycuda::host_copy_of<T>(vertices, std::size_t(3 * nv));
   b.num_vertices = nv;
+  b.device_faces = df.own();
+  if constexpr (std::is_same_v<T, float>) b.device_vertices_f = dv.own();
+  else b.device_vertices_d = dv.own();
   return b;
 }
 
@@ -362,6 +366,80 @@ pycuda::DeviceKDTree cuda_build_kdtree(const P& points, int morton_bits) {
   nb::gil_scoped_release release;
   pycuda::device_input<T> dp(points);
   return pycuda::DeviceKDTree{{zorder::build_kdtree(zorder::cuda{}, zorder::point_source<T>{dp.ptr, std::int64_t(dp.rows)}, o)}};
+}
+
+template <class T, class P>
+pycuda::DeviceOctree cuda_build_octree(const P& points, int max_level, int morton_bits) {
+  pycuda::require("device='cuda'");
+  zorder::octree_options o;
+  o.morton_bits = morton_bits;
+  o.max_level = max_level;
+  nb::gil_scoped_release release;
+  pycuda::device_input<T> dp(points);
+  return pycuda::DeviceOctree{{zorder::build_octree(zorder::cuda{}, zorder::point_source<T>{dp.ptr, std::int64_t(dp.rows)}, o)}};
+}
+
+// Queries on the GPU: x (nq, 3) float64 on the host (uploaded) or the device;
+// r already validated by the Python layer (a host array, uploaded). Results
+// stay on the device.
+template <class X>
+nb::object cuda_nearest(const pycuda::DeviceBVH& s, const X& x, std::int64_t k, double bound) {
+  nb::gil_scoped_release release;
+  pycuda::device_input<double> q(x);
+  zorder::device_knn_result r = s.visit([&](auto& t) {
+    using T = std::decay_t<decltype(*t.lower.data())>;
+    if (s.kind == "triangles")
+      return zorder::knn(zorder::cuda{}, t, s.device_mesh<T>(), q.ptr, std::int64_t(q.rows), k, bound);
+    return zorder::knn(zorder::cuda{}, t, q.ptr, std::int64_t(q.rows), k, bound);
+  });
+  nb::gil_scoped_acquire acquire;
+  return nb::make_tuple(pycuda::device_owned(std::move(r.distances), q.rows, std::size_t(k)),
+                        pycuda::device_owned(std::move(r.indices), q.rows, std::size_t(k)));
+}
+
+template <class X>
+nb::object cuda_radius(const pycuda::DeviceBVH& s, const X& x, radii_in r, bool sorted) {
+  nb::gil_scoped_release release;
+  pycuda::device_input<double> q(x);
+  auto dr = zorder::device_buffer<double>::from_host(r.data(), r.shape(0), nullptr);
+  zorder::device_neighbor_lists l = s.visit([&](auto& t) {
+    using T = std::decay_t<decltype(*t.lower.data())>;
+    if (s.kind == "triangles")
+      return zorder::radius_fill(zorder::cuda{}, t, s.device_mesh<T>(), q.ptr, std::int64_t(q.rows), dr.data(),
+                                 std::int64_t(r.shape(0)), sorted);
+    return zorder::radius_fill(zorder::cuda{}, t, q.ptr, std::int64_t(q.rows), dr.data(), std::int64_t(r.shape(0)),
+                               sorted);
+  });
+  nb::gil_scoped_acquire acquire;
+  const std::size_t total = l.indices.size();
+  return nb::make_tuple(pycuda::device_owned(std::move(l.offsets), q.rows + 1, 0),
+                        pycuda::device_owned(std::move(l.indices), total, 0));
+}
+
+template <class X>
+nb::object cuda_kd_knn(const pycuda::DeviceKDTree& s, const X& x, std::int64_t k, double bound) {
+  nb::gil_scoped_release release;
+  pycuda::device_input<double> q(x);
+  zorder::device_knn_result r =
+      s.visit([&](auto& kd) { return zorder::knn(zorder::cuda{}, kd.tree, q.ptr, std::int64_t(q.rows), k, bound); });
+  nb::gil_scoped_acquire acquire;
+  return nb::make_tuple(pycuda::device_owned(std::move(r.distances), q.rows, std::size_t(k)),
+                        pycuda::device_owned(std::move(r.indices), q.rows, std::size_t(k)));
+}
+
+template <class X>
+nb::object cuda_kd_ball(const pycuda::DeviceKDTree& s, const X& x, radii_in r, bool sorted) {
+  nb::gil_scoped_release release;
+  pycuda::device_input<double> q(x);
+  auto dr = zorder::device_buffer<double>::from_host(r.data(), r.shape(0), nullptr);
+  zorder::device_neighbor_lists l = s.visit([&](auto& kd) {
+    return zorder::radius_fill(zorder::cuda{}, kd.tree, q.ptr, std::int64_t(q.rows), dr.data(),
+                               std::int64_t(r.shape(0)), sorted);
+  });
+  nb::gil_scoped_acquire acquire;
+  const std::size_t total = l.indices.size();
+  return nb::make_tuple(pycuda::device_owned(std::move(l.offsets), q.rows + 1, 0),
+                        pycuda::device_owned(std::move(l.indices), total, 0));
 }
 
 // The host copy of a device BVH: a full zorder BVH (every query).
@@ -704,6 +782,16 @@ NB_MODULE(_core, m) {
 #if defined(ZORDER_HAVE_CUDA)
   m.def("cuda_compiled", [] { return true; });
   m.def("cuda_device_name", [] { pycuda::require("device='cuda'"); return zorder::cuda_rt::device_name(); });
+  // A host (numpy) copy of any C-contiguous CUDA array: the results of GPU queries, without CuPy.
+  m.def("cuda_to_numpy", [](nb::ndarray<nb::device::cuda, nb::c_contig> a) {
+    const std::size_t bytes = a.nbytes();
+    auto* heap = new zorder::buffer<unsigned char>(bytes);
+    nb::capsule del(heap, [](void* p) noexcept { delete static_cast<zorder::buffer<unsigned char>*>(p); });
+    if (bytes) zorder::cuda_rt::copy(heap->data(), a.data(), bytes, zorder::cuda_rt::copy_kind::device_to_host, nullptr);
+    std::vector<std::size_t> shape(a.ndim());
+    for (std::size_t d = 0; d < a.ndim(); ++d) shape[d] = a.shape(d);
+    return nb::ndarray<nb::numpy>(heap->data(), a.ndim(), shape.data(), del, nullptr, a.dtype());
+  }, "a"_a);
   {
     auto dbvh = nb::class_<pycuda::DeviceBVH>(m, "DeviceBVHCore");
     device_tree_arrays(dbvh, [](auto& t) -> auto& { return t; });
@@ -713,7 +801,11 @@ NB_MODULE(_core, m) {
         .def("to_host", [](const pycuda::DeviceBVH& s) {
           nb::gil_scoped_release release;
           return bvh_to_host(s);
-        });
+        })
+        .def("nearest", &cuda_nearest<queries_in>, "x"_a, "k"_a, "distance_upper_bound"_a)
+        .def("nearest", &cuda_nearest<pycuda::device_coords<double>>, "x"_a, "k"_a, "distance_upper_bound"_a)
+        .def("radius", &cuda_radius<queries_in>, "x"_a, "r"_a, "sorted"_a)
+        .def("radius", &cuda_radius<pycuda::device_coords<double>>, "x"_a, "r"_a, "sorted"_a);
     auto dkd = nb::class_<pycuda::DeviceKDTree>(m, "DeviceKDTreeCore");
     device_tree_arrays(dkd, [](auto& k) -> auto& { return k.tree; });
     dkd.def_prop_ro("split_axis", [](const pycuda::DeviceKDTree& s) {
@@ -732,6 +824,46 @@ NB_MODULE(_core, m) {
         .def("to_host", [](const pycuda::DeviceKDTree& s) {
           nb::gil_scoped_release release;
           return s.visit([](auto& k) { return PyKDTree{{zorder::to_host(k)}}; });
+        })
+        .def("knn", &cuda_kd_knn<queries_in>, "x"_a, "k"_a, "distance_upper_bound"_a)
+        .def("knn", &cuda_kd_knn<pycuda::device_coords<double>>, "x"_a, "k"_a, "distance_upper_bound"_a)
+        .def("ball_point", &cuda_kd_ball<queries_in>, "x"_a, "r"_a, "sorted"_a)
+        .def("ball_point", &cuda_kd_ball<pycuda::device_coords<double>>, "x"_a, "r"_a, "sorted"_a);
+  }
+  {
+    using O = pycuda::DeviceOctree;
+    auto doc = nb::class_<O>(m, "DeviceOctreeCore");
+    doc.def("__len__", [](const O& s) { return s.visit([](auto& t) { return t.num_nodes; }); })
+        .def_prop_ro("n", [](const O& s) { return s.visit([](auto& t) { return t.n; }); })
+        .def_prop_ro("dtype", [](const O& s) { return s.dtype(); })
+        .def_prop_ro("max_level", [](const O& s) { return s.visit([](auto& t) { return t.max_level; }); })
+        .def_prop_ro("level", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.level.data(), std::size_t(t.num_nodes), 0); }); })
+        .def_prop_ro("code", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.code.data(), std::size_t(t.num_nodes), 0); }); })
+        .def_prop_ro("parent", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.parent.data(), std::size_t(t.num_nodes), 0); }); })
+        .def_prop_ro("children", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.children.data(), std::size_t(t.num_nodes), 8); }); })
+        .def_prop_ro("lower", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.lower.data(), std::size_t(t.num_nodes), 3); }); })
+        .def_prop_ro("upper", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.upper.data(), std::size_t(t.num_nodes), 3); }); })
+        .def_prop_ro("first", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.first.data(), std::size_t(t.num_nodes), 0); }); })
+        .def_prop_ro("count", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.count.data(), std::size_t(t.num_nodes), 0); }); })
+        .def_prop_ro("is_leaf", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.is_leaf.data(), std::size_t(t.num_nodes), 0); }); })
+        .def_prop_ro("order", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.order.data(), std::size_t(t.n), 0); }); })
+        .def_prop_ro("point_leaf", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.point_leaf.data(), std::size_t(t.n), 0); }); })
+        .def_prop_ro("timings", [](const O& s) {
+          return s.visit([](auto& t) {
+            nb::dict d;
+            d["bounds"] = t.timings.bounds;
+            d["morton"] = t.timings.morton;
+            d["sort"] = t.timings.sort;
+            d["dedup"] = t.timings.dedup;
+            d["build"] = t.timings.build;
+            d["convert"] = t.timings.convert;
+            d["total"] = t.timings.total;
+            return d;
+          });
+        })
+        .def("to_host", [](const O& s) {
+          nb::gil_scoped_release release;
+          return s.visit([](auto& t) { return PyOctree{{zorder::to_host(t)}}; });
         });
   }
   // Host (numpy) and device (DLPack) inputs, each precision.
@@ -749,7 +881,11 @@ NB_MODULE(_core, m) {
   m.def("cuda_build_points", &cuda_build_points<T, pycuda::device_coords<T>>, "points"_a, "morton_bits"_a,         \
         "method"_a = "");                                                                                           \
   m.def("cuda_build_kdtree", &cuda_build_kdtree<T, pycuda::host_coords<T>>, "points"_a, "morton_bits"_a);          \
-  m.def("cuda_build_kdtree", &cuda_build_kdtree<T, pycuda::device_coords<T>>, "points"_a, "morton_bits"_a);
+  m.def("cuda_build_kdtree", &cuda_build_kdtree<T, pycuda::device_coords<T>>, "points"_a, "morton_bits"_a);       \
+  m.def("cuda_build_octree", &cuda_build_octree<T, pycuda::host_coords<T>>, "points"_a, "max_level"_a,             \
+        "morton_bits"_a);                                                                                           \
+  m.def("cuda_build_octree", &cuda_build_octree<T, pycuda::device_coords<T>>, "points"_a, "max_level"_a,           \
+        "morton_bits"_a);
   ZORDER_CUDA_DEFS(float)
   ZORDER_CUDA_DEFS(double)
 #undef ZORDER_CUDA_DEFS

@@ -1,12 +1,14 @@
 // The CUDA backend against the CPU backend: the same input must give the
 // same arrays, byte for byte (children, parent, order, codes, boxes, prefix
-// lengths, ranges, k-d planes), for every source, precision, Morton width,
+// lengths, ranges, k-d planes, every octree array), for every source, precision, Morton width,
 // method and size. Compiled (by the C++ compiler, against zorder::cuda)
 // wherever nvcc is; the GPU cases skip cleanly when no device is usable,
 // and the no-device behaviour is checked instead.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <cstring>
+#include <limits>
 #include <random>
 #include <stdexcept>
 #include <string>
@@ -76,6 +78,33 @@ void compare_points(const std::vector<T>& p) {
     }
 }
 
+template <class T>
+void compare_octrees(const std::vector<T>& p) {
+  const std::int64_t n = std::int64_t(p.size() / 3);
+  const auto dp = upload(p);
+  for (int bits : {30, 63})
+    for (int level : {-1, 0, 1, 4, 8}) {
+      SCOPED_TRACE("octree n=" + std::to_string(n) + " bits=" + std::to_string(bits) + " max_level=" + std::to_string(level));
+      octree_options o;
+      o.morton_bits = bits;
+      o.max_level = level;
+      const auto c = build_octree(cpu{}, point_source<T>{p.data(), n}, o);
+      const auto g = to_host(build_octree(cuda{}, point_source<T>{dp.data(), n}, o));
+      ASSERT_EQ(c.num_nodes, g.num_nodes);
+      expect_same(c.level, g.level, "level");
+      expect_same(c.code, g.code, "code");
+      expect_same(c.parent, g.parent, "parent");
+      expect_same(c.children, g.children, "children");
+      expect_same(c.lower, g.lower, "lower");
+      expect_same(c.upper, g.upper, "upper");
+      expect_same(c.first, g.first, "first");
+      expect_same(c.count, g.count, "count");
+      expect_same(c.is_leaf, g.is_leaf, "is_leaf");
+      expect_same(c.order, g.order, "order");
+      expect_same(c.point_leaf, g.point_leaf, "point_leaf");
+    }
+}
+
 }  // namespace
 
 TEST(Cuda, WithoutADeviceBuildsRaiseAClearError) {
@@ -92,11 +121,13 @@ TEST(Cuda, WithoutADeviceBuildsRaiseAClearError) {
 
 class CudaMatchesCpu : public ::testing::TestWithParam<std::tuple<ref::dist, std::int64_t>> {};
 
-TEST_P(CudaMatchesCpu, PointsBvhAndKdTree) {
+TEST_P(CudaMatchesCpu, PointsBvhKdTreeAndOctree) {
   if (!have_gpu()) GTEST_SKIP() << "no CUDA device: " << cuda_rt::unavailable_reason();
   const auto [d, n] = GetParam();
   compare_points(ref::make_points<float>(d, n, 3));
   compare_points(ref::make_points<double>(d, n, 4));
+  compare_octrees(ref::make_points<float>(d, n, 5));
+  compare_octrees(ref::make_points<double>(d, n, 6));
 }
 
 INSTANTIATE_TEST_SUITE_P(Inputs, CudaMatchesCpu,
@@ -164,4 +195,77 @@ TEST(CudaBadInput, SameMessagesAsTheCpu) {
   const auto dq = upload(q);
   try { build_bvh(cuda{}, triangle_source<float>{dq.data(), df.data(), 2, 3}); FAIL(); }
   catch (const std::invalid_argument& e) { EXPECT_NE(std::string(e.what()).find("faces: face 1"), std::string::npos) << e.what(); }
+}
+
+TEST(CudaQueries, KnnAndRadiusEqualCpu) {
+  if (!have_gpu()) GTEST_SKIP() << "no CUDA device: " << cuda_rt::unavailable_reason();
+  const auto p = ref::make_points<float>(ref::dist::clustered, 50000, 12);
+  const std::int64_t n = std::int64_t(p.size() / 3);
+  std::vector<double> q(3 * 2000);
+  std::mt19937 rng(4);
+  std::uniform_real_distribution<double> u(-0.2, 1.2);
+  for (auto& x : q) x = u(rng);
+  for (int i = 0; i < 200; ++i)
+    for (int a = 0; a < 3; ++a) q[3 * i + a] = p[3 * i + a];  // queries on the points themselves (ties)
+  const std::int64_t nq = std::int64_t(q.size() / 3);
+  const auto dp = upload(p);
+  const auto dq = upload(q);
+  const std::vector<double> radii = {0.02};
+  const auto dr = upload(radii);
+  const auto c = build_bvh(cpu{}, point_source<float>{p.data(), n});
+  const auto g = build_bvh(cuda{}, point_source<float>{dp.data(), n});
+  for (std::int64_t k : {1, 8, 40}) {
+    const auto kc = knn(cpu{}, c, q.data(), nq, k);
+    const auto kg = knn(cuda{}, g, dq.data(), nq, k, std::numeric_limits<double>::infinity());
+    expect_same(kc.distances, kg.distances.to_host(), "knn distances");
+    expect_same(kc.indices, kg.indices.to_host(), "knn indices");
+  }
+  for (bool sorted : {true, false}) {
+    const auto rc = radius_fill(cpu{}, c, q.data(), nq, radii[0], sorted);
+    const auto rg = radius_fill(cuda{}, g, dq.data(), nq, dr.data(), 1, sorted);
+    expect_same(rc.offsets, rg.offsets.to_host(), "radius offsets");
+    expect_same(rc.indices, rg.indices.to_host(), "radius indices");
+  }
+  const auto cc = radius_count(cpu{}, c, q.data(), nq, radii[0]);
+  expect_same(cc, radius_count(cuda{}, g, dq.data(), nq, dr.data(), 1).to_host(), "radius counts");
+  // Bad queries: the CPU's messages.
+  std::vector<double> bad(q);
+  bad[3 * 7 + 1] = std::nan("");
+  const auto dbad = upload(bad);
+  try { knn(cuda{}, g, dbad.data(), nq, 1, 1.0); FAIL(); }
+  catch (const std::invalid_argument& e) { EXPECT_STREQ(e.what(), "x: query 7 has a NaN coordinate"); }
+  const std::vector<double> neg = {-1.0};
+  const auto dneg = upload(neg);
+  try { radius_fill(cuda{}, g, dq.data(), nq, dneg.data(), 1, true); FAIL(); }
+  catch (const std::invalid_argument& e) { EXPECT_NE(std::string(e.what()).find("r: must be >= 0"), std::string::npos); }
+}
+
+TEST(CudaQueries, TriangleDistancesEqualCpu) {
+  if (!have_gpu()) GTEST_SKIP() << "no CUDA device: " << cuda_rt::unavailable_reason();
+  std::mt19937 rng(21);
+  std::uniform_real_distribution<double> u(0, 1);
+  const int nv = 3000, nf = 20000;
+  std::vector<double> v(3 * nv);
+  for (auto& x : v) x = u(rng);
+  std::vector<index_t> f(3 * nf);
+  std::uniform_int_distribution<int> pick(0, nv - 1);
+  for (auto& x : f) x = pick(rng);
+  std::vector<double> q(3 * 1000);
+  for (auto& x : q) x = u(rng) * 1.4 - 0.2;
+  const auto dv = upload(v);
+  const auto df = upload(f);
+  const auto dq = upload(q);
+  const triangle_source<double> hm{v.data(), f.data(), nf, nv}, dm{dv.data(), df.data(), nf, nv};
+  const auto c = build_bvh(cpu{}, hm);
+  const auto g = build_bvh(cuda{}, dm);
+  const auto kc = knn(cpu{}, c, hm, q.data(), 1000, 4);
+  const auto kg = knn(cuda{}, g, dm, dq.data(), 1000, 4, std::numeric_limits<double>::infinity());
+  expect_same(kc.distances, kg.distances.to_host(), "triangle knn distances");
+  expect_same(kc.indices, kg.indices.to_host(), "triangle knn indices");
+  const std::vector<double> r = {0.05};
+  const auto dr = upload(r);
+  const auto rc = radius_fill(cpu{}, c, hm, q.data(), 1000, r.data(), 1, true);
+  const auto rg = radius_fill(cuda{}, g, dm, dq.data(), 1000, dr.data(), 1, true);
+  expect_same(rc.offsets, rg.offsets.to_host(), "triangle radius offsets");
+  expect_same(rc.indices, rg.indices.to_host(), "triangle radius indices");
 }

@@ -37,6 +37,7 @@ def test_without_a_device_every_builder_raises_runtime_error():
         lambda: zorder.BVH.from_boxes(p, p + 1, device="cuda"),
         lambda: zorder.BVH.from_triangles(v, f, device="cuda"),
         lambda: zorder.KDTree(p, device="cuda"),
+        lambda: zorder.Octree(p, device="cuda"),
     ]
     for call in calls:
         with pytest.raises(RuntimeError, match=r"^device='cuda': "):
@@ -111,6 +112,55 @@ def test_kdtree_equal_cpu(dtype, bits):
         assert same(getattr(host, k), got[k]), k
     q = p[:500]
     assert same(host.query(q, k=4)[1], dev.cpu().query(q, k=4)[1])
+
+
+@needs_gpu
+@pytest.mark.parametrize("bits", [30, 63])
+@pytest.mark.parametrize("max_level", [None, 0, 3, 7])
+def test_octree_equal_cpu(bits, max_level):
+    p = rng_points(40_000, np.float64, seed=8, dup=True)
+    host = zorder.Octree(p, morton_bits=bits, max_level=max_level)
+    dev = zorder.Octree(p, morton_bits=bits, max_level=max_level, device="cuda")
+    got = dev.to_numpy()
+    for k in ("level", "code", "parent", "children", "lower", "upper", "first", "count", "is_leaf", "order",
+              "point_leaf"):
+        assert same(getattr(host, k), got[k]), k
+
+
+def to_host(a):
+    return cuda.to_numpy(a)
+
+
+@needs_gpu
+@pytest.mark.parametrize("kind", ["points", "triangles"])
+def test_queries_on_the_gpu_equal_cpu(kind, bunny):
+    if kind == "points":
+        p = rng_points(30_000, np.float32, seed=2, dup=True)
+        host, dev = zorder.BVH.from_points(p), zorder.BVH.from_points(p, device="cuda")
+    else:
+        host, dev = zorder.BVH.from_triangles(*bunny), zorder.BVH.from_triangles(*bunny, device="cuda")
+    lo, hi = host.domain
+    q = np.random.default_rng(3).uniform(lo, hi, (2000, 3))
+    for k in (1, 8):
+        dh, ih = host.nearest(q, k=k)
+        dd, idd = dev.nearest(q, k=k)
+        assert same(np.asarray(dh).reshape(len(q), k), to_host(dd)) and same(np.asarray(ih).reshape(len(q), k), to_host(idd))
+    r = float(np.linalg.norm(hi - lo)) * 0.01
+    oh, xh = host.query_radius(q, r)
+    od, xd = dev.query_radius(q, r)
+    assert same(oh, to_host(od)) and same(xh, to_host(xd))
+
+
+@needs_gpu
+def test_kdtree_queries_on_the_gpu_equal_cpu():
+    p = rng_points(30_000, np.float64, seed=4, dup=True)
+    host, dev = zorder.KDTree(p), zorder.KDTree(p, device="cuda")
+    d, i = host.query(p[:1000], k=4)
+    dd, di = dev.query(p[:1000], k=4)
+    assert same(d, to_host(dd)) and same(i, to_host(di))
+    o, x = host.query_ball_point(p[:1000], 0.02, return_sorted=True)
+    od, xd = dev.query_ball_point(p[:1000], 0.02, return_sorted=True)
+    assert same(o, to_host(od)) and same(x, to_host(xd))
 
 
 @needs_gpu

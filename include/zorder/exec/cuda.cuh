@@ -95,6 +95,11 @@ void for_each_uneven(const cuda& c, std::int64_t n, F f) {
 }
 
 template <class U>
+U load(const cuda& c, const U* p) {
+  return detail::read_back(p, c.stream);
+}
+
+template <class U>
 void fill(const cuda& c, U* p, std::int64_t n, U v) {
   for_each(c, n, [=] __device__(std::int64_t i) { p[i] = v; });
 }

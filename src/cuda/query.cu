@@ -1,0 +1,57 @@
+// zorder — queries on the GPU: the query bodies of query.hpp (knn_with,
+// radius_count_with, radius_fill_with) instantiated with the CUDA context,
+// one GPU thread per query through exec/cuda.cuh's for_each_uneven.
+#include "zorder/exec/cuda.cuh"  // first: the primitives the query bodies call (see cuda.hpp)
+#include "zorder/cuda.hpp"
+#include "zorder/query.hpp"
+
+namespace zorder {
+
+template <class T>
+device_knn_result knn(const cuda& exec, const device_bvh<T>& tree, const double* x, std::int64_t nq, std::int64_t k,
+                      double distance_upper_bound) {
+  return detail::knn_with(exec, tree, x, nq, k, distance_upper_bound, detail::box_leaves<T>{});
+}
+
+template <class T>
+device_knn_result knn(const cuda& exec, const device_bvh<T>& tree, const triangle_source<T>& mesh, const double* x,
+                      std::int64_t nq, std::int64_t k, double distance_upper_bound) {
+  detail::check_mesh(tree, mesh);
+  return detail::knn_with(exec, tree, x, nq, k, distance_upper_bound, detail::triangle_leaves<T>{mesh});
+}
+
+template <class T>
+device_buffer<std::int64_t> radius_count(const cuda& exec, const device_bvh<T>& tree, const double* x,
+                                         std::int64_t nq, const double* r, std::int64_t nr) {
+  return detail::radius_count_with(exec, tree, x, nq, r, nr, detail::box_leaves<T>{});
+}
+
+template <class T>
+device_neighbor_lists radius_fill(const cuda& exec, const device_bvh<T>& tree, const double* x, std::int64_t nq,
+                                  const double* r, std::int64_t nr, bool sorted) {
+  return detail::radius_fill_with(exec, tree, x, nq, r, nr, sorted, detail::box_leaves<T>{});
+}
+
+template <class T>
+device_neighbor_lists radius_fill(const cuda& exec, const device_bvh<T>& tree, const triangle_source<T>& mesh,
+                                  const double* x, std::int64_t nq, const double* r, std::int64_t nr, bool sorted) {
+  detail::check_mesh(tree, mesh);
+  return detail::radius_fill_with(exec, tree, x, nq, r, nr, sorted, detail::triangle_leaves<T>{mesh});
+}
+
+#define ZORDER_CUDA_QUERY_INSTANTIATE(T)                                                                          \
+  template device_knn_result knn(const cuda&, const device_bvh<T>&, const double*, std::int64_t, std::int64_t,    \
+                                 double);                                                                         \
+  template device_knn_result knn(const cuda&, const device_bvh<T>&, const triangle_source<T>&, const double*,     \
+                                 std::int64_t, std::int64_t, double);                                             \
+  template device_buffer<std::int64_t> radius_count(const cuda&, const device_bvh<T>&, const double*,             \
+                                                    std::int64_t, const double*, std::int64_t);                   \
+  template device_neighbor_lists radius_fill(const cuda&, const device_bvh<T>&, const double*, std::int64_t,      \
+                                             const double*, std::int64_t, bool);                                  \
+  template device_neighbor_lists radius_fill(const cuda&, const device_bvh<T>&, const triangle_source<T>&,        \
+                                             const double*, std::int64_t, const double*, std::int64_t, bool);
+ZORDER_CUDA_QUERY_INSTANTIATE(float)
+ZORDER_CUDA_QUERY_INSTANTIATE(double)
+#undef ZORDER_CUDA_QUERY_INSTANTIATE
+
+}  // namespace zorder
