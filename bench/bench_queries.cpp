@@ -33,6 +33,7 @@
 // in turn; best and median reported. A peer that was not found at configure
 // time (Embree 3, FCL, nanoflann) drops its columns. Ends with a SUMMARY.
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstdarg>
 #include <cstdint>
@@ -168,6 +169,12 @@ void embree_error(void*, RTCError code, const char* msg) {
   std::fprintf(stderr, "embree error %d: %s\n", int(code), msg ? msg : "");
   std::exit(1);
 }
+std::atomic<long long> embree_bytes_now{0};
+bool embree_memory(void*, ssize_t bytes, bool) {
+  embree_bytes_now += (long long)bytes;
+  return true;
+}
+
 RTCScene make_scene(RTCDevice dev, const float* v, std::int64_t nv, const unsigned* f, std::int64_t nf,
                     RTCBuildQuality q, RTCGeometry* keep = nullptr) {
   RTCScene scene = rtcNewScene(dev);
@@ -196,6 +203,37 @@ struct has_ray_scene<Tree, Mesh,
                      std::void_t<decltype(make_ray_scene(std::declval<const zorder::cpu&>(), std::declval<const Tree&>(),
                                                          std::declval<const Mesh&>()))>> : std::true_type {};
 
+// The packed scene's size and what a ray does in it (ray_search's counter,
+// over the first 200K rays, one thread, outside the timed rounds).
+template <class Scene, class Mesh, class = void>
+struct has_ray_stats : std::false_type {};
+template <class Scene, class Mesh>
+struct has_ray_stats<Scene, Mesh, std::void_t<decltype(std::declval<const Scene&>().bytes()), zorder::ray_stats>>
+    : std::true_type {};
+template <class Scene, class Mesh>
+void print_scene_stats(const Scene& scene, const Mesh& mesh, const float* o, const float* d, std::int64_t nr) {
+  if constexpr (has_ray_stats<Scene, Mesh>::value) {
+    const auto v = scene.view();
+    const std::int64_t m = std::min<std::int64_t>(nr, 200000);
+    zorder::ray_stats closest, any;
+    for (std::int64_t i = 0; i < m; ++i) {
+      const auto r = zorder::detail::make_ray(o + 3 * i, d + 3 * i, 0.0f);
+      zorder::ray_search(v, r, float(INFINITY), false, closest);
+      zorder::ray_search(v, r, float(INFINITY), true, any);
+    }
+    const double nf = double(mesh.size());
+    std::printf("  zorder scene: %lld nodes (%zu B), %lld leaf blocks (%zu B, %.2f triangles each): %.1f bytes/triangle\n",
+                (long long)scene.nodes.size(), sizeof(scene.nodes[0]), (long long)scene.blocks.size(),
+                sizeof(scene.blocks[0]), nf / double(scene.blocks.size()), double(scene.bytes()) / nf);
+    std::printf("  zorder per ray (first %lld rays): closest %.2f nodes, %.2f blocks, %.2f triangles; any hit %.2f "
+                "nodes, %.2f blocks, %.2f triangles\n",
+                (long long)m, double(closest.nodes) / m, double(closest.blocks) / m, double(closest.triangles) / m,
+                double(any.nodes) / m, double(any.blocks) / m, double(any.triangles) / m);
+  } else {
+    (void)scene, (void)mesh, (void)o, (void)d, (void)nr;
+  }
+}
+
 // Adds "zorder raycast/occluded (scene once)"; returns make_ray_scene's ms, or
 // -1 without it. prims / occ: the outputs of the last run, for the check.
 template <class Tree, class Mesh>
@@ -206,6 +244,7 @@ double add_scene_variants(std::vector<variant>& vs, zorder::cpu ex, const Tree& 
     auto c = clock_type::now();
     auto scene = std::make_shared<decltype(make_ray_scene(ex, tree, mesh))>(make_ray_scene(ex, tree, mesh));
     const double made = ms_since(c);
+    print_scene_stats(*scene, mesh, o, d, nr);
     vs.push_back({"zorder make_ray_scene", [=, &tree, &mesh] {
                     auto c0 = clock_type::now();
                     const auto again = make_ray_scene(ex, tree, mesh);
@@ -372,12 +411,20 @@ int main(int argc, char** argv) {
       return 1;
     }
     rtcSetDeviceErrorFunction(dev, embree_error, nullptr);
+    // Embree's own bytes held after each commit (its memory monitor; the
+    // vertex and index buffers are shared, so not counted).
+    rtcSetDeviceMemoryMonitorFunction(dev, embree_memory, nullptr);
+    embree_bytes_now = 0;
     t0 = clock_type::now();
     RTCScene low = make_scene(dev, vpad.data(), nv, fu.data(), nf, RTC_BUILD_QUALITY_LOW);
     const double lowbuild = ms_since(t0);
+    const long long low_bytes = embree_bytes_now.load();
     t0 = clock_type::now();
     RTCScene med = make_scene(dev, vpad.data(), nv, fu.data(), nf, RTC_BUILD_QUALITY_MEDIUM);
     const double medbuild = ms_since(t0);
+    const long long med_bytes = embree_bytes_now.load() - low_bytes;
+    std::printf("  embree memory held after commit: LOW %.1f bytes/triangle, MEDIUM %.1f bytes/triangle\n",
+                double(low_bytes) / double(nf), double(med_bytes) / double(nf));
     std::vector<float> et(static_cast<std::size_t>(nrays));
     std::vector<unsigned> ep(static_cast<std::size_t>(nrays));
     std::vector<std::uint8_t> eocc(static_cast<std::size_t>(nrays));

@@ -504,18 +504,22 @@ void check_rays(const cpu& exec, const T* origins, const T* directions, std::int
 
 }  // namespace detail
 
-// The packed copy of a triangle BVH that rays traverse (detail/traverse.hpp,
-// ray_node): build it once with make_ray_scene and cast many batches against
-// it; rebuild it after a refit (it copies boxes and vertices). The raycast /
-// occluded overloads that take the tree and mesh build one per call (an O(n)
-// parallel pass, ~1-2% of casting a million rays at the dragon's size).
+// The packed copy of a triangle BVH that rays traverse (detail/traverse.hpp:
+// 4-wide ray_nodes over leaf ray_blocks of up to four triangles): build it
+// once with make_ray_scene and cast many batches against it; rebuild it after
+// a refit (it copies boxes and vertices). The raycast / occluded overloads
+// that take the tree and mesh build one per call (a few O(n) parallel passes,
+// ~1-2% of casting a million rays at the dragon's size).
 template <class T>
 struct ray_scene {
   std::int64_t n = 0;
-  buffer<ray_node<T>> nodes;  // (n-1,)
-  buffer<T> tris;             // (n, 9)
-  buffer<index_t> order;      // (n,) input triangle of each leaf
-  ray_view<T> view() const { return {nodes.data(), tris.data(), order.data(), n}; }
+  buffer<ray_node<T>> nodes;    // packed big nodes, root 0 (none when n <= ray_leaf_size)
+  buffer<ray_block<T>> blocks;  // leaf blocks
+  ray_view<T> view() const { return {nodes.data(), blocks.data(), n}; }
+  // Bytes of the packed copy (nodes and blocks).
+  std::int64_t bytes() const {
+    return std::int64_t(nodes.size() * sizeof(ray_node<T>) + blocks.size() * sizeof(ray_block<T>));
+  }
 };
 
 template <class T>
@@ -523,18 +527,33 @@ ray_scene<T> make_ray_scene(const cpu& exec, const bvh<T>& tree, const triangle_
   detail::check_query_common<T, T>(exec, tree, nullptr, 0);
   detail::check_mesh(tree, mesh);
   ray_scene<T> s;
-  s.n = tree.n;
-  s.nodes = buffer<ray_node<T>>(static_cast<std::size_t>(tree.n - 1));
-  s.tris = buffer<T>(static_cast<std::size_t>(9 * tree.n));
-  s.order = buffer<index_t>(static_cast<std::size_t>(tree.n));
+  const std::int64_t n = tree.n;
+  s.n = n;
   const tree_view<T> t = detail::view_of(tree);
+  if (n <= ray_leaf_size) {
+    s.blocks = buffer<ray_block<T>>(1);
+    pack_ray_block(t, mesh, 0, n, s.blocks.data());
+    return s;
+  }
+  buffer<std::uint8_t> big(static_cast<std::size_t>(n - 1)), start(static_cast<std::size_t>(n));
+  buffer<index_t> node_id(static_cast<std::size_t>(n - 1)), block_id(static_cast<std::size_t>(n));
+  ray_pack p{big.data(), start.data(), node_id.data(), block_id.data(), nullptr};
+  exec::for_each(exec, n - 1, [=](std::int64_t i) { ray_mark_big(t, i, p); });
+  exec::for_each(exec, n, [=](std::int64_t i) { p.start[i] = 0; });
+  exec::for_each(exec, n - 1, [=](std::int64_t i) { ray_mark_starts(t, i, p); });
+  const index_t nn = exec::exclusive_scan(exec, p.big, p.node_id, n - 1);
+  const index_t nb = exec::exclusive_scan(exec, p.start, p.block_id, n);
+  buffer<index_t> block_first(static_cast<std::size_t>(nb) + 1);
+  p.block_first = block_first.data();
+  p.block_first[nb] = index_t(n);
+  exec::for_each(exec, n, [=](std::int64_t i) { ray_mark_block_first(i, p); });
+  s.nodes = buffer<ray_node<T>>(static_cast<std::size_t>(nn));
+  s.blocks = buffer<ray_block<T>>(static_cast<std::size_t>(nb));
   ray_node<T>* nodes = s.nodes.data();
-  T* tris = s.tris.data();
-  index_t* order = s.order.data();
-  exec::for_each(exec, tree.n - 1, [=](std::int64_t i) { pack_ray_node(t, i, nodes); });
-  exec::for_each(exec, tree.n, [=](std::int64_t p) {
-    pack_ray_triangle(t, mesh, p, tris);
-    order[p] = t.order[p];
+  ray_block<T>* blocks = s.blocks.data();
+  exec::for_each(exec, n - 1, [=](std::int64_t i) { pack_ray_node(t, i, p, nodes); });
+  exec::for_each(exec, nb, [=](std::int64_t k) {
+    pack_ray_block(t, mesh, p.block_first[k], p.block_first[k + 1], blocks + k);
   });
   return s;
 }

@@ -188,7 +188,9 @@ TYPED_TEST_SUITE(Rays, Precisions, );  // the empty name generator: clang -Wpeda
 
 TYPED_TEST(Rays, ClosestHitEqualsBruteForceExactly) {
   using T = TypeParam;
-  for (std::int64_t n : {1, 2, 3, 17, 400}) {
+  // n up to ray_leaf_size is one leaf block and no node; just above it, a
+  // root node over blocks of every size.
+  for (std::int64_t n : {1, 2, 3, 4, 5, 6, 7, 8, 9, 17, 33, 400}) {
     const auto m = random_soup<T>(n, unsigned(n));
     const auto rays = random_rays<T>(400, 7u + unsigned(n));
     for (int bits : {30, 63}) {
@@ -352,6 +354,180 @@ TEST(Rays, NodeSlabTestEqualsScalarSlabs) {
     }
   }
   EXPECT_GT(hits, 1000);  // the comparison covered entered boxes, not only misses
+}
+
+// The leaf block test (SSE for float on x86) against the scalar watertight
+// test of each lane, bit for bit: coarse grid coordinates, so edge functions
+// are often exactly zero (the double fallback) and rays lie in triangle
+// planes, degenerate triangles, every lane count 1..ray_leaf_size.
+template <class T>
+void block_test_equals_scalar_lanes() {
+  std::mt19937_64 rng(47);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  int hits = 0, zero_edges = 0;
+  for (int it = 0; it < 40000; ++it) {
+    ray_block<T> b;
+    const int cnt = 1 + it % ray_leaf_size;
+    for (int l = 0; l < ray_leaf_size; ++l) {
+      // Odd iterations coarse (zero edge functions: the scalar fallback),
+      // even ones fine (the vector path).
+      for (int q = 0; q < 9; ++q) b.v[q][l] = it % 2 ? T(std::round(u(rng) * 4) / 4) : T(u(rng));
+      if (it % 7 == 0 && l == 1)
+        for (int a = 0; a < 3; ++a) b.v[6 + a][l] = b.v[3 + a][l];  // repeated vertex
+      if (it % 11 == 0 && l == 2)
+        for (int a = 0; a < 3; ++a) b.v[6 + a][l] = T(0.5) * (b.v[a][l] + b.v[3 + a][l]);  // collinear
+      b.prim[l] = l < cnt ? index_t(l) : -1;
+    }
+    T o[3], d[3];
+    for (int a = 0; a < 3; ++a) {
+      o[a] = T(std::round(u(rng) * 8) / 4);
+      const int z = int(rng() % 4);
+      d[a] = z == 0 ? T(0) : z == 1 ? -T(0) : T(std::round(u(rng) * 4) / 4);
+    }
+    if (it % 2 == 0 && it % 6 != 0) {  // toward lane it % cnt's centroid: mostly hits
+      const int l = (it / 2) % cnt;
+      for (int a = 0; a < 3; ++a) d[a] = (b.v[a][l] + b.v[3 + a][l] + b.v[6 + a][l]) / T(3) - o[a];
+    }
+    if (d[0] == 0 && d[1] == 0 && d[2] == 0) d[2] = 1;
+    const T tmin = it % 3 == 0 ? T(0.5) : T(0), tmax = it % 4 == 0 ? T(1.5) : T(INFINITY);
+    const auto r = detail::make_ray(o, d, tmin);
+    detail::tri_hit<T> h[ray_leaf_size];
+    const int m = detail::ray_block_hits(r, b, cnt, tmax, h);
+    ASSERT_EQ(m >> cnt, 0) << "it " << it << ": an unused lane reported a hit";
+    for (int l = 0; l < cnt; ++l) {
+      detail::tri_hit<T> ref;
+      const bool hit = detail::ray_block_lane(r, b, l, tmax, ref);
+      ASSERT_EQ(bool((m >> l) & 1), hit) << "it " << it << " lane " << l;
+      if (!hit) continue;
+      ++hits;
+      ASSERT_EQ(0, std::memcmp(&h[l].t, &ref.t, sizeof(T))) << "it " << it << " lane " << l;
+      ASSERT_EQ(0, std::memcmp(&h[l].u, &ref.u, sizeof(T))) << "it " << it << " lane " << l;
+      ASSERT_EQ(0, std::memcmp(&h[l].v, &ref.v, sizeof(T))) << "it " << it << " lane " << l;
+      if (ref.u == T(0) || ref.v == T(0) || ref.u + ref.v == T(1)) ++zero_edges;
+    }
+  }
+  EXPECT_GT(hits, 2000);
+  EXPECT_GT(zero_edges, 100);  // hits on edges and vertices: the zero edge functions were exercised
+}
+
+TEST(Rays, BlockTestEqualsScalarLanes) {
+  block_test_equals_scalar_lanes<float>();
+  block_test_equals_scalar_lanes<double>();
+}
+
+// The packed scene's structure: walked from the root, the leaf slots reach
+// every triangle exactly once, in blocks of 1..ray_leaf_size with unused
+// lanes marked, each slot's box holding what it leads to; n = 1.. small and
+// larger, every block size occurring.
+TYPED_TEST(Rays, PackedSceneReachesEveryTriangleOnce) {
+  using T = TypeParam;
+  int sizes_seen[ray_leaf_size + 1] = {};
+  for (std::int64_t n : {1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 13, 16, 31, 64, 200, 1000, 5000}) {
+    const auto m = random_soup<T>(n, unsigned(100 + n));
+    const auto tree = build_bvh(cpu{2}, m.source());
+    const auto scene = make_ray_scene(cpu{2}, tree, m.source());
+    ASSERT_EQ(scene.n, n);
+    std::vector<int> seen(std::size_t(n), 0);
+    const auto src = m.source();
+    auto check_block = [&](index_t k, int cnt, const T* lo, const T* hi) {
+      ASSERT_GE(cnt, 1);
+      ASSERT_LE(cnt, ray_leaf_size);
+      ASSERT_LT(std::size_t(k), scene.blocks.size());
+      ++sizes_seen[cnt];
+      const ray_block<T>& b = scene.blocks[std::size_t(k)];
+      for (int l = 0; l < ray_leaf_size; ++l) {
+        if (l >= cnt) {
+          ASSERT_EQ(b.prim[l], -1);
+          continue;
+        }
+        ASSERT_GE(b.prim[l], 0);
+        ASSERT_LT(b.prim[l], n);
+        ++seen[std::size_t(b.prim[l])];
+        const index_t* f = src.faces + 3 * b.prim[l];
+        for (int kv = 0; kv < 3; ++kv)
+          for (int a = 0; a < 3; ++a) {
+            const T x = src.vertices[3 * f[kv] + a];
+            ASSERT_EQ(b.v[3 * kv + a][l], x);
+            if (lo) {
+              ASSERT_LE(lo[a], x);
+              ASSERT_GE(hi[a], x);
+            }
+          }
+      }
+    };
+    if (n <= ray_leaf_size) {
+      ASSERT_EQ(scene.nodes.size(), 0u);
+      ASSERT_EQ(scene.blocks.size(), 1u);
+      check_block(0, int(n), nullptr, nullptr);
+    } else {
+      ASSERT_GT(scene.nodes.size(), 0u);
+      std::vector<index_t> todo{0};
+      std::vector<int> visits(scene.nodes.size(), 0);
+      while (!todo.empty()) {
+        const index_t v = todo.back();
+        todo.pop_back();
+        ASSERT_GE(v, 0);
+        ASSERT_LT(std::size_t(v), scene.nodes.size());
+        ASSERT_EQ(++visits[std::size_t(v)], 1) << "node " << v << " reached twice";
+        const ray_node<T>& nd = scene.nodes[std::size_t(v)];
+        int used = 0;
+        for (int c = 0; c < ray_slots; ++c) {
+          const bool empty = nd.lo[0][c] > nd.hi[0][c];
+          if (empty) {
+            ASSERT_EQ(nd.count[c], 0);
+            continue;
+          }
+          ++used;
+          const T lo[3] = {nd.lo[0][c], nd.lo[1][c], nd.lo[2][c]}, hi[3] = {nd.hi[0][c], nd.hi[1][c], nd.hi[2][c]};
+          if (nd.child[c] < 0) {
+            check_block(~nd.child[c], nd.count[c], lo, hi);
+          } else {
+            ASSERT_EQ(nd.count[c], 0);
+            const ray_node<T>& ch = scene.nodes[std::size_t(nd.child[c])];
+            for (int cc = 0; cc < ray_slots; ++cc)
+              for (int a = 0; a < 3; ++a)
+                if (!(ch.lo[0][cc] > ch.hi[0][cc])) {
+                  ASSERT_LE(lo[a], ch.lo[a][cc]);
+                  ASSERT_GE(hi[a], ch.hi[a][cc]);
+                }
+            todo.push_back(nd.child[c]);
+          }
+        }
+        ASSERT_GE(used, 2);
+      }
+    }
+    for (std::int64_t i = 0; i < n; ++i) ASSERT_EQ(seen[std::size_t(i)], 1) << "n=" << n << " triangle " << i;
+  }
+  for (int c = 1; c <= ray_leaf_size; ++c) EXPECT_GT(sizes_seen[c], 0) << "no leaf of " << c << " triangles";
+}
+
+// Rays lying in the plane of a closed sheet of many leaves, and rays down
+// through its vertices and edges in blocks shared by neighbouring cells:
+// brute force, bit for bit.
+TYPED_TEST(Rays, SheetInPlaneAndThroughEdgesEqualsBruteForce) {
+  using T = TypeParam;
+  for (int g : {1, 2, 3, 8}) {
+    const auto m = grid_sheet<T>(g);
+    const auto tree = build_bvh(cpu{}, m.source());
+    ray_set<T> rays;
+    for (int j = 0; j <= 2 * g; ++j)
+      for (int i = 0; i <= 2 * g; ++i) {
+        const double x = double(i) / (2 * g), y = double(j) / (2 * g);
+        rays.add(x, y, 1.0, 0, 0, -1);
+        rays.add(-1.0, y, 0.0, 1, 0, 0);   // in the plane z = 0
+        rays.add(x, -1.0, 0.0, 0, 1, 0);   // in the plane, along a grid line where x is one
+        rays.add(-1.0, -1.0 + x, 0.0, 1, 1, 0);  // in the plane, diagonal
+        rays.add(x, y, 0.0, 0.3, -0.2, 0.0);     // from a point of the sheet, in its plane
+      }
+    const auto h = raycast(cpu{}, tree, m.source(), rays.o.data(), rays.d.data(), rays.size());
+    for (std::int64_t i = 0; i < rays.size(); ++i) {
+      const auto b = brute_hit(m, rays, i, T(0), T(INFINITY));
+      ASSERT_EQ(h.prim[i], b.prim) << "g=" << g << " ray " << i;
+      if (b.prim >= 0) {
+        ASSERT_EQ(h.t[i], b.t) << "g=" << g << " ray " << i;
+      }
+    }
+  }
 }
 
 TEST(Rays, DegenerateTrianglesAreNeverHit) {

@@ -71,16 +71,23 @@ __global__ void queries(zorder::tree_view<T> t, const double* q, std::int64_t nq
 // Triangle queries: packing the ray scene, closest and any hit, exact
 // point-triangle k-NN and radius counts.
 template <class T>
-__global__ void triangle_queries(zorder::tree_view<T> t, zorder::triangle_source<T> mesh, zorder::ray_node<T>* nodes,
-                                 T* tris, zorder::ray_view<T> scene, const T* o, const T* dir, std::int64_t nr,
-                                 T* hit_t, zorder::index_t* prim, double* d, zorder::index_t* idx,
-                                 std::int64_t* counts) {
+__global__ void triangle_queries(zorder::tree_view<T> t, zorder::triangle_source<T> mesh, zorder::ray_pack pack,
+                                 zorder::ray_node<T>* nodes, zorder::ray_block<T>* blocks, zorder::ray_view<T> scene,
+                                 const T* o, const T* dir, std::int64_t nr, T* hit_t, zorder::index_t* prim,
+                                 double* d, zorder::index_t* idx, std::int64_t* counts) {
   const std::int64_t j = std::int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
-  if (j < t.n - 1) zorder::pack_ray_node(t, j, nodes);
-  if (j < t.n) zorder::pack_ray_triangle(t, mesh, j, tris);
+  // The packing's passes (each its own launch in a real backend, with the
+  // two prefix sums between them).
+  if (j < t.n - 1) zorder::ray_mark_big(t, j, pack);
+  if (j < t.n - 1) zorder::ray_mark_starts(t, j, pack);
+  if (j < t.n) zorder::ray_mark_block_first(j, pack);
+  if (j < t.n - 1) zorder::pack_ray_node(t, j, pack, nodes);
+  if (j < t.n) zorder::pack_ray_block(t, mesh, pack.block_first[j], pack.block_first[j + 1], blocks + j);
   if (j >= nr) return;
   const auto r = zorder::detail::make_ray(o + 3 * j, dir + 3 * j, T(0));
-  const zorder::ray_hit<T> h = zorder::ray_search(scene, r, T(INFINITY), false);
+  zorder::ray_stats stats;
+  const zorder::ray_hit<T> h = zorder::ray_search(scene, r, T(INFINITY), false, stats);
+  counts[j] = stats.nodes;
   hit_t[j] = h.t;
   prim[j] = zorder::ray_search(scene, r, h.t, true).prim;
   const zorder::vec3<double> x{double(o[3 * j]), double(o[3 * j + 1]), double(o[3 * j + 2])};
@@ -90,11 +97,11 @@ __global__ void triangle_queries(zorder::tree_view<T> t, zorder::triangle_source
 }
 
 template __global__ void triangle_queries<float>(zorder::tree_view<float>, zorder::triangle_source<float>,
-                                                 zorder::ray_node<float>*, float*, zorder::ray_view<float>,
+                                                 zorder::ray_pack, zorder::ray_node<float>*, zorder::ray_block<float>*, zorder::ray_view<float>,
                                                  const float*, const float*, std::int64_t, float*, zorder::index_t*,
                                                  double*, zorder::index_t*, std::int64_t*);
 template __global__ void triangle_queries<double>(zorder::tree_view<double>, zorder::triangle_source<double>,
-                                                  zorder::ray_node<double>*, double*, zorder::ray_view<double>,
+                                                  zorder::ray_pack, zorder::ray_node<double>*, zorder::ray_block<double>*, zorder::ray_view<double>,
                                                   const double*, const double*, std::int64_t, double*,
                                                   zorder::index_t*, double*, zorder::index_t*, std::int64_t*);
 
