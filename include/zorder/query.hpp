@@ -560,6 +560,9 @@ ray_scene<T> make_ray_scene(const cpu& exec, const bvh<T>& tree, const triangle_
 
 namespace detail {
 
+// Rays each CPU thread walks at once (cast_rays).
+inline constexpr int ray_interleave = 16;
+
 // The shared body of raycast and occluded, on rays already checked: out(i, h)
 // stores ray i's result.
 template <class T, class Out>
@@ -567,9 +570,44 @@ void cast_rays(const cpu& exec, const ray_scene<T>& scene, const T* origins, con
                T tmin, T tmax, bool any_hit, Out out) {
   if (scene.n <= 0) throw std::invalid_argument("scene: is empty");
   const ray_view<T> s = scene.view();
-  exec::for_each_uneven(exec, nr, [=](std::int64_t i) {
-    const ray_data<T> r = make_ray(origins + 3 * i, directions + 3 * i, tmin);
-    out(i, ray_search(s, r, tmax, any_hit));
+  // Rays are latency-bound: each thread steps ray_interleave rays in turn,
+  // one node each (ray_walk), so that while one waits for the node it has
+  // just prefetched the others work; a finished ray hands its slot to the
+  // next ray of its group. Each ray's answer is independent of the others
+  // and of the order of the steps.
+  constexpr int K = ray_interleave;
+  constexpr std::int64_t group = 256;
+  exec::for_each_uneven(exec, (nr + group - 1) / group, [=](std::int64_t g) {
+    const std::int64_t e = std::min(nr, (g + 1) * group);
+    std::int64_t next = g * group;
+    ray_walk<T> w[K];
+    ray_data<T> r[K];
+    std::int64_t id[K];
+    ray_no_stats none;
+    int live = 0;
+    for (int k = 0; k < K; ++k) {
+      id[k] = -1;
+      if (next < e) {
+        r[k] = make_ray(origins + 3 * next, directions + 3 * next, tmin);
+        w[k].start(s, tmax);
+        id[k] = next++;
+        ++live;
+      }
+    }
+    while (live > 0) {
+      for (int k = 0; k < K; ++k) {
+        if (id[k] < 0 || w[k].step(s, r[k], any_hit, none)) continue;
+        out(id[k], w[k].best);
+        id[k] = -1;
+        if (next < e) {
+          r[k] = make_ray(origins + 3 * next, directions + 3 * next, tmin);
+          w[k].start(s, tmax);
+          id[k] = next++;
+        } else {
+          --live;
+        }
+      }
+    }
   });
 }
 

@@ -530,6 +530,33 @@ TYPED_TEST(Rays, SheetInPlaneAndThroughEdgesEqualsBruteForce) {
   }
 }
 
+// raycast / occluded step ray_interleave rays in turn per thread; every
+// ray's answer must be bit for bit that of ray_search walking it alone, for
+// batches smaller than the interleave and not a multiple of the groups.
+TEST(Rays, InterleavedCastEqualsOneRayAtATime) {
+  const auto m = random_soup<float>(2000, 9u);
+  const auto tree = build_bvh(cpu{}, m.source());
+  const auto scene = make_ray_scene(cpu{}, tree, m.source());
+  const auto all = random_rays<float>(1100, 10u);
+  for (std::int64_t nr : {1, 2, 15, 16, 17, 300, 1100}) {
+    for (int threads : {1, 2}) {
+      const auto h = raycast(cpu{threads}, scene, all.o.data(), all.d.data(), nr, 0.0f, 2.0f);
+      const auto occ = occluded(cpu{threads}, scene, all.o.data(), all.d.data(), nr, 0.0f, 2.0f);
+      for (std::int64_t i = 0; i < nr; ++i) {
+        const auto r = detail::make_ray(all.o.data() + 3 * i, all.d.data() + 3 * i, 0.0f);
+        const auto one = ray_search(scene.view(), r, 2.0f, false);
+        ASSERT_EQ(h.prim[i], one.prim) << "nr=" << nr << " ray " << i;
+        ASSERT_EQ(0, std::memcmp(&h.t[i], &one.t, sizeof(float))) << "nr=" << nr << " ray " << i;
+        if (one.prim >= 0) {
+          ASSERT_EQ(0, std::memcmp(&h.u[i], &one.u, sizeof(float))) << "nr=" << nr << " ray " << i;
+          ASSERT_EQ(0, std::memcmp(&h.v[i], &one.v, sizeof(float))) << "nr=" << nr << " ray " << i;
+        }
+        ASSERT_EQ(occ[i], ray_search(scene.view(), r, 2.0f, true).prim >= 0 ? 1 : 0) << "nr=" << nr << " ray " << i;
+      }
+    }
+  }
+}
+
 TEST(Rays, DegenerateTrianglesAreNeverHit) {
   mesh<double> m;
   m.v = {0, 0, 0, 1, 0, 0, 2, 0, 0, 0, 0, 0};  // collinear, and a repeated point
