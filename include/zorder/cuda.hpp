@@ -157,6 +157,22 @@ template <class T>
 device_neighbor_lists radius_fill(const cuda& exec, const device_bvh<T>& tree, const triangle_source<T>& mesh,
                                   const double* x, std::int64_t nq, const double* r, std::int64_t nr, bool sorted);
 
+// Rays on the GPU: the packed ray scene made on the device (make_ray_scene's
+// passes, written once), then one thread per ray (ray_search). origins and
+// directions (nr, 3) are device pointers; hits stay on the device.
+template <class T>
+using device_ray_scene = basic_ray_scene<T, device_memory>;
+template <class T>
+using device_ray_hits = basic_ray_hits<T, device_memory>;
+template <class T>
+device_ray_scene<T> make_ray_scene(const cuda& exec, const device_bvh<T>& tree, const triangle_source<T>& mesh);
+template <class T>
+device_ray_hits<T> raycast(const cuda& exec, const device_ray_scene<T>& scene, const T* origins, const T* directions,
+                           std::int64_t nr, T tmin, T tmax);
+template <class T>
+device_buffer<std::uint8_t> occluded(const cuda& exec, const device_ray_scene<T>& scene, const T* origins,
+                                     const T* directions, std::int64_t nr, T tmin, T tmax);
+
 #define ZORDER_CUDA_QUERY_EXTERN(T)                                                                                  \
   extern template device_knn_result knn(const cuda&, const device_bvh<T>&, const double*, std::int64_t,             \
                                         std::int64_t, double);                                                      \
@@ -167,7 +183,12 @@ device_neighbor_lists radius_fill(const cuda& exec, const device_bvh<T>& tree, c
   extern template device_neighbor_lists radius_fill(const cuda&, const device_bvh<T>&, const double*, std::int64_t, \
                                                     const double*, std::int64_t, bool);                             \
   extern template device_neighbor_lists radius_fill(const cuda&, const device_bvh<T>&, const triangle_source<T>&,   \
-                                                    const double*, std::int64_t, const double*, std::int64_t, bool);
+                                                    const double*, std::int64_t, const double*, std::int64_t, bool); \
+  extern template device_ray_scene<T> make_ray_scene(const cuda&, const device_bvh<T>&, const triangle_source<T>&);  \
+  extern template device_ray_hits<T> raycast(const cuda&, const device_ray_scene<T>&, const T*, const T*,            \
+                                             std::int64_t, T, T);                                                    \
+  extern template device_buffer<std::uint8_t> occluded(const cuda&, const device_ray_scene<T>&, const T*, const T*,  \
+                                                       std::int64_t, T, T);
 ZORDER_CUDA_QUERY_EXTERN(float)
 ZORDER_CUDA_QUERY_EXTERN(double)
 #undef ZORDER_CUDA_QUERY_EXTERN

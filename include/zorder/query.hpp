@@ -511,40 +511,47 @@ neighbor_lists boxes_fill(const cpu& exec, const bvh<T>& tree, const T* lower, c
 
 // Closest hits of nr rays: t (inf on a miss), prim (input triangle index, -1
 // on a miss) and Embree's barycentrics u, v (hit = (1-u-v) a + u b + v c).
-template <class T>
-struct ray_hits {
+template <class T, class Memory>
+struct basic_ray_hits {
   std::int64_t nr = 0;
-  buffer<T> t;
-  buffer<index_t> prim;
-  buffer<T> u, v;
+  typename Memory::template array<T> t;
+  typename Memory::template array<index_t> prim;
+  typename Memory::template array<T> u, v;
 };
+template <class T>
+using ray_hits = basic_ray_hits<T, host_memory>;
 
 namespace detail {
 
 // Rays must be finite with a non-zero direction; [tmin, tmax] a real
 // interval (tmax may be inf). NaN rays are refused rather than reported as
 // misses: a NaN ray is a bug upstream, and a silent miss would hide it.
-template <class T>
-void check_rays(const cpu& exec, const T* origins, const T* directions, std::int64_t nr, T tmin, T tmax) {
-  if (exec.threads < 0)
-    throw std::invalid_argument("threads: must be >= 1, got " + std::to_string(exec.threads));
+template <class T, class Exec>
+void check_rays(const Exec& exec, const T* origins, const T* directions, std::int64_t nr, T tmin, T tmax) {
+  exec::traits<Exec>::check_exec(exec);
   if (nr < 0) throw std::invalid_argument("origins: number of rays must be >= 0, got " + std::to_string(nr));
   if (nr > 0 && (!origins || !directions)) throw std::invalid_argument("origins: is null");
   if (std::isnan(tmin) || std::isinf(tmin)) throw std::invalid_argument("tmin: must be finite");
   if (std::isnan(tmax)) throw std::invalid_argument("tmax: must not be NaN");
   if (tmin > tmax) throw std::invalid_argument("tmin: must be <= tmax");
-  for (std::int64_t i = 0; i < nr; ++i) {
-    const T* o = origins + 3 * i;
-    const T* d = directions + 3 * i;
-    for (int a = 0; a < 3; ++a) {
-      if (!std::isfinite(o[a]))
-        throw std::invalid_argument("origins: ray " + std::to_string(i) + " has a NaN or infinite coordinate");
-      if (!std::isfinite(d[a]))
-        throw std::invalid_argument("directions: ray " + std::to_string(i) + " has a NaN or infinite coordinate");
-    }
-    if (d[0] == T(0) && d[1] == T(0) && d[2] == T(0))
-      throw std::invalid_argument("directions: ray " + std::to_string(i) + " has a zero direction");
-  }
+  // One reduction for the first bad ray (x * 0 is 0 exactly for finite x),
+  // then the message for it.
+  const std::int64_t i = first_bad(exec, nr, ZORDER_LAMBDA(std::int64_t k) {
+    const T* o = origins + 3 * k;
+    const T* d = directions + 3 * k;
+    const T z = o[0] * T(0) + o[1] * T(0) + o[2] * T(0) + d[0] * T(0) + d[1] * T(0) + d[2] * T(0);
+    return !(z == T(0)) || (d[0] == T(0) && d[1] == T(0) && d[2] == T(0));
+  });
+  if (i == nr) return;
+  T o[3], d[3];
+  for (int a = 0; a < 3; ++a) o[a] = exec::load(exec, origins + 3 * i + a), d[a] = exec::load(exec, directions + 3 * i + a);
+  for (int a = 0; a < 3; ++a)
+    if (!std::isfinite(o[a]))
+      throw std::invalid_argument("origins: ray " + std::to_string(i) + " has a NaN or infinite coordinate");
+  for (int a = 0; a < 3; ++a)
+    if (!std::isfinite(d[a]))
+      throw std::invalid_argument("directions: ray " + std::to_string(i) + " has a NaN or infinite coordinate");
+  throw std::invalid_argument("directions: ray " + std::to_string(i) + " has a zero direction");
 }
 
 }  // namespace detail
@@ -555,52 +562,65 @@ void check_rays(const cpu& exec, const T* origins, const T* directions, std::int
 // a refit (it copies boxes and vertices). The raycast / occluded overloads
 // that take the tree and mesh build one per call (a few O(n) parallel passes,
 // ~1-2% of casting a million rays at the dragon's size).
-template <class T>
-struct ray_scene {
+template <class T, class Memory>
+struct basic_ray_scene {
   std::int64_t n = 0;
-  buffer<ray_node<T>> nodes;    // packed big nodes, root 0 (none when n <= ray_leaf_size)
-  buffer<ray_block<T>> blocks;  // leaf blocks
+  typename Memory::template array<ray_node<T>> nodes;    // packed big nodes, root 0 (none when n <= ray_leaf_size)
+  typename Memory::template array<ray_block<T>> blocks;  // leaf blocks
   ray_view<T> view() const { return {nodes.data(), blocks.data(), n}; }
   // Bytes of the packed copy (nodes and blocks).
   std::int64_t bytes() const {
     return std::int64_t(nodes.size() * sizeof(ray_node<T>) + blocks.size() * sizeof(ray_block<T>));
   }
 };
-
 template <class T>
-ray_scene<T> make_ray_scene(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh) {
-  detail::check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
-  detail::check_mesh(tree, mesh);
-  ray_scene<T> s;
+using ray_scene = basic_ray_scene<T, host_memory>;
+
+namespace detail {
+template <class T, class Exec, class Memory>
+basic_ray_scene<T, Memory> make_ray_scene_on(const Exec& exec, const basic_bvh<T, Memory>& tree,
+                                             const triangle_source<T>& mesh) {
+  check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
+  check_mesh(tree, mesh);
+  basic_ray_scene<T, Memory> s;
   const std::int64_t n = tree.n;
   s.n = n;
-  const tree_view<T> t = detail::view_of(tree);
+  const tree_view<T> t = view_of(tree);
   if (n <= ray_leaf_size) {
-    s.blocks = buffer<ray_block<T>>(1);
-    pack_ray_block(t, mesh, 0, n, s.blocks.data());
+    s.blocks = exec::make_array<ray_block<T>>(exec, 1);
+    ray_block<T>* b = s.blocks.data();
+    exec::for_each(exec, 1, ZORDER_LAMBDA(std::int64_t) { pack_ray_block(t, mesh, 0, n, b); });
     return s;
   }
-  buffer<std::uint8_t> big(static_cast<std::size_t>(n - 1)), start(static_cast<std::size_t>(n));
-  buffer<index_t> node_id(static_cast<std::size_t>(n - 1)), block_id(static_cast<std::size_t>(n));
+  auto big = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(n - 1));
+  auto start = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(n));
+  auto node_id = exec::make_array<index_t>(exec, static_cast<std::size_t>(n - 1));
+  auto block_id = exec::make_array<index_t>(exec, static_cast<std::size_t>(n));
   ray_pack p{big.data(), start.data(), node_id.data(), block_id.data(), nullptr};
-  exec::for_each(exec, n - 1, [=](std::int64_t i) { ray_mark_big(t, i, p); });
-  exec::for_each(exec, n, [=](std::int64_t i) { p.start[i] = 0; });
-  exec::for_each(exec, n - 1, [=](std::int64_t i) { ray_mark_starts(t, i, p); });
+  exec::for_each(exec, n - 1, ZORDER_LAMBDA(std::int64_t i) { ray_mark_big(t, i, p); });
+  exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) { p.start[i] = 0; });
+  exec::for_each(exec, n - 1, ZORDER_LAMBDA(std::int64_t i) { ray_mark_starts(t, i, p); });
   const index_t nn = exec::exclusive_scan(exec, p.big, p.node_id, n - 1);
   const index_t nb = exec::exclusive_scan(exec, p.start, p.block_id, n);
-  buffer<index_t> block_first(static_cast<std::size_t>(nb) + 1);
+  auto block_first = exec::make_array<index_t>(exec, static_cast<std::size_t>(nb) + 1);
   p.block_first = block_first.data();
-  p.block_first[nb] = index_t(n);
-  exec::for_each(exec, n, [=](std::int64_t i) { ray_mark_block_first(i, p); });
-  s.nodes = buffer<ray_node<T>>(static_cast<std::size_t>(nn));
-  s.blocks = buffer<ray_block<T>>(static_cast<std::size_t>(nb));
+  exec::fill(exec, p.block_first + nb, 1, index_t(n));
+  exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) { ray_mark_block_first(i, p); });
+  s.nodes = exec::make_array<ray_node<T>>(exec, static_cast<std::size_t>(nn));
+  s.blocks = exec::make_array<ray_block<T>>(exec, static_cast<std::size_t>(nb));
   ray_node<T>* nodes = s.nodes.data();
   ray_block<T>* blocks = s.blocks.data();
-  exec::for_each(exec, n - 1, [=](std::int64_t i) { pack_ray_node(t, i, p, nodes); });
-  exec::for_each(exec, nb, [=](std::int64_t k) {
+  exec::for_each(exec, n - 1, ZORDER_LAMBDA(std::int64_t i) { pack_ray_node(t, i, p, nodes); });
+  exec::for_each(exec, nb, ZORDER_LAMBDA(std::int64_t k) {
     pack_ray_block(t, mesh, p.block_first[k], p.block_first[k + 1], blocks + k);
   });
   return s;
+}
+}  // namespace detail
+
+template <class T>
+ray_scene<T> make_ray_scene(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh) {
+  return detail::make_ray_scene_on(exec, tree, mesh);
 }
 
 namespace detail {
@@ -656,20 +676,32 @@ void cast_rays(const cpu& exec, const ray_scene<T>& scene, const T* origins, con
   });
 }
 
-template <class T>
-ray_hits<T> closest_hits(const cpu& exec, const ray_scene<T>& scene, const T* origins, const T* directions,
+// The same on the GPU: one thread per ray, walked to the end (the hardware
+// hides latency across warps instead of across a thread's rays).
+template <class T, class Memory, class Out>
+void cast_rays(const cuda& exec, const basic_ray_scene<T, Memory>& scene, const T* origins, const T* directions,
+               std::int64_t nr, T tmin, T tmax, bool any_hit, Out out) {
+  if (scene.n <= 0) throw std::invalid_argument("scene: is empty");
+  const ray_view<T> s = scene.view();
+  exec::for_each(exec, nr, ZORDER_LAMBDA(std::int64_t i) {
+    out(i, ray_search(s, make_ray(origins + 3 * i, directions + 3 * i, tmin), tmax, any_hit));
+  });
+}
+
+template <class T, class Exec, class Memory>
+basic_ray_hits<T, Memory> closest_hits(const Exec& exec, const basic_ray_scene<T, Memory>& scene, const T* origins, const T* directions,
                          std::int64_t nr, T tmin, T tmax) {
-  ray_hits<T> res;
+  basic_ray_hits<T, Memory> res;
   res.nr = nr;
-  res.t = buffer<T>(static_cast<std::size_t>(nr));
-  res.prim = buffer<index_t>(static_cast<std::size_t>(nr));
-  res.u = buffer<T>(static_cast<std::size_t>(nr));
-  res.v = buffer<T>(static_cast<std::size_t>(nr));
+  res.t = exec::make_array<T>(exec, static_cast<std::size_t>(nr));
+  res.prim = exec::make_array<index_t>(exec, static_cast<std::size_t>(nr));
+  res.u = exec::make_array<T>(exec, static_cast<std::size_t>(nr));
+  res.v = exec::make_array<T>(exec, static_cast<std::size_t>(nr));
   T* ot = res.t.data();
   index_t* op = res.prim.data();
   T* ou = res.u.data();
   T* ov = res.v.data();
-  cast_rays(exec, scene, origins, directions, nr, tmin, tmax, false, [=](std::int64_t i, const ray_hit<T>& h) {
+  cast_rays(exec, scene, origins, directions, nr, tmin, tmax, false, ZORDER_LAMBDA(std::int64_t i, const ray_hit<T>& h) {
     ot[i] = h.t;
     op[i] = h.prim;
     ou[i] = h.u;
@@ -678,13 +710,14 @@ ray_hits<T> closest_hits(const cpu& exec, const ray_scene<T>& scene, const T* or
   return res;
 }
 
-template <class T>
-buffer<std::uint8_t> any_hits(const cpu& exec, const ray_scene<T>& scene, const T* origins, const T* directions,
-                              std::int64_t nr, T tmin, T tmax) {
-  buffer<std::uint8_t> hit(static_cast<std::size_t>(nr));
+template <class T, class Exec, class Memory>
+typename Memory::template array<std::uint8_t> any_hits(const Exec& exec, const basic_ray_scene<T, Memory>& scene,
+                                                       const T* origins, const T* directions, std::int64_t nr, T tmin,
+                                                       T tmax) {
+  auto hit = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(nr));
   std::uint8_t* out = hit.data();
   cast_rays(exec, scene, origins, directions, nr, tmin, tmax, true,
-            [=](std::int64_t i, const ray_hit<T>& h) { out[i] = h.prim >= 0 ? 1 : 0; });
+            ZORDER_LAMBDA(std::int64_t i, const ray_hit<T>& h) { out[i] = h.prim >= 0 ? 1 : 0; });
   return hit;
 }
 

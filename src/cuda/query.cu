@@ -1,5 +1,5 @@
 // zorder — queries on the GPU: the query bodies of query.hpp (knn_with,
-// radius_count_with, radius_fill_with) instantiated with the CUDA context,
+// radius_count_with, radius_fill_with, make_ray_scene_on, closest_hits, any_hits) instantiated with the CUDA context,
 // one GPU thread per query through exec/cuda.cuh's for_each_uneven.
 #include "zorder/exec/cuda.cuh"  // first: the primitives the query bodies call (see cuda.hpp)
 #include "zorder/cuda.hpp"
@@ -39,6 +39,25 @@ device_neighbor_lists radius_fill(const cuda& exec, const device_bvh<T>& tree, c
   return detail::radius_fill_with(exec, tree, x, nq, r, nr, sorted, detail::triangle_leaves<T>{mesh});
 }
 
+template <class T>
+device_ray_scene<T> make_ray_scene(const cuda& exec, const device_bvh<T>& tree, const triangle_source<T>& mesh) {
+  return detail::make_ray_scene_on(exec, tree, mesh);
+}
+
+template <class T>
+device_ray_hits<T> raycast(const cuda& exec, const device_ray_scene<T>& scene, const T* origins, const T* directions,
+                           std::int64_t nr, T tmin, T tmax) {
+  detail::check_rays(exec, origins, directions, nr, tmin, tmax);
+  return detail::closest_hits(exec, scene, origins, directions, nr, tmin, tmax);
+}
+
+template <class T>
+device_buffer<std::uint8_t> occluded(const cuda& exec, const device_ray_scene<T>& scene, const T* origins,
+                                     const T* directions, std::int64_t nr, T tmin, T tmax) {
+  detail::check_rays(exec, origins, directions, nr, tmin, tmax);
+  return detail::any_hits(exec, scene, origins, directions, nr, tmin, tmax);
+}
+
 #define ZORDER_CUDA_QUERY_INSTANTIATE(T)                                                                          \
   template device_knn_result knn(const cuda&, const device_bvh<T>&, const double*, std::int64_t, std::int64_t,    \
                                  double);                                                                         \
@@ -49,7 +68,12 @@ device_neighbor_lists radius_fill(const cuda& exec, const device_bvh<T>& tree, c
   template device_neighbor_lists radius_fill(const cuda&, const device_bvh<T>&, const double*, std::int64_t,      \
                                              const double*, std::int64_t, bool);                                  \
   template device_neighbor_lists radius_fill(const cuda&, const device_bvh<T>&, const triangle_source<T>&,        \
-                                             const double*, std::int64_t, const double*, std::int64_t, bool);
+                                             const double*, std::int64_t, const double*, std::int64_t, bool);     \
+  template device_ray_scene<T> make_ray_scene(const cuda&, const device_bvh<T>&, const triangle_source<T>&);       \
+  template device_ray_hits<T> raycast(const cuda&, const device_ray_scene<T>&, const T*, const T*, std::int64_t, T, \
+                                      T);                                                                         \
+  template device_buffer<std::uint8_t> occluded(const cuda&, const device_ray_scene<T>&, const T*, const T*,       \
+                                                std::int64_t, T, T);
 ZORDER_CUDA_QUERY_INSTANTIATE(float)
 ZORDER_CUDA_QUERY_INSTANTIATE(double)
 #undef ZORDER_CUDA_QUERY_INSTANTIATE
