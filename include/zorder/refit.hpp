@@ -1,10 +1,14 @@
 // zorder — refit and tree quality.
 //
 // refit: recompute every node box bottom-up for moved primitives, keeping the
-// topology, order, codes and domain of the build — a physics time step. The
-// very pass of the build's "boxes" stage (one task per leaf, visit counters,
-// detail/boxes.hpp) run over the new primitive boxes, so it is O(n), parallel
-// and bit-identical to what a build with this topology would compute.
+// topology, order, codes and domain of the build — a physics time step.
+// The boxes are bit-identical to what the build's "boxes" stage (one task per
+// leaf, visit counters: detail/boxes.hpp propagate_boxes) computes over the
+// new primitive boxes, but the pass follows a schedule made once per topology
+// (refit_plan: the order in which nodes complete, no counters, no atomics,
+// streaming reads), so it is O(n), parallel and much cheaper than the build's
+// pass. Keep a plan where a tree is refitted repeatedly; refit_vertices with a
+// triangle plan also streams the faces (docs/benchmarks.md, Refit).
 // Not thread-safe with concurrent queries of the same tree: it rewrites the
 // boxes in place.
 //
@@ -19,6 +23,8 @@
 #pragma once
 
 #include <algorithm>
+#include <chrono>
+#include <cstring>
 #include <cstdint>
 #include <stdexcept>
 #include <string>
@@ -31,6 +37,252 @@
 
 namespace zorder {
 
+// A refit schedule for one tree's topology (detail/boxes.hpp,
+// refit_leaf_run): the internal nodes in the order they complete when the
+// leaves are taken left to right, and per leaf how many complete at it. With
+// it a refit needs no visit counters, no parent or child reads and no atomics;
+// every read but the primitives' streams. A triangle plan also keeps the
+// tree's faces in leaf order (checked once, when the plan is made), so that a
+// refit to new vertex positions (refit_vertices) streams the faces too instead
+// of gathering them through tree.order.
+//
+// A plan belongs to the topology it was made from: make a new one after a
+// rebuild (refit keeps the topology, so one plan serves every refit). Making
+// it costs about one refit; `ms` records how long it took.
+template <class T>
+struct refit_plan {
+  std::int64_t n = 0;
+  const index_t* children = nullptr;  // the tree's, to refuse another tree
+  buffer<std::uint8_t> merges;        // (n,): internal nodes completing at sorted leaf i
+  buffer<index_t> post;               // (n-1,): internal nodes in completion order
+  buffer<index_t> run_post;           // (runs + 1,): first entry of post of each run of leaves
+  buffer<index_t> faces;              // (n, 3) faces in leaf order: triangle plans only
+  std::int64_t num_vertices = 0;      // of the faces' mesh: triangle plans only
+  double ms = 0;                      // time taken to make the plan
+
+  // Leaves per run: fixed (not per thread), so the schedule is the same for
+  // every thread count; the result does not depend on it anyway.
+  static constexpr std::int64_t run_leaves = 8192;
+  std::int64_t runs() const { return (n + run_leaves - 1) / run_leaves; }
+};
+
+namespace detail {
+
+template <class T>
+void check_tree(const bvh<T>& tree) {
+  if (tree.n <= 0 || tree.lower.size() != std::size_t(3 * (2 * tree.n - 1)) ||
+      tree.parent.size() != std::size_t(2 * tree.n - 1))
+    throw std::invalid_argument("tree: is empty or not built");
+}
+
+template <class T>
+void check_plan(const bvh<T>& tree, const refit_plan<T>& plan) {
+  if (plan.n != tree.n || plan.children != tree.children.data())
+    throw std::invalid_argument("plan: was made for another tree (make_refit_plan after every build)");
+}
+
+// True when any of the m values is NaN or +-inf: a test of the exponent bits,
+// which compilers vectorise (a sum of x * 0 is a serial chain).
+template <class T>
+bool any_nonfinite(const cpu& exec, const T* x, std::int64_t m) {
+  using U = std::conditional_t<sizeof(T) == 4, std::uint32_t, std::uint64_t>;
+  constexpr U exp_mask = sizeof(T) == 4 ? U(0x7f800000u) : U(0x7ff0000000000000ull);
+  const std::int64_t block = 4096, nb = (m + block - 1) / block;
+  return exec::reduce(
+      exec, nb, false,
+      [=](std::int64_t b) {
+        U bad = 0;
+        const std::int64_t e = std::min(m, (b + 1) * block);
+        for (std::int64_t k = b * block; k < e; ++k) {
+          U u;
+          std::memcpy(&u, x + k, sizeof(U));
+          bad |= U((u & exp_mask) == exp_mask);
+        }
+        return bad != 0;
+      },
+      [](bool a, bool b) { return a || b; });
+}
+
+// The same validation as a build (NaN/inf, lower > upper, face indices),
+// before anything is written: a refused refit leaves the tree as it was.
+template <class Source>
+void check_refit_input(const cpu& exec, const Source& prims) {
+  const std::uint32_t flags = exec::reduce(
+      exec, prims.size(), std::uint32_t(0),
+      [&](std::int64_t i) {
+        std::uint32_t f;
+        checked_box(prims, i, f);
+        return f;
+      },
+      [](std::uint32_t a, std::uint32_t b) { return a | b; });
+  if (flags) throw_first_bad(prims);
+}
+
+// The refit proper, leaf_box(i) being the new box of sorted leaf i: the runs
+// in parallel, then the nodes they deferred in completion order.
+template <class T, class LeafBox>
+void refit_with_plan(const cpu& exec, bvh<T>& tree, const refit_plan<T>& plan, const LeafBox& leaf_box) {
+  const std::int64_t n = tree.n, runs = plan.runs(), step = refit_plan<T>::run_leaves;
+  T* lo = tree.lower.data();
+  T* hi = tree.upper.data();
+  const std::uint8_t* merges = plan.merges.data();
+  const index_t* post = plan.post.data();
+  const index_t* run_post = plan.run_post.data();
+  buffer<index_t> deferred_buf(static_cast<std::size_t>(runs * refit_stack_size));
+  buffer<int> deferred_n(static_cast<std::size_t>(runs));
+  index_t* deferred = deferred_buf.data();
+  int* dn = deferred_n.data();
+  exec::for_each_uneven(exec, runs, [=](std::int64_t r) {
+    dn[r] = refit_leaf_run<T>(r * step, std::min(n, (r + 1) * step), n, merges, post + run_post[r], leaf_box, lo,
+                              hi, deferred + r * refit_stack_size);
+  });
+  const index_t* ch = tree.children.data();
+  for (std::int64_t r = 0; r < runs; ++r)
+    for (int k = 0; k < dn[r]; ++k) {
+      const index_t v = deferred[r * refit_stack_size + k];
+      store_box(lo, hi, v, merge(load_box(lo, hi, ch[2 * v]), load_box(lo, hi, ch[2 * v + 1])));
+    }
+}
+
+}  // namespace detail
+
+template <class T>
+refit_plan<T> make_refit_plan(const cpu& exec, const bvh<T>& tree) {
+  const auto start = std::chrono::steady_clock::now();
+  detail::check_options(exec, tree.morton_bits);
+  detail::check_tree(tree);
+  const std::int64_t n = tree.n;
+  refit_plan<T> plan;
+  plan.n = n;
+  plan.children = tree.children.data();
+  plan.merges = buffer<std::uint8_t>(static_cast<std::size_t>(n));
+  plan.post = buffer<index_t>(static_cast<std::size_t>(std::max<std::int64_t>(n - 1, 0)));
+  const std::int64_t runs = plan.runs(), step = refit_plan<T>::run_leaves;
+  plan.run_post = buffer<index_t>(static_cast<std::size_t>(runs + 1));
+  const index_t* ch = tree.children.data();
+  const index_t* par = tree.parent.data();
+  std::uint8_t* m = plan.merges.data();
+  index_t* post = plan.post.data();
+  index_t* rp = plan.run_post.data();
+  // One walk per leaf (its chain of right-child steps) into per-run scratch,
+  // whose lengths are scanned, then the runs' lists copied into place. A run
+  // of L leaves completes at most L - 1 internal nodes of its own plus the
+  // deferred ones, at most one per level (refit_leaf_run).
+  const std::int64_t cap = step + refit_stack_size;
+  buffer<index_t> scratch_buf(static_cast<std::size_t>(runs * cap));
+  index_t* scratch = scratch_buf.data();
+  exec::for_each(exec, runs, [=](std::int64_t r) {
+    index_t* out = scratch + r * cap;
+    index_t s = 0;
+    for (std::int64_t i = r * step; i < std::min(n, (r + 1) * step); ++i) {
+      const int c = refit_chain(i, n, ch, par, out + s);
+      m[i] = std::uint8_t(c);
+      s += c;
+    }
+    rp[r] = s;
+  });
+  rp[runs] = index_t(exec::exclusive_scan(exec, rp, rp, runs));
+  exec::for_each(exec, runs, [=](std::int64_t r) {
+    std::copy(scratch + r * cap, scratch + r * cap + (rp[r + 1] - rp[r]), post + rp[r]);
+  });
+  plan.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  return plan;
+}
+
+// A triangle plan: also the faces in leaf order, checked now as a build checks
+// them (index out of range: std::invalid_argument naming `faces`).
+template <class T>
+refit_plan<T> make_refit_plan(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh) {
+  const auto start = std::chrono::steady_clock::now();
+  refit_plan<T> plan = make_refit_plan(exec, tree);
+  if (mesh.n != tree.n)
+    throw std::invalid_argument("mesh: the tree was built over " + std::to_string(tree.n) + " triangles, got " +
+                                std::to_string(mesh.n));
+  const std::int64_t n = tree.n, nv = mesh.num_vertices;
+  const index_t* f = mesh.faces;
+  const bool bad = exec::reduce(
+      exec, n, false,
+      [=](std::int64_t i) {
+        const index_t* g = f + 3 * i;
+        return !((g[0] >= 0) & (g[0] < nv) & (g[1] >= 0) & (g[1] < nv) & (g[2] >= 0) & (g[2] < nv));
+      },
+      [](bool a, bool b) { return a || b; });
+  if (bad) {  // the first bad face, named as a build names it
+    for (std::int64_t i = 0; i < n; ++i) {
+      std::uint32_t fl;
+      detail::checked_box(triangle_source<T>{mesh.vertices, f, n, nv}, i, fl);
+      if (fl == detail::bad_index) throw std::invalid_argument(detail::describe(mesh, i, fl));
+    }
+  }
+  plan.faces = buffer<index_t>(static_cast<std::size_t>(3 * n));
+  index_t* sf = plan.faces.data();
+  const index_t* ord = tree.order.data();
+  exec::for_each(exec, n, [=](std::int64_t s) {
+    const index_t* g = f + 3 * std::int64_t(ord[s]);
+    sf[3 * s] = g[0];
+    sf[3 * s + 1] = g[1];
+    sf[3 * s + 2] = g[2];
+  });
+  plan.num_vertices = nv;
+  plan.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  return plan;
+}
+
+// Refit with a plan made for this tree: any primitive source (the leaves'
+// primitives read through tree.order), validated as refit(exec, tree, prims)
+// validates them, before anything is written.
+template <class T, template <class> class Source>
+void refit(const cpu& exec, bvh<T>& tree, const refit_plan<T>& plan, const Source<T>& prims) {
+  detail::check_options(exec, tree.morton_bits);
+  detail::check_tree(tree);
+  detail::check_plan(tree, plan);
+  const std::int64_t n = tree.n;
+  if (prims.size() != n)
+    throw std::invalid_argument("primitives: the tree was built over " + std::to_string(n) + ", got " +
+                                std::to_string(prims.size()));
+  detail::check_refit_input(exec, prims);
+  tree.point_leaves = std::is_same_v<Source<T>, point_source<T>>;
+  detail::refit_with_plan(exec, tree, plan, leaf_box_via_order<Source<T>>{prims, tree.order.data()});
+}
+
+// Refit a triangle BVH to new vertex positions (V, 3) with a triangle plan
+// (the faces are the plan's, in leaf order). Throws, naming `vertices`, for a
+// triangle with a NaN or infinite vertex (the first in input order, as a
+// build), before anything is written.
+template <class T>
+void refit_vertices(const cpu& exec, bvh<T>& tree, const refit_plan<T>& plan, const T* vertices,
+                    std::int64_t num_vertices) {
+  detail::check_options(exec, tree.morton_bits);
+  detail::check_tree(tree);
+  detail::check_plan(tree, plan);
+  if (plan.faces.empty()) throw std::invalid_argument("plan: was made without the mesh (make_refit_plan(exec, tree, mesh))");
+  if (num_vertices != plan.num_vertices)
+    throw std::invalid_argument("vertices: the mesh has " + std::to_string(plan.num_vertices) + " vertices, got " +
+                                std::to_string(num_vertices));
+  if (num_vertices > 0 && !vertices) throw std::invalid_argument("vertices: is null");
+  const std::int64_t n = tree.n;
+  const triangle_source<T> sorted{vertices, plan.faces.data(), n, num_vertices};
+  if (detail::any_nonfinite(exec, vertices, 3 * num_vertices)) {
+    // Exact check, as a build: the bad triangle of lowest input index.
+    const index_t* ord = tree.order.data();
+    std::int64_t first = n;
+    for (std::int64_t s = 0; s < n; ++s) {
+      std::uint32_t f;
+      detail::checked_box(sorted, s, f);
+      if (f) first = std::min<std::int64_t>(first, ord[s]);
+    }
+    if (first < n)
+      throw std::invalid_argument("vertices: triangle " + std::to_string(first) +
+                                  " has a vertex with a NaN or infinite coordinate");
+  }
+  tree.point_leaves = false;
+  detail::refit_with_plan(exec, tree, plan, leaf_box_in_order<triangle_source<T>>{sorted});
+}
+
+// Refit without a plan: the build's own bottom-up pass (one task per leaf,
+// visit counters, detail/boxes.hpp propagate_boxes) after the build's
+// validation. Making a plan costs about as much as this pass, so it pays
+// from the second refit of the same tree on.
 template <class T, template <class> class Source>
 void refit(const cpu& exec, bvh<T>& tree, const Source<T>& prims) {
   detail::check_options(exec, tree.morton_bits);
@@ -39,16 +291,7 @@ void refit(const cpu& exec, bvh<T>& tree, const Source<T>& prims) {
   if (prims.size() != n)
     throw std::invalid_argument("primitives: the tree was built over " + std::to_string(n) + ", got " +
                                 std::to_string(prims.size()));
-  // The same validation as a build (NaN/inf, lower > upper, face indices).
-  const std::uint32_t flags = exec::reduce(
-      exec, n, std::uint32_t(0),
-      [&](std::int64_t i) {
-        std::uint32_t f;
-        detail::checked_box(prims, i, f);
-        return f;
-      },
-      [](std::uint32_t a, std::uint32_t b) { return a | b; });
-  if (flags) detail::throw_first_bad(prims);
+  detail::check_refit_input(exec, prims);
   tree.point_leaves = std::is_same_v<Source<T>, point_source<T>>;
   buffer<std::uint32_t> visits(static_cast<std::size_t>(n - 1));
   std::uint32_t* vis = visits.data();

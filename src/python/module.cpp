@@ -89,6 +89,23 @@ struct PyBVH : either_precision<zorder::bvh> {
           zorder::make_ray_scene(exec, std::get<zorder::bvh<T>>(tree), mesh<T>()));
     return slot;
   }
+  // The refit schedule (zorder::refit_plan; for a triangle BVH with its
+  // faces in leaf order), made on the first refit: the topology never
+  // changes, so it serves every later refit of this BVH.
+  std::unique_ptr<zorder::refit_plan<float>> plan_f;
+  std::unique_ptr<zorder::refit_plan<double>> plan_d;
+  template <class T>
+  const zorder::refit_plan<T>& refit_plan(const zorder::cpu& exec) {
+    auto& slot = [&]() -> std::unique_ptr<zorder::refit_plan<T>>& {
+      if constexpr (std::is_same_v<T, float>) return plan_f; else return plan_d;
+    }();
+    const auto& t = std::get<zorder::bvh<T>>(tree);
+    if (!slot || slot->n != t.n || slot->children != t.children.data())
+      slot = std::make_unique<zorder::refit_plan<T>>(kind == "triangles" ? zorder::make_refit_plan(exec, t, mesh<T>())
+                                                                         : zorder::make_refit_plan(exec, t));
+    return *slot;
+  }
+
   void drop_ray_scene() {
     std::lock_guard<std::mutex> lock(rays->m);
     rays->f.reset();
@@ -181,7 +198,11 @@ void refit_with(PyBVH& s, const Source& src, int threads) {
   const auto exec = make_exec(threads);
   nb::gil_scoped_release release;
   s.drop_ray_scene();
-  zorder::refit(exec, *tree, src);
+  const auto& plan = s.refit_plan<T>(exec);
+  if constexpr (std::is_same_v<Source, zorder::triangle_source<T>>)
+    zorder::refit_vertices(exec, *tree, plan, src.vertices, src.num_vertices);  // the faces are the plan's
+  else
+    zorder::refit(exec, *tree, plan, src);
 }
 
 template <class T>

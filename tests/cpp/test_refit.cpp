@@ -7,6 +7,8 @@
 #include <cmath>
 #include <functional>
 #include <random>
+#include <stdexcept>
+#include <string>
 #include <vector>
 
 #include "reference.hpp"
@@ -77,6 +79,167 @@ TEST(Refit, QueriesStayExactAndBadInputIsRejected) {
   EXPECT_THROW(refit(cpu{}, t, point_source<double>{p.data(), n - 1}), std::invalid_argument);
   p[7] = std::nan("");
   EXPECT_THROW(refit(cpu{}, t, point_source<double>{p.data(), n}), std::invalid_argument);
+}
+
+// The plan's refit (refit_leaf_run, no counters) against the counters pass
+// of a plain refit, bit for bit: boxes, points and triangles, every
+// distribution (all_equal and collinear make deep trees), sizes around the
+// plan's run length (deferred nodes at every run boundary), 1-3 threads.
+template <class T>
+void expect_same_boxes(const bvh<T>& a, const bvh<T>& b) {
+  ASSERT_EQ(a.lower.size(), b.lower.size());
+  for (std::size_t k = 0; k < a.lower.size(); ++k) {
+    ASSERT_EQ(a.lower[k], b.lower[k]) << k;
+    ASSERT_EQ(a.upper[k], b.upper[k]) << k;
+  }
+}
+
+TEST(RefitPlan, EqualsTheCountersPassForEverySourceAndThreadCount) {
+  const std::int64_t step = refit_plan<float>::run_leaves;
+  for (std::int64_t n : {std::int64_t(1), std::int64_t(2), std::int64_t(3), std::int64_t(1000), step - 1, step + 1,
+                         3 * step + 17}) {
+    for (ref::dist d : {ref::dist::uniform, ref::dist::clustered, ref::dist::all_equal, ref::dist::collinear}) {
+      if (n > 1000 && (d == ref::dist::uniform || d == ref::dist::all_equal)) continue;  // time
+      auto p = ref::make_points<double>(d, n, 11);
+      auto q = ref::make_points<double>(ref::dist::uniform, n, 12);  // the motion
+      std::vector<double> lo(p), hi(p), lo2(3 * n), hi2(3 * n), p2(3 * n);
+      for (std::int64_t k = 0; k < 3 * n; ++k) {
+        hi[k] += 0.01;
+        p2[k] = p[k] + 0.1 * q[k];
+        lo2[k] = p2[k];
+        hi2[k] = p2[k] + 0.02 * std::abs(q[(k + 1) % (3 * n)]);
+      }
+      for (int threads : {1, 2, 3}) {
+        const cpu ex{threads};
+        auto a = build_bvh(ex, box_source<double>{lo.data(), hi.data(), n});
+        auto b = build_bvh(ex, box_source<double>{lo.data(), hi.data(), n});
+        const auto plan = make_refit_plan(ex, b);
+        refit(ex, a, box_source<double>{lo2.data(), hi2.data(), n});
+        refit(ex, b, plan, box_source<double>{lo2.data(), hi2.data(), n});
+        expect_same_boxes(a, b);
+        refit(ex, b, plan, box_source<double>{lo.data(), hi.data(), n});  // the same plan serves again
+        auto c = build_bvh(ex, box_source<double>{lo.data(), hi.data(), n});
+        expect_same_boxes(b, c);  // same order as the build: the build's boxes
+        auto pa = build_bvh(ex, point_source<double>{p.data(), n});
+        auto pb = build_bvh(ex, point_source<double>{p.data(), n});
+        refit(ex, pa, point_source<double>{p2.data(), n});
+        refit(ex, pb, make_refit_plan(ex, pb), point_source<double>{p2.data(), n});
+        expect_same_boxes(pa, pb);
+        EXPECT_TRUE(pb.point_leaves);
+      }
+    }
+  }
+}
+
+TEST(RefitPlan, RefitVerticesEqualsRefitOfTheMesh) {
+  // A grid mesh: vertices (m+1)^2, two triangles per cell, faces shuffled.
+  for (std::int64_t m : {std::int64_t(1), std::int64_t(7), std::int64_t(150)}) {
+    std::vector<float> v;
+    for (std::int64_t y = 0; y <= m; ++y)
+      for (std::int64_t x = 0; x <= m; ++x) {
+        v.push_back(float(x));
+        v.push_back(float(y));
+        v.push_back(float((x * 7 + y * 3) % 5) * 0.1f);
+      }
+    std::vector<index_t> f;
+    for (std::int64_t y = 0; y < m; ++y)
+      for (std::int64_t x = 0; x < m; ++x) {
+        const index_t a = index_t(y * (m + 1) + x), b = a + 1, c = a + index_t(m + 1), e = c + 1;
+        f.insert(f.end(), {a, b, e, a, e, c});
+      }
+    const std::int64_t nf = std::int64_t(f.size() / 3), nv = std::int64_t(v.size() / 3);
+    std::mt19937 rng(3);
+    for (std::int64_t i = nf - 1; i > 0; --i) {
+      const std::int64_t j = std::int64_t(rng() % std::uint64_t(i + 1));
+      for (int k = 0; k < 3; ++k) std::swap(f[3 * i + k], f[3 * j + k]);
+    }
+    std::vector<float> v2(v);
+    std::normal_distribution<float> g(0.0f, 0.3f);
+    for (auto& x : v2) x += g(rng);
+    for (int threads : {1, 2, 3}) {
+      const cpu ex{threads};
+      const triangle_source<float> mesh{v.data(), f.data(), nf, nv}, moved{v2.data(), f.data(), nf, nv};
+      auto a = build_bvh(ex, mesh);
+      auto b = build_bvh(ex, mesh);
+      const auto plan = make_refit_plan(ex, b, mesh);
+      refit(ex, a, moved);
+      refit_vertices(ex, b, plan, v2.data(), nv);
+      expect_same_boxes(a, b);
+      refit(ex, b, plan, moved);  // a triangle plan also serves the general refit
+      expect_same_boxes(a, b);
+
+      // A NaN in a used vertex: refused, naming the triangle of lowest input
+      // index as a build does, and the tree is left as it was.
+      std::vector<float> bad(v2);
+      const index_t used = f[3 * (nf / 2) + 1];
+      bad[3 * std::size_t(used) + 2] = std::nanf("");
+      std::int64_t first = nf;
+      for (std::int64_t i = 0; i < nf; ++i)
+        for (int k = 0; k < 3; ++k)
+          if (f[3 * i + k] == used) first = std::min(first, i);
+      const std::vector<float> before(b.lower.begin(), b.lower.end());
+      try {
+        refit_vertices(ex, b, plan, bad.data(), nv);
+        FAIL() << "a NaN vertex was accepted";
+      } catch (const std::invalid_argument& e) {
+        EXPECT_EQ(std::string(e.what()),
+                  "vertices: triangle " + std::to_string(first) + " has a vertex with a NaN or infinite coordinate");
+      }
+      EXPECT_TRUE(std::equal(before.begin(), before.end(), b.lower.begin()));
+      // ... the same message as the plain refit's
+      try {
+        refit(ex, a, triangle_source<float>{bad.data(), f.data(), nf, nv});
+        FAIL() << "a NaN vertex was accepted";
+      } catch (const std::invalid_argument& e) {
+        EXPECT_EQ(std::string(e.what()),
+                  "vertices: triangle " + std::to_string(first) + " has a vertex with a NaN or infinite coordinate");
+      }
+      // An unused vertex may be anything, as in a build.
+      std::vector<float> extra(v), extra2(v2);
+      extra.insert(extra.end(), {std::nanf(""), INFINITY, 0.0f});
+      extra2.insert(extra2.end(), {INFINITY, 0.0f, std::nanf("")});
+      auto c = build_bvh(ex, triangle_source<float>{extra.data(), f.data(), nf, nv + 1});  // a's topology
+      const auto cplan = make_refit_plan(ex, c, triangle_source<float>{extra.data(), f.data(), nf, nv + 1});
+      refit_vertices(ex, c, cplan, extra2.data(), nv + 1);
+      expect_same_boxes(a, c);
+      EXPECT_THROW(refit_vertices(ex, c, cplan, extra2.data(), nv), std::invalid_argument);  // vertex count
+    }
+  }
+}
+
+TEST(RefitPlan, RefusesAnotherTreeAndBadFaces) {
+  const std::int64_t n = 500;
+  auto p = ref::make_points<float>(ref::dist::uniform, n, 2);
+  auto t = build_bvh(cpu{}, point_source<float>{p.data(), n});
+  auto u = build_bvh(cpu{}, point_source<float>{p.data(), n});
+  const auto plan = make_refit_plan(cpu{}, t);
+  auto message = [](auto f) {
+    try {
+      f();
+    } catch (const std::invalid_argument& e) {
+      return std::string(e.what());
+    }
+    return std::string("no exception");
+  };
+  EXPECT_EQ(message([&] { refit(cpu{}, u, plan, point_source<float>{p.data(), n}); }).rfind("plan:", 0), 0u);
+  EXPECT_EQ(message([&] { refit_vertices(cpu{}, t, plan, p.data(), n); }).rfind("plan:", 0), 0u);  // no faces
+  EXPECT_EQ(message([&] { refit(cpu{}, t, plan, point_source<float>{p.data(), n - 1}); }).rfind("primitives:", 0),
+            0u);
+  std::vector<float> bad(p);
+  bad[5] = INFINITY;
+  const std::vector<float> before(t.lower.begin(), t.lower.end());
+  EXPECT_EQ(message([&] { refit(cpu{}, t, plan, point_source<float>{bad.data(), n}); }),
+            "points: point 1 has a NaN or infinite coordinate");
+  EXPECT_TRUE(std::equal(before.begin(), before.end(), t.lower.begin()));
+  // A face outside the vertices, named when the plan is made.
+  const std::vector<float> v = {0, 0, 0, 1, 0, 0, 0, 1, 0, 1, 1, 1};
+  std::vector<index_t> f = {0, 1, 2, 1, 2, 3};
+  auto m = build_bvh(cpu{}, triangle_source<float>{v.data(), f.data(), 2, 4});
+  f[4] = 9;
+  EXPECT_EQ(message([&] { make_refit_plan(cpu{}, m, triangle_source<float>{v.data(), f.data(), 2, 4}); }),
+            "faces: face 1 has vertex index 9 outside [0, 4)");
+  EXPECT_EQ(message([&] { make_refit_plan(cpu{}, m, triangle_source<float>{v.data(), f.data(), 1, 4}); }).rfind("mesh:", 0),
+            0u);
 }
 
 TEST(Sah, CostIsTheAreaSumOverTheRootAndDeterministic) {

@@ -65,4 +65,84 @@ ZORDER_HD void propagate_boxes(std::int64_t i, const Source& prims, std::int64_t
   }
 }
 
+// ---------------------------------------------------------------------------
+// Refit with a schedule (refit_plan, refit.hpp): the same boxes as
+// propagate_boxes, bit for bit, without visit counters. The topology is
+// fixed, so the order in which internal nodes complete when the leaves are
+// taken left to right is known in advance: internal node v completes at the
+// last leaf of its range, after the nodes below it that end there. The plan
+// lists the internal nodes in that (post-)order (`post`) and, per leaf, how
+// many complete at it (`merges`: the length of the chain of right-child steps
+// above the leaf). A run over leaves [b, e) is then a stack machine: push each
+// leaf's box; each completing node pops its left child's box and merges it
+// with the right one in hand (child order, as propagate_boxes). Every read
+// but the leaf's own primitive streams.
+//
+// A node whose left child completed before b (in another run) is not known
+// here: it and the nodes above it that complete in this run are returned in
+// `deferred` (in completion order), for the caller to merge from their
+// children's stored boxes after every run. They all contain leaves b-1 and b,
+// so they lie on one root path: at most one per level.
+//
+// Stack bound: the stack holds the boxes of completed subtrees whose parent
+// has not completed, each the left child of a distinct ancestor of the
+// current leaf, so no more than the tree's depth (<= 96 internal nodes over
+// 63-bit codes with the 32-bit index fallback; traverse.hpp's argument).
+inline constexpr int refit_stack_size = 128;
+
+template <class T, class LeafBox>
+ZORDER_HD int refit_leaf_run(std::int64_t b, std::int64_t e, std::int64_t n, const std::uint8_t* merges,
+                             const index_t* post, const LeafBox& leaf_box, T* lower, T* upper,
+                             index_t* deferred) {
+  aabb<T> stack[refit_stack_size];
+  int sp = 0, nd = 0;
+  for (std::int64_t i = b; i < e; ++i) {
+    aabb<T> box = leaf_box(i);
+    detail::store_box(lower, upper, n - 1 + i, box);
+    bool known = true;
+    for (int m = merges[i]; m > 0; --m) {
+      const index_t node = *post++;
+      if (known && sp > 0) {
+        box = merge(stack[--sp], box);
+        detail::store_box(lower, upper, node, box);
+      } else {  // the left child completed before b: so did everything below the stack
+        known = false;
+        deferred[nd++] = node;
+      }
+    }
+    if (known) stack[sp++] = box;
+  }
+  return nd;
+}
+
+// refit_leaf_run's leaf boxes: sorted leaf i's primitive read through the
+// tree's order (any source), or a source already in leaf order (a triangle
+// plan's faces).
+template <class Source>
+struct leaf_box_via_order {
+  Source prims;
+  const index_t* order;
+  ZORDER_HD auto operator()(std::int64_t i) const { return prims.box(order[i]); }
+};
+template <class Source>
+struct leaf_box_in_order {
+  Source prims;
+  ZORDER_HD auto operator()(std::int64_t i) const { return prims.box(i); }
+};
+
+// Element function of the plan: merges[i] for sorted leaf i, the number of
+// internal nodes whose key range ends at leaf i (right-child steps above it);
+// with `post` (offsets: the exclusive scan of merges), also writes them in
+// completion order, post[offset[i]] the lowest.
+ZORDER_HD int refit_chain(std::int64_t i, std::int64_t n, const index_t* children, const index_t* parent,
+                                 index_t* post = nullptr) {
+  std::int64_t node = n - 1 + i;
+  int c = 0;
+  for (std::int64_t p = parent[node]; p >= 0 && children[2 * p + 1] == node; node = p, p = parent[p]) {
+    if (post) post[c] = index_t(p);
+    ++c;
+  }
+  return c;
+}
+
 }  // namespace zorder
