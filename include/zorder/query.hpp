@@ -35,6 +35,7 @@
 #include "zorder/buffer.hpp"
 #include "zorder/bvh.hpp"
 #include "zorder/config.hpp"
+#include "zorder/detail/bits.hpp"
 #include "zorder/detail/traverse.hpp"
 #include "zorder/exec.hpp"
 #include "zorder/exec/cpu.hpp"
@@ -375,56 +376,145 @@ struct chunked_list {
 //
 // A self-join of the tree (self_overlap_node, one task per internal node,
 // each pair found once at its lowest common ancestor). The CPU runs it once,
-// each thread appending the pairs it finds to its own list (a GPU backend
-// runs the same element function twice instead, counting then writing: see
-// detail::pair_counter / pair_writer); then a histogram by lower index, a
-// scan and a scatter lay the pairs out by row, and each row is sorted, so the
-// output does not depend on which thread found what.
+// each thread appending the pairs it finds to its own list and counting them
+// per bucket of 2^shift consecutive lower indices (a GPU backend runs the
+// same element function twice instead, counting then writing: see
+// detail::pair_counter / pair_writer). Then the pairs are put in order in two
+// cache-friendly steps, an MSD radix sort: each thread scatters its list by
+// bucket (a few thousand buckets, offsets bucket-major, thread-minor), then
+// each bucket, whose pairs are one contiguous range of the output, is laid
+// out by row (a counting sort in a few KB), each row sorted, and written as
+// the final pairs. The output does not depend on which thread found what.
+// (This replaced a global histogram by lower index, a scatter over all of
+// it and a separate pass writing the pairs: docs/benchmarks.md.)
+namespace detail {
+
+// Per-thread pair lists of the broad phase, one per bucket of lower indices:
+// each a chain of fixed-size blocks carved from the thread's slabs (buffer<>,
+// so repeated calls reuse pages). Pushing touches only the bucket's tail.
+struct bucket_lists {
+  static constexpr std::size_t block = 256;     // keys per block
+  static constexpr std::size_t slab = 1 << 16;  // keys per slab
+  struct list {
+    std::uint64_t* tail = nullptr;
+    std::size_t used = block;
+    std::vector<std::uint64_t*> blocks;
+  };
+  std::vector<list> lists;
+  std::vector<buffer<std::uint64_t>> slabs;
+  std::size_t slab_used = slab;
+  explicit bucket_lists(std::int64_t nb) : lists(static_cast<std::size_t>(nb)) {}
+  void push(std::int64_t b, std::uint64_t key) {
+    list& l = lists[static_cast<std::size_t>(b)];
+    if (l.used == block) {
+      if (slab_used == slab) {
+        slabs.emplace_back(slab);
+        slab_used = 0;
+      }
+      l.tail = slabs.back().data() + slab_used;
+      slab_used += block;
+      l.blocks.push_back(l.tail);
+      l.used = 0;
+    }
+    l.tail[l.used++] = key;
+  }
+  std::int64_t size(std::int64_t b) const {
+    const list& l = lists[static_cast<std::size_t>(b)];
+    return l.blocks.empty() ? 0 : std::int64_t((l.blocks.size() - 1) * block + l.used);
+  }
+  template <class F>
+  void each(std::int64_t b, F f) const {
+    const list& l = lists[static_cast<std::size_t>(b)];
+    for (std::size_t k = 0; k < l.blocks.size(); ++k) {
+      const std::size_t m = k + 1 == l.blocks.size() ? l.used : block;
+      const std::uint64_t* x = l.blocks[k];
+      for (std::size_t e = 0; e < m; ++e) f(x[e]);
+    }
+  }
+};
+
+}  // namespace detail
+
 template <class T>
 buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
   detail::check_query_common<T, T>(exec, tree, nullptr, 0);
   const std::int64_t n = tree.n;
   const tree_view<T> t = detail::view_of(tree);
   const index_t* order = tree.order.data();
+  // Rows per bucket 2^shift: at most 2^11 buckets, of at least 1 row.
+  const int bits = n > 1 ? 64 - detail::clz(std::uint64_t(n - 1)) : 0;
+  const int shift = bits > 11 ? bits - 11 : 0;
+  const std::int64_t nb = ((n - 1) >> shift) + 1;
+  const int p = exec::thread_count(exec);
 
-  // Per-thread lists of (lower << 32 | higher) keys (detail::chunked_list).
+  // Each thread files the (lower << 32 | higher) keys it finds by bucket.
   struct sink {
     const index_t* order;
-    detail::chunked_list<std::uint64_t>* out;
+    detail::bucket_lists* out;
+    int shift;
     void operator()(std::int64_t pa, std::int64_t pb) const {
       const std::uint32_t x = std::uint32_t(order[pa]), y = std::uint32_t(order[pb]);
-      out->push(x < y ? (std::uint64_t(x) << 32 | y) : (std::uint64_t(y) << 32 | x));
+      const std::uint32_t lo = x < y ? x : y, hi = x < y ? y : x;
+      out->push(std::int64_t(lo >> shift), std::uint64_t(lo) << 32 | hi);
     }
   };
-  std::vector<detail::chunked_list<std::uint64_t>> found(static_cast<std::size_t>(exec::thread_count(exec)));
-  detail::chunked_list<std::uint64_t>* lists = found.data();
+  std::vector<detail::bucket_lists> found;
+  found.reserve(static_cast<std::size_t>(p));
+  for (int l = 0; l < p; ++l) found.emplace_back(nb);
+  detail::bucket_lists* lists = found.data();
   exec::for_each_uneven_tid(exec, n - 1, [=](std::int64_t i, int tid) {
-    sink v{order, lists + tid};
+    sink v{order, lists + tid, shift};
     self_overlap_node(t, i, v);
   });
-
-  // Rows by lower index: histogram, scan, scatter, sort each row.
-  buffer<std::int64_t> offsets(static_cast<std::size_t>(n + 1));
-  std::int64_t* off = offsets.data();
-  exec::for_each(exec, n + 1, [=](std::int64_t i) { off[i] = 0; });
-  const std::int64_t nl = std::int64_t(found.size());
-  exec::for_each_task(exec, nl, [=](std::int64_t l) {
-    lists[l].each([=](std::uint64_t key) { detail::count_relaxed(off + (key >> 32)); });
+  // Bucket b's pairs are output range [st[b], st[b + 1]).
+  buffer<std::int64_t> starts(static_cast<std::size_t>(nb + 1));
+  std::int64_t* st = starts.data();
+  exec::for_each(exec, nb, [=](std::int64_t b) {
+    std::int64_t m = 0;
+    for (int l = 0; l < p; ++l) m += lists[l].size(b);
+    st[b] = m;
   });
-  const std::int64_t total = exec::exclusive_scan(exec, off, off, n);
-  off[n] = total;
-  buffer<std::int64_t> cursor(static_cast<std::size_t>(n));
-  std::int64_t* cur = cursor.data();
-  exec::for_each(exec, n, [=](std::int64_t i) { cur[i] = off[i]; });
-  buffer<index_t> js(static_cast<std::size_t>(total));
-  index_t* j = js.data();
-  exec::for_each_task(exec, nl, [=](std::int64_t l) {
-    lists[l].each([=](std::uint64_t key) { j[detail::count_relaxed(cur + (key >> 32))] = index_t(key & 0xffffffffu); });
-    lists[l].chunks.clear();
-  });
-  exec::for_each(exec, n, [=](std::int64_t i) { std::sort(j + off[i], j + off[i + 1]); });
+  const std::int64_t total = exec::exclusive_scan(exec, st, st, nb);
+  st[nb] = total;
 
-  return detail::rows_to_pairs(exec, off, j, n);
+  // Each bucket: rows by lower index (a counting sort), each row sorted,
+  // written as pairs.
+  buffer<index_t> pairs(static_cast<std::size_t>(2 * total));
+  index_t* out = pairs.data();
+  const std::int64_t rows = std::int64_t(1) << shift;
+  struct bucket_scratch {
+    std::vector<std::int64_t> off;  // rows + 1 row offsets
+    std::vector<index_t> js;        // the bucket's higher indices by row
+  };
+  std::vector<bucket_scratch> scratch(static_cast<std::size_t>(p));
+  bucket_scratch* scr = scratch.data();
+  exec::for_each_uneven_tid(exec, nb, [=](std::int64_t b, int tid) {
+    const std::int64_t b0 = st[b], m = st[b + 1] - b0;
+    if (m == 0) return;
+    bucket_scratch& w = scr[tid];
+    if (w.js.size() < std::size_t(m)) w.js.resize(std::size_t(m));
+    w.off.assign(std::size_t(rows + 1), 0);
+    std::int64_t* off = w.off.data();
+    index_t* js = w.js.data();
+    const std::uint64_t base = std::uint64_t(b) << shift;
+    for (int l = 0; l < p; ++l) lists[l].each(b, [=](std::uint64_t key) { ++off[(key >> 32) - base + 1]; });
+    for (std::int64_t r = 0; r < rows; ++r) off[r + 1] += off[r];
+    for (int l = 0; l < p; ++l)
+      lists[l].each(b, [=](std::uint64_t key) { js[off[(key >> 32) - base]++] = index_t(key & 0xffffffffu); });
+    // off[r] is now the end of row r (the start of row r + 1).
+    std::int64_t begin = 0;
+    for (std::int64_t r = 0; r < rows; ++r) {
+      const std::int64_t end = off[r];
+      if (end - begin > 1) std::sort(js + begin, js + end);
+      const index_t i = index_t(base + std::uint64_t(r));
+      for (std::int64_t e = begin; e < end; ++e) {
+        out[2 * (b0 + e)] = i;
+        out[2 * (b0 + e) + 1] = js[e];
+      }
+      begin = end;
+    }
+  });
+  return pairs;
 }
 
 // For each query box [lower[q], upper[q]] (nq x 3 each, the tree's precision),

@@ -516,7 +516,7 @@ TEST(QueryOverlap, PairsMatchBruteForce) {
       for (std::size_t i = 0; i < std::size_t(n); ++i)
         for (std::size_t j = i + 1; j < std::size_t(n); ++j)
           if (boxes_touch(lo, hi, i, j)) expect.push_back({index_t(i), index_t(j)});
-      for (int threads : {1, 2}) {
+      for (int threads : {1, 2, 3}) {  // 3: bucket columns of a thread count that is no power of two
         const auto got = overlap_pairs(cpu{threads}, tree);
         ASSERT_EQ(got.size(), 2 * expect.size()) << "n=" << n << " size=" << size;
         for (std::size_t p = 0; p < expect.size(); ++p) {
