@@ -17,8 +17,8 @@
 //                  records the pair). FCL is single-threaded. Pair sets checked
 //                  equal.
 //   3. refit       every vertex moved by a small random offset: zorder::refit_vertices
-//                  with a kept refit_plan (and zorder::refit making its plan per call,
-//                  and the old counters pass) vs a full zorder::build_bvh of the moved
+//                  with a kept refit_plan (and zorder::refit without one: the build's
+//                  counters pass) vs a full zorder::build_bvh of the moved
 //                  mesh (and Embree's RTC_BUILD_QUALITY_REFIT commit for reference).
 //   4. kNN k = 8   zorder k-d tree (build_kdtree: the point BVH with
 //                  keep_ranges, bucketed leaves) vs nanoflann, the points
@@ -656,7 +656,10 @@ int main(int argc, char** argv) {
                     zorder::refit_vertices(ex, tree, plan, msrc.vertices, msrc.num_vertices);
                     return ms_since(c);
                   }, {}});
-    vs.push_back({"zorder refit (no plan kept)", [&] {
+    // Without a plan, refit is the build's validation pass and its bottom-up
+    // boxes pass with visit counters (detail/boxes.hpp propagate_boxes): the
+    // refit before plans existed.
+    vs.push_back({"zorder refit (no plan)", [&] {
                     auto c = clock_type::now();
                     zorder::refit(ex, tree, msrc);
                     return ms_since(c);
@@ -665,33 +668,6 @@ int main(int argc, char** argv) {
                     auto c = clock_type::now();
                     auto p2 = zorder::make_refit_plan(ex, tree, msrc);
                     return ms_since(c);  // p2 is freed after the clock
-                  }, {}});
-    // The refit before the plan (kept here for the before/after ratio): the
-    // build's validation pass, then its bottom-up boxes pass with visit
-    // counters over the moved triangles (detail/boxes.hpp propagate_boxes).
-    vs.push_back({"zorder refit, counters (old)", [&] {
-                    auto c = clock_type::now();
-                    const std::uint32_t fl = zorder::exec::reduce(
-                        ex, nf, std::uint32_t(0),
-                        [&](std::int64_t i) {
-                          std::uint32_t f;
-                          zorder::detail::checked_box(msrc, i, f);
-                          return f;
-                        },
-                        [](std::uint32_t a, std::uint32_t b) { return a | b; });
-                    if (fl) zorder::detail::throw_first_bad(msrc);
-                    zorder::buffer<std::uint32_t> visits(static_cast<std::size_t>(nf - 1));
-                    std::uint32_t* vis = visits.data();
-                    float* lo = tree.lower.data();
-                    float* hi = tree.upper.data();
-                    const zorder::index_t* ord = tree.order.data();
-                    const zorder::index_t* ch = tree.children.data();
-                    const zorder::index_t* par = tree.parent.data();
-                    const std::int64_t n = nf;
-                    zorder::exec::for_each_bottom_up(ex, n, par, vis, [=](std::int64_t i, auto visit) {
-                      zorder::propagate_boxes<float>(i, msrc, n, ord, ch, par, vis, lo, hi, visit);
-                    });
-                    return ms_since(c);
                   }, {}});
     vs.push_back({"zorder build_bvh (moved)", [&] {
                     auto c = clock_type::now();
@@ -724,24 +700,22 @@ int main(int argc, char** argv) {
     const auto fresh = zorder::build_bvh(ex, msrc);
     const zorder::bvh_timings& st = fresh.timings;
     std::printf("  one more build's stages (ms): bounds %.2f morton %.2f sort %.2f build %.2f boxes %.2f total %.2f "
-                "(the old refit = a validation pass + the boxes stage)\n",
+                "(refit without a plan = a validation pass + the boxes stage)\n",
                 st.bounds, st.morton, st.sort, st.build, st.boxes, st.total);
     std::printf("  SAH cost: refitted %.1f, rebuilt %.1f (ratio %.4f)\n", zorder::sah_cost(ex, tree),
                 zorder::sah_cost(ex, fresh), zorder::sah_cost(ex, tree) / zorder::sah_cost(ex, fresh));
     const variant& rv = *find(vs, "zorder refit_vertices (plan)");
-    const variant& rn = *find(vs, "zorder refit (no plan kept)");
-    const variant& ro = *find(vs, "zorder refit, counters (old)");
+    const variant& rn = *find(vs, "zorder refit (no plan)");
     const variant& rp = *find(vs, "zorder make_refit_plan (mesh)");
     const variant& rb = *find(vs, "zorder build_bvh (moved)");
     const double r = rv.s.best(), b = rb.s.best();
-    std::printf("  rebuild / refit: plan kept %.2fx (best/best), %.2fx (median/median); no plan kept %.2fx / %.2fx; "
-                "old counters pass %.2fx / %.2fx\n",
+    std::printf("  rebuild / refit: plan kept %.2fx (best/best), %.2fx (median/median); no plan (counters pass) %.2fx / "
+                "%.2fx; no plan / plan kept %.2fx / %.2fx\n",
                 b / r, rb.s.median() / rv.s.median(), b / rn.s.best(), rb.s.median() / rn.s.median(),
-                b / ro.s.best(), rb.s.median() / ro.s.median());
+                rn.s.best() / r, rn.s.median() / rv.s.median());
     note("refit T=%d: zorder refit_vertices (plan kept) %.2f ms, rebuild %.2f ms: %.2fx faster  [target >= 5x: %s]; "
-         "plan %.2f ms once; refit making its plan %.2f ms (%.2fx); old counters pass %.2f ms (%.2fx)",
-         T, r, b, b / r, b / r >= 5 ? "met" : "NOT met", rp.s.best(), rn.s.best(), b / rn.s.best(), ro.s.best(),
-         b / ro.s.best());
+         "plan %.2f ms once; refit without a plan (counters pass) %.2f ms (%.2fx)",
+         T, r, b, b / r, b / r >= 5 ? "met" : "NOT met", rp.s.best(), rn.s.best(), b / rn.s.best());
 #ifdef ZORDER_BENCH_EMBREE
     rtcReleaseGeometry(rg);
     rtcReleaseGeometry(lg);
