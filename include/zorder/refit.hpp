@@ -52,7 +52,8 @@ namespace zorder {
 template <class T>
 struct refit_plan {
   std::int64_t n = 0;
-  const index_t* children = nullptr;  // the tree's, to refuse another tree
+  const index_t* children = nullptr;  // the tree's, to refuse another tree ...
+  std::uint64_t fingerprint = 0;      // ... and a hash of some of its links (detail::topology_fingerprint)
   buffer<std::uint8_t> merges;        // (n,): internal nodes completing at sorted leaf i
   buffer<index_t> post;               // (n-1,): internal nodes in completion order
   buffer<index_t> run_post;           // (runs + 1,): first entry of post of each run of leaves
@@ -75,9 +76,23 @@ void check_tree(const bvh<T>& tree) {
     throw std::invalid_argument("tree: is empty or not built");
 }
 
+// A cheap check that a plan still matches the tree (buffer<>'s cache may
+// give a later tree the very block of an earlier one): 64 evenly spaced child
+// links hashed with n. Not a proof; the contract is one plan per build.
+template <class T>
+std::uint64_t topology_fingerprint(const bvh<T>& tree) {
+  std::uint64_t h = std::uint64_t(tree.n) * 0x9e3779b97f4a7c15ull;
+  const std::int64_t m = 2 * (tree.n - 1);
+  for (std::int64_t k = 0; m > 0 && k < 64; ++k) {
+    h ^= std::uint64_t(std::uint32_t(tree.children[std::size_t(k * m / 64)])) + 0x9e3779b97f4a7c15ull + (h << 6) +
+         (h >> 2);
+  }
+  return h;
+}
+
 template <class T>
 void check_plan(const bvh<T>& tree, const refit_plan<T>& plan) {
-  if (plan.n != tree.n || plan.children != tree.children.data())
+  if (plan.n != tree.n || plan.children != tree.children.data() || plan.fingerprint != topology_fingerprint(tree))
     throw std::invalid_argument("plan: was made for another tree (make_refit_plan after every build)");
 }
 
@@ -132,7 +147,7 @@ void refit_with_plan(const cpu& exec, bvh<T>& tree, const refit_plan<T>& plan, c
   buffer<int> deferred_n(static_cast<std::size_t>(runs));
   index_t* deferred = deferred_buf.data();
   int* dn = deferred_n.data();
-  exec::for_each_uneven(exec, runs, [=](std::int64_t r) {
+  exec::for_each_task(exec, runs, [=](std::int64_t r) {
     dn[r] = refit_leaf_run<T>(r * step, std::min(n, (r + 1) * step), n, merges, post + run_post[r], leaf_box, lo,
                               hi, deferred + r * refit_stack_size);
   });
@@ -155,6 +170,7 @@ refit_plan<T> make_refit_plan(const cpu& exec, const bvh<T>& tree) {
   refit_plan<T> plan;
   plan.n = n;
   plan.children = tree.children.data();
+  plan.fingerprint = detail::topology_fingerprint(tree);
   plan.merges = buffer<std::uint8_t>(static_cast<std::size_t>(n));
   plan.post = buffer<index_t>(static_cast<std::size_t>(std::max<std::int64_t>(n - 1, 0)));
   const std::int64_t runs = plan.runs(), step = refit_plan<T>::run_leaves;
@@ -171,7 +187,7 @@ refit_plan<T> make_refit_plan(const cpu& exec, const bvh<T>& tree) {
   const std::int64_t cap = step + refit_stack_size;
   buffer<index_t> scratch_buf(static_cast<std::size_t>(runs * cap));
   index_t* scratch = scratch_buf.data();
-  exec::for_each(exec, runs, [=](std::int64_t r) {
+  exec::for_each_task(exec, runs, [=](std::int64_t r) {
     index_t* out = scratch + r * cap;
     index_t s = 0;
     for (std::int64_t i = r * step; i < std::min(n, (r + 1) * step); ++i) {
@@ -182,7 +198,7 @@ refit_plan<T> make_refit_plan(const cpu& exec, const bvh<T>& tree) {
     rp[r] = s;
   });
   rp[runs] = index_t(exec::exclusive_scan(exec, rp, rp, runs));
-  exec::for_each(exec, runs, [=](std::int64_t r) {
+  exec::for_each_task(exec, runs, [=](std::int64_t r) {
     std::copy(scratch + r * cap, scratch + r * cap + (rp[r + 1] - rp[r]), post + rp[r]);
   });
   plan.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();

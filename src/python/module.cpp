@@ -100,7 +100,8 @@ struct PyBVH : either_precision<zorder::bvh> {
       if constexpr (std::is_same_v<T, float>) return plan_f; else return plan_d;
     }();
     const auto& t = std::get<zorder::bvh<T>>(tree);
-    if (!slot || slot->n != t.n || slot->children != t.children.data())
+    if (!slot || slot->n != t.n || slot->children != t.children.data() ||
+        slot->fingerprint != zorder::detail::topology_fingerprint(t))
       slot = std::make_unique<zorder::refit_plan<T>>(kind == "triangles" ? zorder::make_refit_plan(exec, t, mesh<T>())
                                                                          : zorder::make_refit_plan(exec, t));
     return *slot;

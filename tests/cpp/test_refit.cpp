@@ -225,6 +225,13 @@ TEST(RefitPlan, RefusesAnotherTreeAndBadFaces) {
   EXPECT_EQ(message([&] { refit_vertices(cpu{}, t, plan, p.data(), n); }).rfind("plan:", 0), 0u);  // no faces
   EXPECT_EQ(message([&] { refit(cpu{}, t, plan, point_source<float>{p.data(), n - 1}); }).rfind("primitives:", 0),
             0u);
+  {  // the same arrays with another topology (as when buffer<>'s cache hands a
+     // later build the block of an earlier one): refused too
+    auto w = build_bvh(cpu{}, point_source<float>{p.data(), n});
+    const auto wplan = make_refit_plan(cpu{}, w);
+    std::swap(w.children[0], w.children[1]);
+    EXPECT_EQ(message([&] { refit(cpu{}, w, wplan, point_source<float>{p.data(), n}); }).rfind("plan:", 0), 0u);
+  }
   std::vector<float> bad(p);
   bad[5] = INFINITY;
   const std::vector<float> before(t.lower.begin(), t.lower.end());

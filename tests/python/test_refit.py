@@ -109,3 +109,34 @@ def test_refit_bad_input():
     t = zorder.BVH.from_triangles(c, rng.integers(0, 50, (20, 3)))
     with pytest.raises(ValueError, match="^vertices: expected shape"):
         t.refit_triangles(c[:10])  # not the build's vertex count
+
+
+def test_repeated_refits_reuse_the_plan_and_stay_exact():
+    """The first refit makes the BVH's refit plan, later ones reuse it: every
+    refit equals the union reference, and a refused one (after the plan
+    exists) leaves the tree as it was, for every thread count."""
+    rng = np.random.default_rng(8)
+    v = rng.random((3000, 3))
+    f = rng.integers(0, 3000, (5000, 3))
+    t = zorder.BVH.from_triangles(v, f)
+    for step in range(3):
+        v = v + rng.normal(scale=0.01, size=v.shape)
+        t.refit_triangles(v, threads=1 + step % 2)
+        lo, hi = v[f].min(axis=1), v[f].max(axis=1)
+        rl, rh = union_reference(t, lo[t.order], hi[t.order])
+        np.testing.assert_array_equal(t.lower, rl)
+        np.testing.assert_array_equal(t.upper, rh)
+    before = (t.lower.copy(), t.upper.copy())
+    bad = v.copy()
+    bad[f[1234, 2], 0] = np.nan
+    with pytest.raises(ValueError, match="^vertices: triangle"):
+        t.refit_triangles(bad)
+    np.testing.assert_array_equal(t.lower, before[0])
+    np.testing.assert_array_equal(t.upper, before[1])
+    b = zorder.BVH.from_boxes(v, v + 0.01)
+    for th in (1, 2, 3):
+        c = v + rng.normal(scale=0.05, size=v.shape)
+        b.refit(c, c + 0.02, threads=th)
+        rl, rh = union_reference(b, c[b.order], (c + 0.02)[b.order])
+        np.testing.assert_array_equal(b.lower, rl)
+        np.testing.assert_array_equal(b.upper, rh)
