@@ -16,9 +16,10 @@
 //                  registerObjects + setup + self collide whose callback only
 //                  records the pair). FCL is single-threaded. Pair sets checked
 //                  equal.
-//   3. refit       every vertex moved by a small random offset: zorder::refit
-//                  vs a full zorder::build_bvh of the moved mesh (and Embree's
-//                  RTC_BUILD_QUALITY_REFIT commit for reference).
+//   3. refit       every vertex moved by a small random offset: zorder::refit_vertices
+//                  with a kept refit_plan (and zorder::refit without one: the build's
+//                  counters pass) vs a full zorder::build_bvh of the moved
+//                  mesh (and Embree's RTC_BUILD_QUALITY_REFIT commit for reference).
 //   4. kNN k = 8   zorder k-d tree (build_kdtree: the point BVH with
 //                  keep_ranges, bucketed leaves) vs nanoflann, the points
 //                  themselves as queries (bench_common.hpp, as bench_kdtree).
@@ -693,11 +694,27 @@ int main(int argc, char** argv) {
     if (!want("refit")) break;
     const zorder::cpu ex{T};
     auto tree = zorder::build_bvh(ex, src);
+    // The plan is made once per topology (a physics loop keeps it): timed
+    // on its own, and also a variant that makes it on every call.
+    auto plan = zorder::make_refit_plan(ex, tree, src);
     std::vector<variant> vs;
-    vs.push_back({"zorder refit", [&] {
+    vs.push_back({"zorder refit_vertices (plan)", [&] {
+                    auto c = clock_type::now();
+                    zorder::refit_vertices(ex, tree, plan, msrc.vertices, msrc.num_vertices);
+                    return ms_since(c);
+                  }, {}});
+    // Without a plan, refit is the build's validation pass and its bottom-up
+    // boxes pass with visit counters (detail/boxes.hpp propagate_boxes): the
+    // refit before plans existed.
+    vs.push_back({"zorder refit (no plan)", [&] {
                     auto c = clock_type::now();
                     zorder::refit(ex, tree, msrc);
                     return ms_since(c);
+                  }, {}});
+    vs.push_back({"zorder make_refit_plan (mesh)", [&] {
+                    auto c = clock_type::now();
+                    auto p2 = zorder::make_refit_plan(ex, tree, msrc);
+                    return ms_since(c);  // p2 is freed after the clock
                   }, {}});
     vs.push_back({"zorder build_bvh (moved)", [&] {
                     auto c = clock_type::now();
@@ -730,15 +747,22 @@ int main(int argc, char** argv) {
     const auto fresh = zorder::build_bvh(ex, msrc);
     const zorder::bvh_timings& st = fresh.timings;
     std::printf("  one more build's stages (ms): bounds %.2f morton %.2f sort %.2f build %.2f boxes %.2f total %.2f "
-                "(refit = a validation pass + the boxes stage)\n",
+                "(refit without a plan = a validation pass + the boxes stage)\n",
                 st.bounds, st.morton, st.sort, st.build, st.boxes, st.total);
     std::printf("  SAH cost: refitted %.1f, rebuilt %.1f (ratio %.4f)\n", zorder::sah_cost(ex, tree),
                 zorder::sah_cost(ex, fresh), zorder::sah_cost(ex, tree) / zorder::sah_cost(ex, fresh));
-    const double r = vs[0].s.best(), b = vs[1].s.best();
-    std::printf("  rebuild / refit: %.2fx (best/best), %.2fx (median/median)\n", b / r,
-                vs[1].s.median() / vs[0].s.median());
-    note("refit T=%d: zorder refit %.2f ms, rebuild %.2f ms: %.2fx faster  [target >= 5x: %s]", T, r, b, b / r,
-         b / r >= 5 ? "met" : "NOT met");
+    const variant& rv = *find(vs, "zorder refit_vertices (plan)");
+    const variant& rn = *find(vs, "zorder refit (no plan)");
+    const variant& rp = *find(vs, "zorder make_refit_plan (mesh)");
+    const variant& rb = *find(vs, "zorder build_bvh (moved)");
+    const double r = rv.s.best(), b = rb.s.best();
+    std::printf("  rebuild / refit: plan kept %.2fx (best/best), %.2fx (median/median); no plan (counters pass) %.2fx / "
+                "%.2fx; no plan / plan kept %.2fx / %.2fx\n",
+                b / r, rb.s.median() / rv.s.median(), b / rn.s.best(), rb.s.median() / rn.s.median(),
+                rn.s.best() / r, rn.s.median() / rv.s.median());
+    note("refit T=%d: zorder refit_vertices (plan kept) %.2f ms, rebuild %.2f ms: %.2fx faster  [target >= 5x: %s]; "
+         "plan %.2f ms once; refit without a plan (counters pass) %.2f ms (%.2fx)",
+         T, r, b, b / r, b / r >= 5 ? "met" : "NOT met", rp.s.best(), rn.s.best(), b / rn.s.best());
 #ifdef ZORDER_BENCH_EMBREE
     rtcReleaseGeometry(rg);
     rtcReleaseGeometry(lg);
