@@ -12,6 +12,7 @@
 
 #include "runner.hpp"
 #include "zorder/buffer.hpp"
+#include "zorder/detail/agglomerative.hpp"
 #include "zorder/detail/boxes.hpp"
 #include "zorder/detail/octree.hpp"
 #include "zorder/detail/radix_tree.hpp"
@@ -51,8 +52,31 @@ void boxes(simulated_cores& sim, const Source& prims, std::int64_t n, const inde
   });
 }
 
+// A bottom-up pass over n leaves with flagged shared counters, as
+// zorder::exec::for_each_bottom_up_flagged runs it: on real threads that very
+// function; simulated, as boxes() above (zero the counters, flag each group
+// boundary serially, one task per leaf).
+template <class Flag, class F>
+void bottom_up(const real_runner& run, std::int64_t n, std::uint32_t* visits, Flag flag, F f) {
+  zorder::exec::for_each_bottom_up_flagged(run.exec, n, visits, flag, f);
+}
+template <class Flag, class F>
+void bottom_up(simulated_cores& sim, std::int64_t n, std::uint32_t* visits, Flag flag, F f) {
+  sim.kernel(n - 1, [=](std::int64_t i) { visits[i] = 0; });
+  const int p = sim.groups();
+  sim.serial([&] {
+    for (int t = 1; t < p; ++t) {
+      std::int64_t b, e;
+      zorder::exec::chunk(n, p, t, b, e);
+      if (b > 0 && b < n) flag(b, visits);
+    }
+  });
+  sim.kernel(n, [=](std::int64_t i) { f(i, zorder::exec::cpu_visit{}); });
+}
+
 // The octree after the sort: dedup (steps 3-4) through dedup_run, then radix
-// (step 5) and conv (steps 6-7) through run, as in build_octree_bits.
+// (step 5 with the counts of step 6) and conv (the scan of step 6, step 7)
+// through run, as in build_octree_bits.
 template <int Bits, class T, class DedupRunner, class Runner>
 zorder::octree<T> octree(DedupRunner& dedup_run, Runner& run, const zorder::morton_code_t<Bits>* k,
                          const index_t* ord, std::int64_t n, zorder::morton_domain<T> dom, int L) {
@@ -77,47 +101,41 @@ zorder::octree<T> octree(DedupRunner& dedup_run, Runner& run, const zorder::mort
   cf[m] = index_t(n);
 
   const std::int64_t nr = 2 * m - 1;
-  buffer<index_t> rchildren(static_cast<std::size_t>(2 * (m - 1)));
-  buffer<index_t> rparent(static_cast<std::size_t>(nr));
   buffer<index_t> rfirst(static_cast<std::size_t>(m - 1)), rlast(static_cast<std::size_t>(m - 1));
+  buffer<index_t> rsplit(static_cast<std::size_t>(m - 1));
   buffer<std::int32_t> rdelta(static_cast<std::size_t>(m - 1));
-  index_t* rch = rchildren.data();
-  index_t* rpar = rparent.data();
+  buffer<index_t> cnt(static_cast<std::size_t>(nr));
+  buffer<std::uint32_t> visits(static_cast<std::size_t>(m - 1));
+  buffer<index_t> ends(static_cast<std::size_t>(2 * (m - 1)));
   index_t* rf = rfirst.data();
   index_t* rl = rlast.data();
+  index_t* rs = rsplit.data();
   std::int32_t* rd = rdelta.data();
-  rpar[0] = -1;
-  run.kernel(m - 1, [=](std::int64_t i) { zorder::build_radix_node<Bits>(i, cc, m, rch, rpar, {}, rf, rl, rd); });
-
-  buffer<index_t> cnt(static_cast<std::size_t>(nr));
-  buffer<std::int64_t> off(static_cast<std::size_t>(nr));
   index_t* cn = cnt.data();
+  std::uint32_t* vis = visits.data();
+  index_t* end = ends.data();
+  bottom_up(
+      run, m, vis,
+      [=](std::int64_t b, std::uint32_t* v) {
+        zorder::flag_shared_splits<Bits>(b, cc, m, v, zorder::exec::shared_visit_bit);
+      },
+      [=](std::int64_t i, auto visit) {
+        zorder::octree_radix_leaf<Bits>(i, cc, m, L, vis, end, rf, rl, rs, rd, cn, visit);
+      });
+
+  buffer<std::int64_t> off(static_cast<std::size_t>(nr));
   std::int64_t* of = off.data();
-  run.kernel(nr, [=](std::int64_t r) { cn[r] = zorder::count_octree_nodes(r, m, rpar, rd, L); });
   const std::int64_t M = run.scan(cn, of, nr);
   t.allocate_nodes(M);
-  index_t* och = t.children.data();
-  run.kernel(8 * M, [=](std::int64_t i) { och[i] = -1; });
-  std::int8_t* olev = t.level.data();
-  std::uint64_t* ocode = t.code.data();
-  index_t* opar = t.parent.data();
-  index_t* ofirst = t.first.data();
-  index_t* ocount = t.count.data();
-  T* olo = t.lower.data();
-  T* ohi = t.upper.data();
-  run.kernel(nr, [=](std::int64_t r) {
-    zorder::emit_octree_nodes<Bits, T>(r, m, rpar, rd, rf, rl, cn, of, cc, cf, dom, L, olev, ocode, opar, och, ofirst,
-                                       ocount, olo, ohi);
-  });
-  std::uint8_t* leaf = t.is_leaf.data();
-  run.kernel(M, [=](std::int64_t o) { leaf[o] = olev[o] == L; });
   t.point_leaf = buffer<index_t>(static_cast<std::size_t>(n));
-  index_t* pl = t.point_leaf.data();
-  run.kernel(n, [=](std::int64_t i) {
-    const std::int64_t u = ps[i] + fl[i] - 1;
-    const std::int64_t r = m - 1 + u;
-    pl[ord[i]] = index_t(of[r] + cn[r] - 1);
+  const zorder::octree_radix_view<Bits> view{m, cc, cf, rf, rl, rs, rd, cn, of};
+  const zorder::octree_out<T> out{t.level.data(), t.code.data(), t.parent.data(), t.children.data(), t.first.data(),
+                                  t.count.data(),  t.lower.data(), t.upper.data(), t.is_leaf.data()};
+  run.kernel((m + 63) / 64, [=](std::int64_t k) {  // exec::for_each_block(m, 64)
+    zorder::emit_octree_edges<Bits, T>(64 * k, 64 * k + 64 < m ? 64 * k + 64 : m, view, dom, L, out);
   });
+  index_t* pl = t.point_leaf.data();
+  run.kernel(n, [=](std::int64_t i) { zorder::octree_point_leaf(i, m, fl, ps, ord, cn, of, pl); });
   return t;
 }
 

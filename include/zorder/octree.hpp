@@ -3,7 +3,11 @@
 // unique codes -> count octree nodes per radix edge and allocate them with one
 // prefix sum -> link each node to its parent. Every step is one data-parallel
 // pass of an element function (include/zorder/detail/octree.hpp); nothing
-// walks the tree level by level.
+// walks the tree level by level. The radix tree is built bottom-up (Apetrei
+// 2014, one task per unique cell, as the BVH's default builder) and counts the
+// octree nodes of its edges as it goes; the last pass writes each node whole
+// (its children row gathered from below), so nothing is preset or scattered
+// twice.
 //
 // The node set is exactly every cell at levels 0..max_level that holds at
 // least one point. Node 0 is the root; the nodes of a chain between two radix
@@ -18,8 +22,8 @@
 
 #include "zorder/buffer.hpp"
 #include "zorder/bvh.hpp"
+#include "zorder/detail/agglomerative.hpp"
 #include "zorder/detail/octree.hpp"
-#include "zorder/detail/radix_tree.hpp"
 #include "zorder/exec/cpu.hpp"
 
 namespace zorder {
@@ -97,59 +101,62 @@ void build_octree_bits(const cpu& exec, const Source& prims, octree<T>& t,
   cf[m] = index_t(n);
   t.timings.dedup = ms_since(clock);
 
-  // (5) radix tree over the unique codes, keeping ranges and prefix lengths.
+  // (5) radix tree over the unique codes, keeping ranges, splits and prefix
+  // lengths, and (6) the octree nodes per radix edge, in the same task.
   const std::int64_t nr = 2 * m - 1;  // radix nodes
-  buffer<index_t> rchildren(static_cast<std::size_t>(2 * (m - 1)));
-  buffer<index_t> rparent(static_cast<std::size_t>(nr));
   buffer<index_t> rfirst(static_cast<std::size_t>(m - 1)), rlast(static_cast<std::size_t>(m - 1));
+  buffer<index_t> rsplit(static_cast<std::size_t>(m - 1));
   buffer<std::int32_t> rdelta(static_cast<std::size_t>(m - 1));
-  index_t* rch = rchildren.data();
-  index_t* rpar = rparent.data();
+  buffer<index_t> cnt(static_cast<std::size_t>(nr));
   index_t* rf = rfirst.data();
   index_t* rl = rlast.data();
+  index_t* rs = rsplit.data();
   std::int32_t* rd = rdelta.data();
-  rpar[0] = -1;
-  exec::for_each(exec, m - 1, [=](std::int64_t i) { build_radix_node<Bits>(i, cc, m, rch, rpar, {}, rf, rl, rd); });
+  index_t* cn = cnt.data();
+  {
+    buffer<std::uint32_t> visits(static_cast<std::size_t>(m - 1));  // scratch, freed before the nodes
+    buffer<index_t> ends(static_cast<std::size_t>(2 * (m - 1)));
+    std::uint32_t* vis = visits.data();
+    index_t* end = ends.data();
+    exec::for_each_bottom_up_flagged(
+        exec, m, vis,
+        [=](std::int64_t b, std::uint32_t* v) { flag_shared_splits<Bits>(b, cc, m, v, exec::shared_visit_bit); },
+        [=](std::int64_t i, auto visit) {
+          octree_radix_leaf<Bits>(i, cc, m, L, vis, end, rf, rl, rs, rd, cn, visit);
+        });
+  }
   t.timings.build = ms_since(clock);
 
-  // (6) octree nodes per radix edge, allocated by a prefix sum.
-  buffer<index_t> cnt(static_cast<std::size_t>(nr));
+  // (6) allocate the nodes by a prefix sum over the edges.
   buffer<std::int64_t> off(static_cast<std::size_t>(nr));
-  index_t* cn = cnt.data();
   std::int64_t* of = off.data();
-  exec::for_each(exec, nr, [=](std::int64_t r) { cn[r] = count_octree_nodes(r, m, rpar, rd, L); });
   const std::int64_t M = exec::exclusive_scan(exec, cn, of, nr);
   if (M >= std::int64_t(1) << 31)
     throw std::invalid_argument("points: the octree would have " + std::to_string(M) +
                                 " nodes, more than int32 node numbers allow; lower max_level");
   check_memory(octree_node_bytes(n, M, sizeof(T)), "points", "the nodes of an octree", n);
 
-  // (7) emit the nodes and link parents (and children), then each point's leaf.
+  // (7) emit the nodes of every edge, linked, and each point's leaf.
   t.allocate_nodes(M);
-  index_t* och = t.children.data();
-  exec::for_each(exec, 8 * M, [=](std::int64_t i) { och[i] = -1; });
+  t.point_leaf = buffer<index_t>(static_cast<std::size_t>(n));
   std::int8_t* olev = t.level.data();
   std::uint64_t* ocode = t.code.data();
   index_t* opar = t.parent.data();
+  index_t* och = t.children.data();
   index_t* ofirst = t.first.data();
   index_t* ocount = t.count.data();
   T* olo = t.lower.data();
   T* ohi = t.upper.data();
-  const morton_domain<T> dom = t.domain;
-  exec::for_each(exec, nr, [=](std::int64_t r) {
-    emit_octree_nodes<Bits, T>(r, m, rpar, rd, rf, rl, cn, of, cc, cf, dom, L, olev, ocode, opar, och, ofirst,
-                               ocount, olo, ohi);
-  });
-  std::uint8_t* leaf = t.is_leaf.data();
-  exec::for_each(exec, M, [=](std::int64_t o) { leaf[o] = olev[o] == L; });
-  t.point_leaf = buffer<index_t>(static_cast<std::size_t>(n));
+  std::uint8_t* oleaf = t.is_leaf.data();
   index_t* pl = t.point_leaf.data();
   const index_t* ord = t.order.data();
-  exec::for_each(exec, n, [=](std::int64_t i) {
-    const std::int64_t u = ps[i] + fl[i] - 1;  // the unique cell of sorted point i
-    const std::int64_t r = m - 1 + u;          // its radix leaf, whose edge ends in the octree leaf
-    pl[ord[i]] = index_t(of[r] + cn[r] - 1);
+  const morton_domain<T> dom = t.domain;
+  const octree_radix_view<Bits> view{m, cc, cf, rf, rl, rs, rd, cn, of};
+  const octree_out<T> out{olev, ocode, opar, och, ofirst, ocount, olo, ohi, oleaf};
+  exec::for_each_block(exec, m, 64, [=](std::int64_t b, std::int64_t e) {
+    emit_octree_edges<Bits, T>(b, e, view, dom, L, out);
   });
+  exec::for_each(exec, n, [=](std::int64_t i) { octree_point_leaf(i, m, fl, ps, ord, cn, of, pl); });
   t.timings.convert = ms_since(clock);
 }
 

@@ -8,6 +8,7 @@
 #include <random>
 #include <vector>
 
+#include "zorder/detail/bits.hpp"
 #include "zorder/exec/cpu.hpp"
 
 using namespace zorder;
@@ -63,4 +64,40 @@ TEST(Primitives, ReduceAndScanMatchSerial) {
       EXPECT_TRUE(std::all_of(hits.begin(), hits.end(), [](int h) { return h == 1; }));
     }
   }
+}
+
+// for_each_block covers [0, n) once, in blocks of the given size (the last one
+// shorter), each block whole on one thread; ctz finds every set bit.
+TEST(Primitives, ForEachBlockCoversOnceInWholeBlocks) {
+  for (std::int64_t n : {0, 1, 63, 64, 65, 2047, 2048, 100003})
+    for (std::int64_t block : {1, 7, 64})
+      for (int threads : {1, 2, 3}) {
+        std::vector<int> hits(static_cast<std::size_t>(n), 0);
+        std::vector<std::int64_t> bad;
+        exec::for_each_block(cpu{threads}, n, block, [&](std::int64_t b, std::int64_t e) {
+          if (b % block != 0 || e != std::min(n, b + block) || e <= b) {
+#pragma omp critical
+            bad.push_back(b);
+          }
+          for (std::int64_t i = b; i < e; ++i) hits[i] += 1;
+        });
+        EXPECT_TRUE(bad.empty()) << "n=" << n << " block=" << block;
+        EXPECT_TRUE(std::all_of(hits.begin(), hits.end(), [](int h) { return h == 1; })) << "n=" << n;
+      }
+}
+
+TEST(Bits, CtzFindsEverySetBit) {
+  std::mt19937_64 rng(3);
+  for (int r = 0; r < 1000; ++r) {
+    std::uint64_t x = rng() & rng(), seen = 0;
+    for (std::uint64_t y = x; y; y &= y - 1) {
+      const int k = detail::ctz(y);
+      ASSERT_TRUE((y >> k) & 1);
+      ASSERT_EQ(y & ((std::uint64_t(1) << k) - 1), 0u);
+      seen |= std::uint64_t(1) << k;
+    }
+    ASSERT_EQ(seen, x);
+  }
+  EXPECT_EQ(detail::ctz(std::uint64_t(1) << 63), 63);
+  EXPECT_EQ(detail::ctz(1), 0);
 }

@@ -41,17 +41,20 @@ template __global__ void pipeline<63, float, zorder::point_source<float>>(
 template <int Bits, class T>
 __global__ void trees(const zorder::morton_code_t<Bits>* codes, std::int64_t n, std::int32_t* flag,
                       const zorder::index_t* pos, zorder::morton_code_t<Bits>* cell_code, zorder::index_t* cell_first,
-                      const zorder::index_t* parent, const std::int32_t* delta, zorder::index_t* count,
-                      std::int8_t* axis, T* value, zorder::morton_domain<T> dom) {
+                      std::uint32_t* visits, zorder::index_t* ends, zorder::index_t* range, std::int32_t* delta,
+                      zorder::index_t* count, const std::int64_t* offset, std::int8_t* axis, T* value,
+                      zorder::morton_domain<T> dom) {
   const std::int64_t i = std::int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
   if (i >= n) return;
   flag[i] = zorder::flag_unique<Bits>(i, codes, 5);
   zorder::compact_unique<Bits>(i, codes, flag, pos, 5, cell_code, cell_first);
-  count[i] = zorder::count_octree_nodes(i, n, parent, delta, 5);
+  zorder::octree_radix_leaf<Bits>(i, cell_code, n, 5, visits, ends, range, range, range, delta, count);
   if (i < n - 1) zorder::kd_split<Bits, T>(i, codes, delta, dom, axis, value);
-  zorder::emit_octree_nodes<Bits, T>(i, n, parent, delta, pos, pos, count, reinterpret_cast<const std::int64_t*>(codes),
-                                     cell_code, cell_first, dom, 5, axis, reinterpret_cast<std::uint64_t*>(flag),
-                                     count, count, count, count, value, value);
+  const zorder::octree_radix_view<Bits> v{n, cell_code, cell_first, range, range, range, delta, count, offset};
+  const zorder::octree_out<T> out{axis,  reinterpret_cast<std::uint64_t*>(flag), range, range, range, range,
+                                  value, value, reinterpret_cast<std::uint8_t*>(axis)};
+  zorder::emit_octree_edges<Bits, T>(64 * i, 64 * i + 64 < n ? 64 * i + 64 : n, v, dom, 5, out);
+  zorder::octree_point_leaf(i, n, flag, pos, pos, count, offset, range);
 }
 
 template <class T>
@@ -99,13 +102,13 @@ template __global__ void triangle_queries<double>(zorder::tree_view<double>, zor
                                                   zorder::index_t*, double*, zorder::index_t*, std::int64_t*);
 
 template __global__ void trees<30, float>(const std::uint32_t*, std::int64_t, std::int32_t*, const zorder::index_t*,
-                                          std::uint32_t*, zorder::index_t*, const zorder::index_t*,
-                                          const std::int32_t*, zorder::index_t*, std::int8_t*, float*,
-                                          zorder::morton_domain<float>);
+                                          std::uint32_t*, zorder::index_t*, std::uint32_t*, zorder::index_t*,
+                                          zorder::index_t*, std::int32_t*, zorder::index_t*, const std::int64_t*,
+                                          std::int8_t*, float*, zorder::morton_domain<float>);
 template __global__ void trees<63, double>(const std::uint64_t*, std::int64_t, std::int32_t*, const zorder::index_t*,
-                                           std::uint64_t*, zorder::index_t*, const zorder::index_t*,
-                                           const std::int32_t*, zorder::index_t*, std::int8_t*, double*,
-                                           zorder::morton_domain<double>);
+                                           std::uint64_t*, zorder::index_t*, std::uint32_t*, zorder::index_t*,
+                                           zorder::index_t*, std::int32_t*, zorder::index_t*, const std::int64_t*,
+                                           std::int8_t*, double*, zorder::morton_domain<double>);
 template __global__ void queries<float>(zorder::tree_view<float>, const double*, std::int64_t, double*,
                                         zorder::index_t*, std::int64_t*);
 template __global__ void queries<double>(zorder::tree_view<double>, const double*, std::int64_t, double*,

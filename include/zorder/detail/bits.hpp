@@ -1,4 +1,4 @@
-// zorder — count-leading-zeros on every backend (CUDA __clz/__clzll, GCC/Clang
+// zorder — count-leading (and trailing) zeros on every backend (CUDA __clz/__clzll, GCC/Clang
 // builtins, MSVC intrinsics). Arguments are never zero where these are called.
 #pragma once
 
@@ -33,6 +33,19 @@ ZORDER_HD int clz(std::uint64_t x) {
   return 63 - static_cast<int>(r);
 #else
   return __builtin_clzll(x);
+#endif
+}
+
+// Count trailing zeros of a nonzero 64-bit word.
+ZORDER_HD int ctz(std::uint64_t x) {
+#if defined(__CUDA_ARCH__)
+  return __ffsll(static_cast<long long>(x)) - 1;
+#elif defined(_MSC_VER)
+  unsigned long r;
+  _BitScanForward64(&r, x);
+  return static_cast<int>(r);
+#else
+  return __builtin_ctzll(x);
 #endif
 }
 

@@ -59,6 +59,23 @@ void for_each(const cpu& c, std::int64_t n, F f) {
   for (std::int64_t i = 0; i < n; ++i) f(i);
 }
 
+// f(b, e) for the consecutive blocks [b, e) of `block` indices that cover
+// [0, n) (the last may be shorter), split over the threads as for_each splits
+// indices: for passes that handle a block at once (e.g. test 64 indices into
+// a bit mask, then visit the set bits).
+template <class F>
+void for_each_block(const cpu& c, std::int64_t n, std::int64_t block, F f) {
+  const std::int64_t blocks = (n + block - 1) / block;
+  const int p = thread_count(c);
+  auto one = [&](std::int64_t k) { f(k * block, std::min(n, (k + 1) * block)); };
+  if (p == 1 || n < 2048) {
+    for (std::int64_t k = 0; k < blocks; ++k) one(k);
+    return;
+  }
+#pragma omp parallel for num_threads(p) schedule(static)
+  for (std::int64_t k = 0; k < blocks; ++k) one(k);
+}
+
 // f(i) for each of a few (m) large tasks, in parallel however few they are.
 template <class F>
 void for_each_task(const cpu& c, std::int64_t m, F f) {
