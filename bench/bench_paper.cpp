@@ -15,6 +15,7 @@
 //
 // Usage: bench_paper [--raw DIR] [--meshes a,b,..] [--synthetic N] [--repeats R]
 //                    [--threads 1,2] [--bits 30,63] [--cores 1,2,4,..] [--out FILE.json]
+//                    [--octree-only]  (skip the BVH columns' runs: they print 0)
 // Meshes are raw stems <DIR>/<name>.vertices.f32 / .faces.i32 (bench/mesh_io.hpp;
 // bench/run_all.sh writes them to build/raw from /work/shared/data/*.npz);
 // missing ones are skipped. --synthetic N: one random triangle soup instead
@@ -40,6 +41,8 @@ namespace {
 
 using clk = std::chrono::steady_clock;
 using zorder::index_t;
+
+bool octree_only = false;  // --octree-only: time only the octree columns (more repeats in the same time)
 
 double ms_since(clk::time_point t0) { return std::chrono::duration<double, std::milli>(clk::now() - t0).count(); }
 
@@ -176,22 +179,26 @@ int run_mesh(const std::string& name, const bench::mesh& m, const std::vector<in
     std::vector<double> radix, boxes, gar, gar1, gboxes, dedup, rc, zdedup, zlev, zasm;
     for (int r = 0; r <= repeats; ++r) {
       const bool keep = r > 0;  // r == 0: warm-up
-      const auto ours = zorder::build_bvh(zorder::cpu{t}, tri, bo);
       baselines::real_runner run{zorder::cpu{t}};
-      auto t0 = clk::now();
-      const auto h = baselines::garanzha::build<Bits>(run, codes_of<Bits>(ours), n);
-      const double g = ms_since(t0);
-      t0 = clk::now();
-      zorder::buffer<float> lo(std::size_t(3 * (2 * n - 1))), hi(std::size_t(3 * (2 * n - 1)));
-      baselines::garanzha::boxes(run, tri, ours.order.data(), h, lo.data(), hi.data());
-      const double gb = ms_since(t0);
-      t0 = clk::now();
-      const auto h1 = baselines::garanzha::build<Bits>(run, codes_of<Bits>(ours), n, 1);
-      const double g1 = ms_since(t0);
+      zorder::bvh<float> ours;
+      double g = 0, gb = 0, g1 = 0;
+      if (!octree_only) {
+        ours = zorder::build_bvh(zorder::cpu{t}, tri, bo);
+        auto t0 = clk::now();
+        const auto h = baselines::garanzha::build<Bits>(run, codes_of<Bits>(ours), n);
+        g = ms_since(t0);
+        t0 = clk::now();
+        zorder::buffer<float> lo(std::size_t(3 * (2 * n - 1))), hi(std::size_t(3 * (2 * n - 1)));
+        baselines::garanzha::boxes(run, tri, ours.order.data(), h, lo.data(), hi.data());
+        gb = ms_since(t0);
+        t0 = clk::now();
+        const auto h1 = baselines::garanzha::build<Bits>(run, codes_of<Bits>(ours), n, 1);
+        g1 = ms_since(t0);
+        (void)h1;
+      }
       const auto oct = zorder::build_octree(zorder::cpu{t}, pts, oo);
       baselines::zhou::timings zt;
       const auto z = baselines::zhou::build<Bits, float>(run, run, ck, cbvh.order.data(), n, cbvh.domain, L, &zt);
-      (void)h1;
       (void)z;
       if (!keep) continue;
       radix.push_back(ours.timings.build);
@@ -304,10 +311,11 @@ int main(int argc, char** argv) {
     else if (a == "--bits") bits = parse_ints(next());
     else if (a == "--cores") cores = parse_ints(next());
     else if (a == "--out") out = next();
+    else if (a == "--octree-only") octree_only = true;
     else {
       std::fprintf(stderr,
                    "usage: %s [--raw DIR] [--meshes a,b] [--synthetic N] [--repeats R] [--threads 1,2]"
-                   " [--bits 30,63] [--cores 1,2,4] [--out FILE.json]\n",
+                   " [--bits 30,63] [--cores 1,2,4] [--out FILE.json] [--octree-only]\n",
                    argv[0]);
       return 2;
     }
