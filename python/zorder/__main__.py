@@ -131,8 +131,8 @@ def cmd_bench(args) -> int:
     if args.tree == "bvh":
         print("stages as in Karras 2012 Table 1: bounds (domain + validation), morton, sort, build (radix tree), boxes;")
     else:
-        print("stages as in Karras 2012 Table 2: bounds, morton, sort, dedup (flag + compact), build (radix tree), "
-              "convert (count, scan, link);")
+        print("stages as in Karras 2012 Table 2: bounds, morton, sort, dedup (flag + compact), "
+              "build (radix tree, counting the octree nodes per edge), convert (scan, write and link the nodes);")
     print("'cold total' is the first build of each row, before freed memory could be reused")
     for path in files:
         geom = io.load(path)
