@@ -125,18 +125,36 @@ INSTANTIATE_TEST_SUITE_P(Inputs, OctreeOracle,
                                             ::testing::Values<std::int64_t>(1, 2, 3, 100, 4097)));
 
 TEST(Octree, IdenticalForEveryThreadCount) {
+  // The bottom-up radix pass shares counters between threads only along flagged
+  // paths, and the emit pass writes parents across blocks: every array must
+  // come out the same for any thread count, at full depth and with many
+  // points per cell (max_level 6), with 30- and 63-bit codes.
   const auto p = ref::make_points<float>(ref::dist::clustered, 100000, 8);
   const point_source<float> src{p.data(), 100000};
-  const auto a = build_octree(cpu{1}, src);
-  for (int threads : {2, 3}) {
-    const auto b = build_octree(cpu{threads}, src);
-    ASSERT_EQ(a.num_nodes, b.num_nodes);
-    EXPECT_TRUE(std::equal(a.children.begin(), a.children.end(), b.children.begin()));
-    EXPECT_TRUE(std::equal(a.parent.begin(), a.parent.end(), b.parent.begin()));
-    EXPECT_TRUE(std::equal(a.code.begin(), a.code.end(), b.code.begin()));
-    EXPECT_TRUE(std::equal(a.point_leaf.begin(), a.point_leaf.end(), b.point_leaf.begin()));
-    EXPECT_TRUE(std::equal(a.lower.begin(), a.lower.end(), b.lower.begin()));
-  }
+  for (int bits : {30, 63})
+    for (int max_level : {-1, 6}) {
+      octree_options o;
+      o.morton_bits = bits;
+      o.max_level = max_level;
+      const auto a = build_octree(cpu{1}, src, o);
+      for (int threads : {2, 3, 4}) {
+        const auto b = build_octree(cpu{threads}, src, o);
+        ASSERT_EQ(a.num_nodes, b.num_nodes);
+        auto same = [](const auto& x, const auto& y) {
+          return x.size() == y.size() && std::equal(x.begin(), x.end(), y.begin());
+        };
+        EXPECT_TRUE(same(a.children, b.children)) << bits << " " << max_level << " " << threads;
+        EXPECT_TRUE(same(a.parent, b.parent));
+        EXPECT_TRUE(same(a.code, b.code));
+        EXPECT_TRUE(same(a.level, b.level));
+        EXPECT_TRUE(same(a.first, b.first));
+        EXPECT_TRUE(same(a.count, b.count));
+        EXPECT_TRUE(same(a.is_leaf, b.is_leaf));
+        EXPECT_TRUE(same(a.point_leaf, b.point_leaf));
+        EXPECT_TRUE(same(a.lower, b.lower));
+        EXPECT_TRUE(same(a.upper, b.upper));
+      }
+    }
 }
 
 TEST(Octree, BadMaxLevel) {
