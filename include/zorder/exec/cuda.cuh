@@ -94,6 +94,17 @@ void for_each_uneven(const cuda& c, std::int64_t n, F f) {
   for_each(c, n, f);
 }
 
+// f(b, e) for the consecutive blocks [b, e) of `block` indices covering
+// [0, n): one GPU thread per block.
+template <class F>
+void for_each_block(const cuda& c, std::int64_t n, std::int64_t block, F f) {
+  const std::int64_t blocks = (n + block - 1) / block;
+  for_each(c, blocks, [=] __device__(std::int64_t k) {
+    const std::int64_t b = k * block, e = b + block < n ? b + block : n;
+    f(b, e);
+  });
+}
+
 template <class U>
 U load(const cuda& c, const U* p) {
   return detail::read_back(p, c.stream);
