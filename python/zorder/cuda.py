@@ -110,6 +110,30 @@ class DeviceBVH:
         as device arrays, equal to the CPU's."""
         return _radius(self._core, "points", points, r, return_sorted, "radius")
 
+    def _rays(self, origins, directions, tmin, tmax, any_hit):
+        import numpy as np
+
+        dt = np.dtype(self._core.dtype)
+        if _validate.is_cuda_array(origins) or _validate.is_cuda_array(directions):
+            o, d = origins, directions
+        else:
+            o = _validate.coords("origins", origins, dtype=None)
+            o = np.ascontiguousarray(o, dtype=dt)
+            d = np.ascontiguousarray(_validate.coords("directions", directions), dtype=dt)
+            if d.shape != o.shape:
+                raise ValueError(f"directions: shape {d.shape} differs from origins' {o.shape}")
+        return _call(self._core.rays, "origins/directions", o, d, float(tmin), float(tmax), any_hit)
+
+    def raycast(self, origins, directions, *, tmin: float = 0.0, tmax: float = float("inf")):
+        """:meth:`zorder.BVH.raycast` on the GPU, one thread per ray: ``(t, prim,
+        u, v)`` device arrays, equal to the CPU's. Rays in the tree's dtype,
+        numpy (copied) or CUDA arrays."""
+        return self._rays(origins, directions, tmin, tmax, False)
+
+    def occluded(self, origins, directions, *, tmin: float = 0.0, tmax: float = float("inf")):
+        """:meth:`zorder.BVH.occluded` on the GPU: (R,) uint8 device array."""
+        return self._rays(origins, directions, tmin, tmax, True)
+
     def cpu(self):
         """The same tree as a host :class:`zorder.BVH` (a copy), with every query."""
         from .bvh import BVH

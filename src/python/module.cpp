@@ -438,6 +438,32 @@ nb::object cuda_radius(const pycuda::DeviceBVH& s, const X& x, radii_in r, bool 
                         pycuda::device_owned(std::move(l.indices), total, 0));
 }
 
+// Rays on the GPU, in the tree's dtype: closest hits (t, prim, u, v) or
+// any-hit flags, device arrays. The packed scene is made for the call.
+template <class T, class X>
+nb::object cuda_rays(const pycuda::DeviceBVH& s, const X& origins, const X& directions, double tmin, double tmax,
+                     bool any_hit) {
+  const auto* tree = std::get_if<zorder::device_bvh<T>>(&s.tree);
+  if (!tree) throw std::invalid_argument("origins: rays must have the tree's dtype");
+  if (s.kind != "triangles") throw std::invalid_argument("raycast: needs a BVH built from triangles, this one is over " + s.kind);
+  if (origins.shape(0) != directions.shape(0)) throw std::invalid_argument("directions: must have as many rows as origins");
+  nb::gil_scoped_release release;
+  pycuda::device_input<T> o(origins), d(directions);
+  const std::int64_t nr = std::int64_t(o.rows);
+  const auto scene = zorder::make_ray_scene(zorder::cuda{}, *tree, s.device_mesh<T>());
+  if (any_hit) {
+    auto hit = zorder::occluded(zorder::cuda{}, scene, o.ptr, d.ptr, nr, T(tmin), T(tmax));
+    nb::gil_scoped_acquire acquire;
+    return pycuda::device_owned(std::move(hit), std::size_t(nr), 0);
+  }
+  auto h = zorder::raycast(zorder::cuda{}, scene, o.ptr, d.ptr, nr, T(tmin), T(tmax));
+  nb::gil_scoped_acquire acquire;
+  return nb::make_tuple(pycuda::device_owned(std::move(h.t), std::size_t(nr), 0),
+                        pycuda::device_owned(std::move(h.prim), std::size_t(nr), 0),
+                        pycuda::device_owned(std::move(h.u), std::size_t(nr), 0),
+                        pycuda::device_owned(std::move(h.v), std::size_t(nr), 0));
+}
+
 template <class X>
 nb::object cuda_kd_knn(const pycuda::DeviceKDTree& s, const X& x, std::int64_t k, double bound) {
   nb::gil_scoped_release release;
@@ -827,7 +853,11 @@ NB_MODULE(_core, m) {
         .def("nearest", &cuda_nearest<queries_in>, "x"_a, "k"_a, "distance_upper_bound"_a)
         .def("nearest", &cuda_nearest<pycuda::device_coords<double>>, "x"_a, "k"_a, "distance_upper_bound"_a)
         .def("radius", &cuda_radius<queries_in>, "x"_a, "r"_a, "sorted"_a)
-        .def("radius", &cuda_radius<pycuda::device_coords<double>>, "x"_a, "r"_a, "sorted"_a);
+        .def("radius", &cuda_radius<pycuda::device_coords<double>>, "x"_a, "r"_a, "sorted"_a)
+        .def("rays", &cuda_rays<float, pycuda::host_coords<float>>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a)
+        .def("rays", &cuda_rays<float, pycuda::device_coords<float>>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a)
+        .def("rays", &cuda_rays<double, pycuda::host_coords<double>>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a)
+        .def("rays", &cuda_rays<double, pycuda::device_coords<double>>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a);
     auto dkd = nb::class_<pycuda::DeviceKDTree>(m, "DeviceKDTreeCore");
     device_tree_arrays(dkd, [](auto& k) -> auto& { return k.tree; });
     dkd.def_prop_ro("split_axis", [](const pycuda::DeviceKDTree& s) {

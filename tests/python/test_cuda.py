@@ -152,6 +152,21 @@ def test_queries_on_the_gpu_equal_cpu(kind, bunny):
 
 
 @needs_gpu
+def test_rays_on_the_gpu_equal_cpu(bunny):
+    v, f = bunny
+    host, dev = zorder.BVH.from_triangles(v, f), zorder.BVH.from_triangles(v, f, device="cuda")
+    r = np.random.default_rng(7)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    c = (lo + hi) / 2
+    o = (c + r.normal(size=(5000, 3)) * np.linalg.norm(hi - lo)).astype(v.dtype)
+    d = (r.uniform(lo, hi, (5000, 3)) - o).astype(v.dtype)
+    a = host.raycast(o, d)
+    t, prim, uu, vv = (to_host(x) for x in dev.raycast(o, d))
+    assert same(a.t, t) and same(a.prim, prim) and same(a.u, uu) and same(a.v, vv)
+    assert same(host.occluded(o, d).astype(np.uint8), to_host(dev.occluded(o, d)))
+
+
+@needs_gpu
 def test_kdtree_queries_on_the_gpu_equal_cpu():
     p = rng_points(30_000, np.float64, seed=4, dup=True)
     host, dev = zorder.KDTree(p), zorder.KDTree(p, device="cuda")
