@@ -181,23 +181,19 @@ def is_cuda_array(a) -> bool:
         return False
 
 
-def device_coords(name: str, a, dtype=None):
-    """coords() for device="cuda": a CUDA array is passed through (shape checked
-    here, dtype and contiguity by the core), anything else goes through coords()."""
-    if not is_cuda_array(a):
-        return coords(name, a, dtype)
+def _cuda_rows(name: str, a, rows: str):
+    """A CUDA array of shape (rows, 3), passed through (dtype and contiguity are the core's to check)."""
     shape = tuple(getattr(a, "shape", ()))
     if len(shape) != 2 or shape[1] != 3:
-        raise ValueError(f"{name}: expected shape (n, 3), got {shape}")
+        raise ValueError(f"{name}: expected shape ({rows}, 3), got {shape}")
     count(name, shape[0])
     return a
 
 
+def device_coords(name: str, a, dtype=None):
+    """coords() for device="cuda": a CUDA array is passed through, anything else goes through coords()."""
+    return _cuda_rows(name, a, "n") if is_cuda_array(a) else coords(name, a, dtype)
+
+
 def device_faces(name: str, f, num_vertices: int):
-    if not is_cuda_array(f):
-        return faces(name, f, num_vertices)
-    shape = tuple(getattr(f, "shape", ()))
-    if len(shape) != 2 or shape[1] != 3:
-        raise ValueError(f"{name}: expected shape (F, 3), got {shape}")
-    count(name, shape[0])
-    return f
+    return _cuda_rows(name, f, "F") if is_cuda_array(f) else faces(name, f, num_vertices)

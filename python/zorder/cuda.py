@@ -77,11 +77,8 @@ def _call(fn, name: str, *args):
         raise
 
 
-class DeviceBVH:
-    """A BVH in GPU memory (``zorder.BVH.from_*(..., device="cuda")``).
-
-    Arrays as :class:`zorder.BVH`'s (``children``, ``parent``, ``lower``,
-    ``upper``, ``order``, ``morton``), as device arrays (DLPack)."""
+class _DeviceTree:
+    """What every BVH-shaped device tree shows: the BVH arrays as device arrays."""
 
     __slots__ = ("_core",)
     device = "cuda"
@@ -96,6 +93,18 @@ class DeviceBVH:
     order = property(lambda self: self._core.order)
     morton = property(lambda self: self._core.morton)
     timings = property(lambda self: self._core.timings)
+
+    def __len__(self) -> int:
+        return len(self._core)
+
+
+class DeviceBVH(_DeviceTree):
+    """A BVH in GPU memory (``zorder.BVH.from_*(..., device="cuda")``).
+
+    Arrays as :class:`zorder.BVH`'s (``children``, ``parent``, ``lower``,
+    ``upper``, ``order``, ``morton``), as device arrays (DLPack)."""
+
+    __slots__ = ()
     kind = property(lambda self: self._core.kind)
     morton_bits = property(lambda self: self._core.morton_bits)
 
@@ -145,32 +154,17 @@ class DeviceBVH:
         host = self.cpu()
         return {k: getattr(host, k) for k in _ARRAYS}
 
-    def __len__(self) -> int:
-        return len(self._core)
-
     def __repr__(self) -> str:
         return f"DeviceBVH(n={len(self)}, kind={self.kind}, dtype={self._core.dtype}, device='cuda')"
 
 
-class DeviceKDTree:
+class DeviceKDTree(_DeviceTree):
     """A k-d tree in GPU memory (``zorder.KDTree(points, device="cuda")``):
     ``split_axis``, ``split_value`` and the BVH arrays, as device arrays."""
 
-    __slots__ = ("_core",)
-    device = "cuda"
-
-    def __init__(self, core):
-        self._core = core
-
-    children = property(lambda self: self._core.children)
-    parent = property(lambda self: self._core.parent)
-    lower = property(lambda self: self._core.lower)
-    upper = property(lambda self: self._core.upper)
-    order = property(lambda self: self._core.order)
-    morton = property(lambda self: self._core.morton)
+    __slots__ = ()
     split_axis = property(lambda self: self._core.split_axis)
     split_value = property(lambda self: self._core.split_value)
-    timings = property(lambda self: self._core.timings)
 
     def query(self, x, k: int = 1, *, distance_upper_bound: float = float("inf")):
         """:meth:`zorder.KDTree.query` on the GPU: ``(distances, indices)``, each
@@ -191,9 +185,6 @@ class DeviceKDTree:
     def to_numpy(self) -> dict:
         host = self.cpu()
         return {k: getattr(host, k) for k in _ARRAYS + ("split_axis", "split_value")}
-
-    def __len__(self) -> int:
-        return len(self._core)
 
     def __repr__(self) -> str:
         return f"DeviceKDTree(n={len(self)}, dtype={self._core.dtype}, device='cuda')"

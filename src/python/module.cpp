@@ -403,39 +403,52 @@ pycuda::DeviceOctree cuda_build_octree(const P& points, int max_level, int morto
 
 // Queries on the GPU: x (nq, 3) float64 on the host (uploaded) or the device;
 // r already validated by the Python layer (a host array, uploaded). Results
-// stay on the device.
-template <class X>
-nb::object cuda_nearest(const pycuda::DeviceBVH& s, const X& x, std::int64_t k, double bound) {
+// stay on the device. gpu_query runs query(points, nq, radii) with the GIL
+// released; the tuples hand the results to Python as device arrays.
+template <class X, class Query>
+auto gpu_query(const X& x, const double* r, std::size_t nr, Query query) {
   nb::gil_scoped_release release;
   pycuda::device_input<double> q(x);
-  zorder::device_knn_result r = s.visit([&](auto& t) {
-    using T = std::decay_t<decltype(*t.lower.data())>;
-    if (s.kind == "triangles")
-      return zorder::knn(zorder::cuda{}, t, s.device_mesh<T>(), q.ptr, std::int64_t(q.rows), k, bound);
-    return zorder::knn(zorder::cuda{}, t, q.ptr, std::int64_t(q.rows), k, bound);
+  zorder::device_buffer<double> dr;
+  if (r) dr = zorder::device_buffer<double>::from_host(r, nr, nullptr);
+  return std::make_pair(query(q.ptr, std::int64_t(q.rows), dr.data()), q.rows);
+}
+
+nb::object knn_tuple(zorder::device_knn_result&& r, std::size_t rows, std::int64_t k) {
+  return nb::make_tuple(pycuda::device_owned(std::move(r.distances), rows, std::size_t(k)),
+                        pycuda::device_owned(std::move(r.indices), rows, std::size_t(k)));
+}
+
+nb::object csr_tuple(zorder::device_neighbor_lists&& l, std::size_t rows) {
+  const std::size_t total = l.indices.size();
+  return nb::make_tuple(pycuda::device_owned(std::move(l.offsets), rows + 1, 0),
+                        pycuda::device_owned(std::move(l.indices), total, 0));
+}
+
+template <class X>
+nb::object cuda_nearest(const pycuda::DeviceBVH& s, const X& x, std::int64_t k, double bound) {
+  auto [r, rows] = gpu_query(x, nullptr, 0, [&](const double* q, std::int64_t nq, const double*) {
+    return s.visit([&](auto& t) {
+      using T = std::decay_t<decltype(*t.lower.data())>;
+      if (s.kind == "triangles") return zorder::knn(zorder::cuda{}, t, s.device_mesh<T>(), q, nq, k, bound);
+      return zorder::knn(zorder::cuda{}, t, q, nq, k, bound);
+    });
   });
-  nb::gil_scoped_acquire acquire;
-  return nb::make_tuple(pycuda::device_owned(std::move(r.distances), q.rows, std::size_t(k)),
-                        pycuda::device_owned(std::move(r.indices), q.rows, std::size_t(k)));
+  return knn_tuple(std::move(r), rows, k);
 }
 
 template <class X>
 nb::object cuda_radius(const pycuda::DeviceBVH& s, const X& x, radii_in r, bool sorted) {
-  nb::gil_scoped_release release;
-  pycuda::device_input<double> q(x);
-  auto dr = zorder::device_buffer<double>::from_host(r.data(), r.shape(0), nullptr);
-  zorder::device_neighbor_lists l = s.visit([&](auto& t) {
-    using T = std::decay_t<decltype(*t.lower.data())>;
-    if (s.kind == "triangles")
-      return zorder::radius_fill(zorder::cuda{}, t, s.device_mesh<T>(), q.ptr, std::int64_t(q.rows), dr.data(),
-                                 std::int64_t(r.shape(0)), sorted);
-    return zorder::radius_fill(zorder::cuda{}, t, q.ptr, std::int64_t(q.rows), dr.data(), std::int64_t(r.shape(0)),
-                               sorted);
+  const std::int64_t nr = std::int64_t(r.shape(0));
+  auto [l, rows] = gpu_query(x, r.data(), r.shape(0), [&](const double* q, std::int64_t nq, const double* dr) {
+    return s.visit([&](auto& t) {
+      using T = std::decay_t<decltype(*t.lower.data())>;
+      if (s.kind == "triangles")
+        return zorder::radius_fill(zorder::cuda{}, t, s.device_mesh<T>(), q, nq, dr, nr, sorted);
+      return zorder::radius_fill(zorder::cuda{}, t, q, nq, dr, nr, sorted);
+    });
   });
-  nb::gil_scoped_acquire acquire;
-  const std::size_t total = l.indices.size();
-  return nb::make_tuple(pycuda::device_owned(std::move(l.offsets), q.rows + 1, 0),
-                        pycuda::device_owned(std::move(l.indices), total, 0));
+  return csr_tuple(std::move(l), rows);
 }
 
 // Rays on the GPU, in the tree's dtype: closest hits (t, prim, u, v) or
@@ -466,28 +479,19 @@ nb::object cuda_rays(const pycuda::DeviceBVH& s, const X& origins, const X& dire
 
 template <class X>
 nb::object cuda_kd_knn(const pycuda::DeviceKDTree& s, const X& x, std::int64_t k, double bound) {
-  nb::gil_scoped_release release;
-  pycuda::device_input<double> q(x);
-  zorder::device_knn_result r =
-      s.visit([&](auto& kd) { return zorder::knn(zorder::cuda{}, kd.tree, q.ptr, std::int64_t(q.rows), k, bound); });
-  nb::gil_scoped_acquire acquire;
-  return nb::make_tuple(pycuda::device_owned(std::move(r.distances), q.rows, std::size_t(k)),
-                        pycuda::device_owned(std::move(r.indices), q.rows, std::size_t(k)));
+  auto [r, rows] = gpu_query(x, nullptr, 0, [&](const double* q, std::int64_t nq, const double*) {
+    return s.visit([&](auto& kd) { return zorder::knn(zorder::cuda{}, kd.tree, q, nq, k, bound); });
+  });
+  return knn_tuple(std::move(r), rows, k);
 }
 
 template <class X>
 nb::object cuda_kd_ball(const pycuda::DeviceKDTree& s, const X& x, radii_in r, bool sorted) {
-  nb::gil_scoped_release release;
-  pycuda::device_input<double> q(x);
-  auto dr = zorder::device_buffer<double>::from_host(r.data(), r.shape(0), nullptr);
-  zorder::device_neighbor_lists l = s.visit([&](auto& kd) {
-    return zorder::radius_fill(zorder::cuda{}, kd.tree, q.ptr, std::int64_t(q.rows), dr.data(),
-                               std::int64_t(r.shape(0)), sorted);
+  const std::int64_t nr = std::int64_t(r.shape(0));
+  auto [l, rows] = gpu_query(x, r.data(), r.shape(0), [&](const double* q, std::int64_t nq, const double* dr) {
+    return s.visit([&](auto& kd) { return zorder::radius_fill(zorder::cuda{}, kd.tree, q, nq, dr, nr, sorted); });
   });
-  nb::gil_scoped_acquire acquire;
-  const std::size_t total = l.indices.size();
-  return nb::make_tuple(pycuda::device_owned(std::move(l.offsets), q.rows + 1, 0),
-                        pycuda::device_owned(std::move(l.indices), total, 0));
+  return csr_tuple(std::move(l), rows);
 }
 
 // The host copy of a device BVH: a full zorder BVH (every query).
