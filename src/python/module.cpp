@@ -116,6 +116,33 @@ struct PyBVH : either_precision<zorder::bvh> {
   }
 };
 
+// The stage timings as a dict: a BVH's (Table 1) or an octree's (Table 2),
+// host or device tree alike.
+template <class Tree>
+nb::dict timings_of(const Tree& t) {
+  nb::dict d;
+  d["bounds"] = t.timings.bounds;
+  d["morton"] = t.timings.morton;
+  d["sort"] = t.timings.sort;
+  if constexpr (std::is_same_v<std::decay_t<decltype(t.timings)>, zorder::octree_timings>) {
+    d["dedup"] = t.timings.dedup;
+    d["build"] = t.timings.build;
+    d["convert"] = t.timings.convert;
+  } else {
+    d["build"] = t.timings.build;
+    d["boxes"] = t.timings.boxes;
+  }
+  d["total"] = t.timings.total;
+  return d;
+}
+
+template <class KD>
+nb::dict kd_timings_of(const KD& k) {
+  nb::dict d = timings_of(k.tree);
+  d["planes"] = k.planes_ms;
+  return d;
+}
+
 template <class T>
 nb::tuple domain_tuple(const zorder::morton_domain<T>& d) {
   return nb::make_tuple(double(d.lo.x), double(d.lo.y), double(d.lo.z), double(d.side));
@@ -508,17 +535,6 @@ PyBVH bvh_to_host(const pycuda::DeviceBVH& d) {
   });
 }
 
-template <class Tree>
-nb::dict timings_of(const Tree& t) {
-  nb::dict d;
-  d["bounds"] = t.timings.bounds;
-  d["morton"] = t.timings.morton;
-  d["sort"] = t.timings.sort;
-  d["build"] = t.timings.build;
-  d["boxes"] = t.timings.boxes;
-  d["total"] = t.timings.total;
-  return d;
-}
 
 // The arrays every BVH-shaped device class exposes, from its basic_bvh.
 template <class Cls, class Get>
@@ -657,18 +673,7 @@ NB_MODULE(_core, m) {
       })
       .def_prop_ro("domain_lo_side",
                    [](const PyBVH& s) { return s.visit([](auto& t) { return domain_tuple(t.domain); }); })
-      .def_prop_ro("timings", [](const PyBVH& s) {
-        return s.visit([](auto& t) {
-          nb::dict d;
-          d["bounds"] = t.timings.bounds;
-          d["morton"] = t.timings.morton;
-          d["sort"] = t.timings.sort;
-          d["build"] = t.timings.build;
-          d["boxes"] = t.timings.boxes;
-          d["total"] = t.timings.total;
-          return d;
-        });
-      });
+      .def_prop_ro("timings", [](const PyBVH& s) { return s.visit([](auto& t) { return timings_of(t); }); });
 
   nb::class_<PyOctree>(m, "OctreeCore")
       .def("__len__", [](const PyOctree& s) { return s.visit([](auto& t) { return t.num_nodes; }); })
@@ -713,19 +718,7 @@ NB_MODULE(_core, m) {
       })
       .def_prop_ro("domain_lo_side",
                    [](const PyOctree& s) { return s.visit([](auto& t) { return domain_tuple(t.domain); }); })
-      .def_prop_ro("timings", [](const PyOctree& s) {
-        return s.visit([](auto& t) {
-          nb::dict d;
-          d["bounds"] = t.timings.bounds;
-          d["morton"] = t.timings.morton;
-          d["sort"] = t.timings.sort;
-          d["dedup"] = t.timings.dedup;
-          d["build"] = t.timings.build;
-          d["convert"] = t.timings.convert;
-          d["total"] = t.timings.total;
-          return d;
-        });
-      });
+      .def_prop_ro("timings", [](const PyOctree& s) { return s.visit([](auto& t) { return timings_of(t); }); });
 
   nb::class_<PyKDTree>(m, "KDTreeCore")
       .def("__len__", [](const PyKDTree& s) { return s.visit([](auto& k) { return k.tree.n; }); })
@@ -761,20 +754,7 @@ NB_MODULE(_core, m) {
       })
       .def_prop_ro("domain_lo_side",
                    [](const PyKDTree& s) { return s.visit([](auto& k) { return domain_tuple(k.tree.domain); }); })
-      .def_prop_ro("timings", [](const PyKDTree& s) {
-        return s.visit([](auto& k) {
-          const auto& tm = k.tree.timings;
-          nb::dict d;
-          d["bounds"] = tm.bounds;
-          d["morton"] = tm.morton;
-          d["sort"] = tm.sort;
-          d["build"] = tm.build;
-          d["boxes"] = tm.boxes;
-          d["planes"] = k.planes_ms;
-          d["total"] = tm.total;
-          return d;
-        });
-      })
+      .def_prop_ro("timings", [](const PyKDTree& s) { return s.visit([](auto& k) { return kd_timings_of(k); }); })
       .def("knn",
            [](const PyKDTree& s, queries_in x, std::int64_t k, double bound, int threads) {
              const auto exec = make_exec(threads);
@@ -870,13 +850,7 @@ NB_MODULE(_core, m) {
         .def_prop_ro("split_value", [](const pycuda::DeviceKDTree& s) {
           return s.visit([&](auto& k) { return pycuda::device_view(s, k.split_value.data(), std::size_t(k.tree.n - 1), 0); });
         })
-        .def_prop_ro("timings", [](const pycuda::DeviceKDTree& s) {
-          return s.visit([](auto& k) {
-            nb::dict d = timings_of(k.tree);
-            d["planes"] = k.planes_ms;
-            return d;
-          });
-        })
+        .def_prop_ro("timings", [](const pycuda::DeviceKDTree& s) { return s.visit([](auto& k) { return kd_timings_of(k); }); })
         .def("to_host", [](const pycuda::DeviceKDTree& s) {
           nb::gil_scoped_release release;
           return s.visit([](auto& k) { return PyKDTree{{zorder::to_host(k)}}; });
@@ -904,19 +878,7 @@ NB_MODULE(_core, m) {
         .def_prop_ro("is_leaf", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.is_leaf.data(), std::size_t(t.num_nodes), 0); }); })
         .def_prop_ro("order", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.order.data(), std::size_t(t.n), 0); }); })
         .def_prop_ro("point_leaf", [](const O& s) { return s.visit([&](auto& t) { return pycuda::device_view(s, t.point_leaf.data(), std::size_t(t.n), 0); }); })
-        .def_prop_ro("timings", [](const O& s) {
-          return s.visit([](auto& t) {
-            nb::dict d;
-            d["bounds"] = t.timings.bounds;
-            d["morton"] = t.timings.morton;
-            d["sort"] = t.timings.sort;
-            d["dedup"] = t.timings.dedup;
-            d["build"] = t.timings.build;
-            d["convert"] = t.timings.convert;
-            d["total"] = t.timings.total;
-            return d;
-          });
-        })
+        .def_prop_ro("timings", [](const O& s) { return s.visit([](auto& t) { return timings_of(t); }); })
         .def("to_host", [](const O& s) {
           nb::gil_scoped_release release;
           return s.visit([](auto& t) { return PyOctree{{zorder::to_host(t)}}; });
