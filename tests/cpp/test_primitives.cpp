@@ -44,6 +44,19 @@ TEST(SortCodes, MatchesStableSort) {
   }
 }
 
+// bool partials: std::vector<bool> packs them into one word, which made the
+// threads' partials a data race (ThreadSanitizer); each partial now has its
+// own cache line. Under TSan this test is the regression check.
+TEST(Primitives, ReduceOfBoolsIsRaceFreeAndExact) {
+  const std::int64_t n = 200000;
+  for (int threads : {1, 2, 3, 4})
+    for (std::int64_t hit : {std::int64_t(-1), std::int64_t(0), n / 2, n - 1}) {
+      const bool any = exec::reduce(
+          cpu{threads}, n, false, [&](std::int64_t i) { return i == hit; }, [](bool a, bool b) { return a || b; });
+      EXPECT_EQ(any, hit >= 0) << "threads=" << threads << " hit=" << hit;
+    }
+}
+
 TEST(Primitives, ReduceAndScanMatchSerial) {
   for (std::int64_t n : {0, 1, 5, 4096, 16384, 100003}) {
     std::vector<std::int64_t> v(static_cast<std::size_t>(n));

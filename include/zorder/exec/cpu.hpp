@@ -117,13 +117,19 @@ void for_each_uneven(const cpu& c, std::int64_t n, F f) {
 template <class V, class Map, class Combine>
 V reduce(const cpu& c, std::int64_t n, V init, Map map, Combine combine) {
   const int p = n < 4096 ? 1 : thread_count(c);
-  std::vector<V> part(static_cast<std::size_t>(p), init);
+  // One cache line per thread's partial: no false sharing, and no
+  // std::vector<bool>, whose packed bits would make every bool partial a
+  // race between the threads (ThreadSanitizer found it).
+  struct alignas(64) slot {
+    V v;
+  };
+  std::vector<slot> part(static_cast<std::size_t>(p), slot{init});
   auto body = [&](int t) {
     std::int64_t b, e;
     chunk(n, p, t, b, e);
     V acc = init;
     for (std::int64_t i = b; i < e; ++i) acc = combine(acc, map(i));
-    part[static_cast<std::size_t>(t)] = acc;
+    part[static_cast<std::size_t>(t)].v = acc;
   };
   if (p == 1) {
     body(0);
@@ -132,7 +138,7 @@ V reduce(const cpu& c, std::int64_t n, V init, Map map, Combine combine) {
     body(thread_id());
   }
   V acc = init;
-  for (const V& v : part) acc = combine(acc, v);
+  for (const slot& s : part) acc = combine(acc, s.v);
   return acc;
 }
 
