@@ -197,11 +197,16 @@ inline void check_size(std::int64_t n, const char* what) {
                                 " exceed the limit of 2^30 - 1 (node numbers are int32)");
 }
 
-inline void check_options(const cpu& exec, int morton_bits) {
+inline void check_morton_bits(int morton_bits) {
   if (morton_bits != 30 && morton_bits != 63)
     throw std::invalid_argument("morton_bits: must be 30 or 63, got " + std::to_string(morton_bits));
-  if (exec.threads < 0)
-    throw std::invalid_argument("threads: must be >= 1, got " + std::to_string(exec.threads));
+}
+inline void check_threads(const cpu& exec) {
+  if (exec.threads < 0) throw std::invalid_argument("threads: must be >= 1, got " + std::to_string(exec.threads));
+}
+inline void check_options(const cpu& exec, int morton_bits) {
+  check_morton_bits(morton_bits);
+  check_threads(exec);
 }
 
 }  // namespace detail
@@ -213,11 +218,7 @@ template <>
 struct traits<cpu> {
   using memory = host_memory;
   using visit = cpu_visit;
-  using clock = std::chrono::steady_clock::time_point;
-  static void check_options(const cpu& exec, int morton_bits) { zorder::detail::check_options(exec, morton_bits); }
-  static void check_exec(const cpu& exec) {
-    if (exec.threads < 0) throw std::invalid_argument("threads: must be >= 1, got " + std::to_string(exec.threads));
-  }
+  static void check_exec(const cpu& exec) { zorder::detail::check_threads(exec); }
   static void check_memory(const cpu&, std::uint64_t need, const char* what, const char* structure, std::int64_t n) {
     zorder::detail::check_memory(need, what, structure, n);
   }
@@ -384,7 +385,8 @@ basic_bvh<T, typename exec::traits<Exec>::memory> build_bvh_on(const Exec& exec,
                                                                  const bvh_options& opt) {
   static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
   using backend = exec::traits<Exec>;
-  backend::check_options(exec, opt.morton_bits);
+  check_morton_bits(opt.morton_bits);
+  backend::check_exec(exec);
   check_method(opt.method);
   const std::int64_t n = prims.size();
   check_size(n, "primitives");

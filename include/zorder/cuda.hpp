@@ -50,19 +50,10 @@ using device_bvh = basic_bvh<T, device_memory>;
 namespace detail {
 
 
-inline void check_options(const cuda&, int morton_bits) {
-  if (morton_bits != 30 && morton_bits != 63)
-    throw std::invalid_argument("morton_bits: must be 30 or 63, got " + std::to_string(morton_bits));
-  cuda_rt::require_device("zorder::cuda");
-}
 
 // Device memory, against what the device has free now.
 inline void check_memory(const cuda&, std::uint64_t need, const char* what, const char* structure, std::int64_t n) {
-  const std::uint64_t free_bytes = cuda_rt::free_device_bytes();
-  if (need <= free_bytes) return;
-  throw std::invalid_argument(std::string(what) + ": building " + structure + " over " + std::to_string(n) + " " +
-                              what + " on the GPU needs about " + gib(need) + " GiB of device memory, only " +
-                              gib(free_bytes) + " GiB free");
+  check_memory(need, cuda_rt::free_device_bytes(), what, structure, n, " of device memory", " on the GPU");
 }
 
 // The error path of a device build: copy the input to the host and name the
@@ -92,8 +83,6 @@ template <>
 struct traits<cuda> {
   using memory = device_memory;
   using visit = device_visit;
-  using clock = cuda_rt::event_clock;
-  static void check_options(const cuda& exec, int morton_bits) { zorder::detail::check_options(exec, morton_bits); }
   static void check_exec(const cuda&) { cuda_rt::require_device("zorder::cuda"); }
   static void check_memory(const cuda& exec, std::uint64_t need, const char* what, const char* structure,
                            std::int64_t n) {

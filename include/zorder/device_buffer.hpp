@@ -33,7 +33,6 @@ void* allocate(std::size_t bytes, void* stream);    // stream-ordered; throws st
 void release(void* p, void* stream) noexcept;
 enum class copy_kind { host_to_device, device_to_host, device_to_device };
 void copy(void* dst, const void* src, std::size_t bytes, copy_kind kind, void* stream);  // synchronous
-void synchronize(void* stream);
 // Stage timer from CUDA events on the stream.
 class event_clock {
  public:

@@ -21,9 +21,11 @@ struct cuda {
 
 namespace exec {
 // What a builder written once over an execution context needs to know of it:
-//   memory  where its arrays live (host_memory: buffer<>, device_memory: device_buffer<>)
-//   visit   the bottom-up pass's visit-counter functor
-//   clock   the stage timer (detail::ms_since(clock) gives ms since the last call)
+//   memory      where its arrays live (host_memory: buffer<>, device_memory: device_buffer<>)
+//   visit       the bottom-up pass's visit-counter functor
+//   check_exec, check_memory, throw_first_bad: the context's own checks
+// (the stage timer is exec::start_clock(exec); detail::ms_since(clock) gives
+// the ms since its last call).
 template <class Exec>
 struct traits;
 }  // namespace exec

@@ -179,7 +179,8 @@ template <class T, class Exec, class Source>
 basic_octree<T, typename exec::traits<Exec>::memory> build_octree_on(const Exec& exec, const Source& prims,
                                                                        const octree_options& opt) {
   static_assert(std::is_floating_point_v<T>, "coordinates must be float or double");
-  exec::traits<Exec>::check_options(exec, opt.morton_bits);
+  check_morton_bits(opt.morton_bits);
+  exec::traits<Exec>::check_exec(exec);
   const int full = opt.morton_bits / 3;
   if (opt.max_level < -1 || opt.max_level > full)
     throw std::invalid_argument("max_level: must be in 0.." + std::to_string(full) + " for " +

@@ -99,8 +99,6 @@ void copy(void* dst, const void* src, std::size_t bytes, copy_kind kind, void* s
   ZORDER_CUDA_CHECK(cudaStreamSynchronize(as_stream(stream)));
 }
 
-void synchronize(void* stream) { ZORDER_CUDA_CHECK(cudaStreamSynchronize(as_stream(stream))); }
-
 event_clock::event_clock(void* stream) : stream_(stream), last_(nullptr) {
   cudaEvent_t e;
   ZORDER_CUDA_CHECK(cudaEventCreate(&e));

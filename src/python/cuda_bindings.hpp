@@ -15,6 +15,19 @@
 
 namespace nb = nanobind;
 
+// A tree of either precision: the one shape behind every bound class, host
+// (module.cpp) and device (below) alike.
+template <template <class> class Tree>
+struct either_precision {
+  std::variant<Tree<float>, Tree<double>> tree;
+
+  template <class F>
+  decltype(auto) visit(F&& f) const {
+    return std::visit(std::forward<F>(f), tree);
+  }
+  std::string dtype() const { return std::holds_alternative<Tree<float>>(tree) ? "float32" : "float64"; }
+};
+
 #if defined(ZORDER_HAVE_CUDA)
 #include "zorder/cuda.hpp"
 #endif
@@ -82,17 +95,7 @@ nb::object device_owned(zorder::device_buffer<V>&& b, std::size_t rows, std::siz
                                                    nb::device::cuda::value, 0));
 }
 
-template <template <class> class Tree>
-struct device_either {
-  std::variant<Tree<float>, Tree<double>> tree;
-  template <class F>
-  decltype(auto) visit(F&& f) const {
-    return std::visit(std::forward<F>(f), tree);
-  }
-  std::string dtype() const { return std::holds_alternative<Tree<float>>(tree) ? "float32" : "float64"; }
-};
-
-struct DeviceBVH : device_either<zorder::device_bvh> {
+struct DeviceBVH : either_precision<zorder::device_bvh> {
   std::string kind;
   // Triangle BVHs keep host copies of their mesh, so that cpu() gives a BVH
   // that can cast rays and measure triangle distances.
@@ -112,8 +115,8 @@ struct DeviceBVH : device_either<zorder::device_bvh> {
   }
 };
 
-struct DeviceKDTree : device_either<zorder::device_kdtree> {};
-struct DeviceOctree : device_either<zorder::device_octree> {};
+struct DeviceKDTree : either_precision<zorder::device_kdtree> {};
+struct DeviceOctree : either_precision<zorder::device_octree> {};
 
 // A device array view of a tree array, kept alive by the tree's Python object.
 template <class Owner, class V>

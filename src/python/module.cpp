@@ -32,19 +32,6 @@ template <class T>
 using coords_in = nb::ndarray<const T, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 using faces_in = nb::ndarray<const std::int32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 
-// A built tree of either precision, with its primitive kind.
-// A tree of either precision: the one shape behind every bound class.
-template <template <class> class Tree>
-struct either_precision {
-  std::variant<Tree<float>, Tree<double>> tree;
-
-  template <class F>
-  decltype(auto) visit(F&& f) const {
-    return std::visit(std::forward<F>(f), tree);
-  }
-  std::string dtype() const { return std::holds_alternative<Tree<float>>(tree) ? "float32" : "float64"; }
-};
-
 struct PyBVH : either_precision<zorder::bvh> {
   std::string kind;  // "boxes", "triangles" or "points"
   zorder::buffer<zorder::index_t> faces;  // triangle BVHs keep their faces, for refit_triangles

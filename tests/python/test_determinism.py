@@ -50,11 +50,16 @@ def test_builders_repeat_identically(method, bits):
         "boxes": lambda th: zorder.BVH.from_boxes(p, p + 0.001, morton_bits=bits, method=method, threads=th),
         "triangles": lambda th: zorder.BVH.from_triangles(v, f, morton_bits=bits, method=method, threads=th),
     }
-    for name, build in builds.items():
-        ref = _arrays(build(1), BVH_ARRAYS)
-        for th in THREADS:
-            for _ in range(REPEATS):
-                _same(ref, _arrays(build(th), BVH_ARRAYS))
+    for build in builds.values():
+        _repeats_identically(build, BVH_ARRAYS)
+
+
+def _repeats_identically(build, names):
+    """build(threads) gives the same bytes as build(1), REPEATS times at every thread count."""
+    ref = _arrays(build(1), names)
+    for th in THREADS:
+        for _ in range(REPEATS):
+            _same(ref, _arrays(build(th), names))
 
 
 def test_octree_and_kdtree_repeat_identically():
@@ -64,10 +69,7 @@ def test_octree_and_kdtree_repeat_identically():
     kd_names = ("split_axis", "split_value", "children", "parent", "order", "lower", "upper")
     for build, names in ((lambda th: zorder.Octree(p, threads=th), oc_names),
                          (lambda th: zorder.KDTree(p, threads=th), kd_names)):
-        ref = _arrays(build(1), names)
-        for th in THREADS:
-            for _ in range(REPEATS):
-                _same(ref, _arrays(build(th), names))
+        _repeats_identically(build, names)
 
 
 def test_queries_repeat_identically():

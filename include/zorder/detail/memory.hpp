@@ -87,12 +87,15 @@ inline std::string gib(std::uint64_t bytes) {
 // Throws std::invalid_argument when `need` bytes exceed `available`:
 //   "primitives: building a BVH over 50000000 primitives needs about 4.7 GiB, only 2 GiB available"
 // `what` names the argument (and the primitives), `structure` the tree.
+// `memory` names what is counted for a device ("of device memory"); `hint`
+// ends the message (for the host: the knob that overrides the figure).
 inline void check_memory(std::uint64_t need, std::uint64_t available, const char* what, const char* structure,
-                         std::int64_t n) {
+                         std::int64_t n, const char* memory = "",
+                         const char* hint = " (ZORDER_MEMORY_LIMIT_BYTES overrides the figure)") {
   if (need <= available) return;
   throw std::invalid_argument(std::string(what) + ": building " + structure + " over " + std::to_string(n) + " " +
-                              what + " needs about " + gib(need) + " GiB, only " + gib(available) +
-                              " GiB available (ZORDER_MEMORY_LIMIT_BYTES overrides the figure)");
+                              what + " needs about " + gib(need) + " GiB" + memory + ", only " + gib(available) +
+                              " GiB available" + hint);
 }
 
 // The first integer after `key` in a small text file; false if absent.
