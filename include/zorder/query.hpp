@@ -111,7 +111,6 @@ void check_radii(const Exec& exec, const double* r, std::int64_t nr, std::int64_
     throw std::invalid_argument("r: must be >= 0, got " + std::to_string(exec::load(exec, r + q)) +
                                 (nr > 1 ? " for query " + std::to_string(q) : std::string()));
 }
-inline void check_radii(const double* r, std::int64_t nr, std::int64_t nq) { check_radii(cpu{1}, r, nr, nq); }
 
 // A row of neighbour indices in ascending order: std::sort on the host, an
 // in-place heapsort (no recursion, no scratch) in a GPU thread.
@@ -377,7 +376,7 @@ template <class T>
 buffer<index_t> pairs_within(const cpu& exec, const bvh<T>& tree, double r) {
   detail::check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
   if (!tree.point_leaves) throw std::invalid_argument("tree: pairs_within needs a BVH over points");
-  detail::check_radii(&r, 1, 1);
+  detail::check_radii(exec, &r, 1, 1);
   const double r2 = r * r;
   const tree_view<T> t = detail::view_of(tree);
   return detail::self_join(
