@@ -30,6 +30,13 @@ target_include_directories(zorder INTERFACE
   $<INSTALL_INTERFACE:include>)
 target_compile_features(zorder INTERFACE cxx_std_17)
 target_link_libraries(zorder INTERFACE OpenMP::OpenMP_CXX)
+# Device code compiled from these headers must round every product and sum
+# as the CPU does: nvcc's default (--fmad=true) contracts a * b + c into one
+# fused multiply-add, which changes the last bit of box distances, ray/box and
+# ray/triangle tests and surface areas, and so the trees' and queries' bytes
+# (CPU and GPU must agree exactly). g++ on x86-64 without -mfma has no FMA to
+# contract to. Consumers that compile CUDA against zorder::zorder inherit it.
+target_compile_options(zorder INTERFACE $<$<COMPILE_LANGUAGE:CUDA>:--fmad=false>)
 
 # The CUDA backend: the builders of include/zorder/ instantiated for the GPU
 # (src/cuda/*.cu), behind the plain-C++ declarations of zorder/cuda.hpp. It

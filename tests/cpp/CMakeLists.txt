@@ -23,7 +23,7 @@ endif()
 find_program(ZORDER_NVCC nvcc HINTS /usr/local/cuda/bin)
 if(ZORDER_NVCC)
   add_test(NAME CudaElementFunctions.CompileForDevice
-           COMMAND ${ZORDER_NVCC} -std=c++17 -arch=sm_80 -I${PROJECT_SOURCE_DIR}/include
+           COMMAND ${ZORDER_NVCC} -std=c++17 -arch=sm_80 --fmad=false -I${PROJECT_SOURCE_DIR}/include
                    -c ${PROJECT_SOURCE_DIR}/tests/cuda/element_functions.cu
                    -o ${CMAKE_CURRENT_BINARY_DIR}/element_functions.o)
 endif()
