@@ -162,6 +162,27 @@ template <class T>
 device_buffer<std::uint8_t> occluded(const cuda& exec, const device_ray_scene<T>& scene, const T* origins,
                                      const T* directions, std::int64_t nr, T tmin, T tmax);
 
+// Box queries, pairs and the broad phase on the GPU: the CPU's bodies
+// (query.hpp: boxes_fill_with, pairs_within_with, overlap_pairs_counted),
+// one thread per query box, leaf or internal node; the same bytes as the
+// CPU's boxes_fill, pairs_within and overlap_pairs. lower/upper are device
+// pointers in the tree's precision; r is a host value.
+template <class T>
+device_neighbor_lists boxes_fill(const cuda& exec, const device_bvh<T>& tree, const T* lower, const T* upper,
+                                 std::int64_t nq, bool sorted = true);
+template <class T>
+device_buffer<index_t> pairs_within(const cuda& exec, const device_bvh<T>& tree, double r);
+template <class T>
+device_buffer<index_t> overlap_pairs(const cuda& exec, const device_bvh<T>& tree);
+
+// Refit on the GPU (refit.hpp: the counters pass, written once) and the SAH
+// cost (the same fixed blocks and order as on the CPU, so the same double).
+// prims holds device pointers.
+template <class T, template <class> class Source>
+void refit(const cuda& exec, device_bvh<T>& tree, const Source<T>& prims);
+template <class T>
+double sah_cost(const cuda& exec, const device_bvh<T>& tree);
+
 #define ZORDER_CUDA_QUERY_EXTERN(T)                                                                                  \
   extern template device_knn_result knn(const cuda&, const device_bvh<T>&, const double*, std::int64_t,             \
                                         std::int64_t, double);                                                      \
@@ -177,7 +198,15 @@ device_buffer<std::uint8_t> occluded(const cuda& exec, const device_ray_scene<T>
   extern template device_ray_hits<T> raycast(const cuda&, const device_ray_scene<T>&, const T*, const T*,            \
                                              std::int64_t, T, T);                                                    \
   extern template device_buffer<std::uint8_t> occluded(const cuda&, const device_ray_scene<T>&, const T*, const T*,  \
-                                                       std::int64_t, T, T);
+                                                       std::int64_t, T, T);                                           \
+  extern template device_neighbor_lists boxes_fill(const cuda&, const device_bvh<T>&, const T*, const T*,            \
+                                                   std::int64_t, bool);                                              \
+  extern template device_buffer<index_t> pairs_within(const cuda&, const device_bvh<T>&, double);                  \
+  extern template device_buffer<index_t> overlap_pairs(const cuda&, const device_bvh<T>&);                         \
+  extern template void refit(const cuda&, device_bvh<T>&, const box_source<T>&);                                   \
+  extern template void refit(const cuda&, device_bvh<T>&, const point_source<T>&);                                 \
+  extern template void refit(const cuda&, device_bvh<T>&, const triangle_source<T>&);                              \
+  extern template double sah_cost(const cuda&, const device_bvh<T>&);
 ZORDER_CUDA_QUERY_EXTERN(float)
 ZORDER_CUDA_QUERY_EXTERN(double)
 #undef ZORDER_CUDA_QUERY_EXTERN

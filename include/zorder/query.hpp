@@ -330,10 +330,18 @@ namespace detail {
 
 // Rows of partners -> the (P, 2) pair array: row i is j[off[i] .. off[i+1]),
 // each becomes (i, j[e]).
-inline buffer<index_t> rows_to_pairs(const cpu& exec, const std::int64_t* off, const index_t* j, std::int64_t n) {
-  buffer<index_t> pairs(static_cast<std::size_t>(2 * off[n]));
+// The context's array of U (buffer<U> on the host, device_buffer<U> on a GPU).
+// Spelled out, not deduced: nvcc refuses extended lambdas in functions with a
+// deduced return type.
+template <class Exec, class U>
+using array_on = typename exec::traits<Exec>::memory::template array<U>;
+
+template <class Exec>
+array_on<Exec, index_t> rows_to_pairs(const Exec& exec, const std::int64_t* off, const index_t* j, std::int64_t n,
+                                      std::int64_t total) {
+  auto pairs = exec::make_array<index_t>(exec, static_cast<std::size_t>(2 * total));
   index_t* p = pairs.data();
-  exec::for_each(exec, n, [=](std::int64_t i) {
+  exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) {
     for (std::int64_t e = off[i]; e < off[i + 1]; ++e) {
       p[2 * e] = index_t(i);
       p[2 * e + 1] = j[e];
@@ -346,25 +354,37 @@ inline buffer<index_t> rows_to_pairs(const cpu& exec, const std::int64_t* off, c
 // (P, 2) array: count(s) / fill(s, row) run the query of the leaf at sorted
 // position s and report the j > order[s]. Rows are laid out by input index i
 // (count, scan, fill), each row's j sorted, so the order is deterministic.
-template <class T, class Count, class Fill>
-buffer<index_t> self_join(const cpu& exec, const bvh<T>& tree, Count count, Fill fill) {
+template <class T, class Exec, class Memory, class Count, class Fill>
+array_on<Exec, index_t> self_join(const Exec& exec, const basic_bvh<T, Memory>& tree, Count count, Fill fill) {
   const std::int64_t n = tree.n;
   const index_t* order = tree.order.data();
-  buffer<std::int64_t> offsets(static_cast<std::size_t>(n + 1));
+  auto offsets = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(n + 1));
   std::int64_t* off = offsets.data();
-  exec::for_each_uneven(exec, n, [=](std::int64_t s) { off[order[s]] = count(s); });
+  exec::for_each_uneven(exec, n, ZORDER_LAMBDA(std::int64_t s) { off[order[s]] = count(s); });
   const std::int64_t total = exec::exclusive_scan(exec, off, off, n);
-  off[n] = total;
+  exec::fill(exec, off + n, 1, total);
 
-  buffer<index_t> js(static_cast<std::size_t>(total));
+  auto js = exec::make_array<index_t>(exec, static_cast<std::size_t>(total));
   index_t* j = js.data();
-  exec::for_each_uneven(exec, n, [=](std::int64_t s) {
+  exec::for_each_uneven(exec, n, ZORDER_LAMBDA(std::int64_t s) {
     index_t* row = j + off[order[s]];
     const std::int64_t m = fill(s, row);
-    std::sort(row, row + m);
+    sort_indices(row, m);
   });
 
-  return rows_to_pairs(exec, off, j, n);
+  return rows_to_pairs(exec, off, j, n, total);
+}
+
+template <class T, class Exec, class Memory>
+array_on<Exec, index_t> pairs_within_with(const Exec& exec, const basic_bvh<T, Memory>& tree, double r) {
+  check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
+  if (!tree.point_leaves) throw std::invalid_argument("tree: pairs_within needs a BVH over points");
+  check_radii(cpu{1}, &r, 1, 1);  // r is a host value, whichever context runs the query
+  const double r2 = r * r;
+  const tree_view<T> t = view_of(tree);
+  return self_join(
+      exec, tree, ZORDER_LAMBDA(std::int64_t s) { return pair_count_one(t, s, r2); },
+      ZORDER_LAMBDA(std::int64_t s, index_t* row) { return pair_fill_one(t, s, r2, row); });
 }
 
 }  // namespace detail
@@ -374,14 +394,7 @@ buffer<index_t> self_join(const cpu& exec, const bvh<T>& tree, Count count, Fill
 // (scipy's query_pairs, output_type='ndarray').
 template <class T>
 buffer<index_t> pairs_within(const cpu& exec, const bvh<T>& tree, double r) {
-  detail::check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
-  if (!tree.point_leaves) throw std::invalid_argument("tree: pairs_within needs a BVH over points");
-  detail::check_radii(exec, &r, 1, 1);
-  const double r2 = r * r;
-  const tree_view<T> t = detail::view_of(tree);
-  return detail::self_join(
-      exec, tree, [=](std::int64_t s) { return pair_count_one(t, s, r2); },
-      [=](std::int64_t s, index_t* row) { return pair_fill_one(t, s, r2, row); });
+  return detail::pairs_within_with(exec, tree, r);
 }
 
 namespace detail {
@@ -561,38 +574,101 @@ buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
   return pairs;
 }
 
+namespace detail {
+
+// Query boxes: none may hold a NaN or have lower > upper. The first bad box
+// is found by a reduction where the boxes are; its six values are then read
+// back to word the message (NaN lower, NaN upper, lower > upper, by axis).
+template <class T, class Exec>
+void check_query_boxes(const Exec& exec, const T* lower, const T* upper, std::int64_t nq) {
+  if (nq < 0) throw std::invalid_argument("lower: number of query boxes must be >= 0, got " + std::to_string(nq));
+  if (nq > 0 && (!lower || !upper)) throw std::invalid_argument("lower/upper: is null");
+  const std::int64_t q = first_bad(exec, nq, ZORDER_LAMBDA(std::int64_t i) {
+    bool bad = false;
+    for (int a = 0; a < 3; ++a) {
+      const T lo = lower[3 * i + a], hi = upper[3 * i + a];
+      bad = bad || !(lo <= hi);  // NaN on either side, or lower > upper
+    }
+    return bad;
+  });
+  if (q == nq) return;
+  for (int a = 0; a < 3; ++a) {
+    const T lo = exec::load(exec, lower + 3 * q + a), hi = exec::load(exec, upper + 3 * q + a);
+    if (std::isnan(double(lo)))
+      throw std::invalid_argument("lower: query box " + std::to_string(q) + " has a NaN coordinate");
+    if (std::isnan(double(hi)))
+      throw std::invalid_argument("upper: query box " + std::to_string(q) + " has a NaN coordinate");
+    if (lo > hi) throw std::invalid_argument("lower/upper: query box " + std::to_string(q) + " has lower > upper");
+  }
+}
+
+template <class T, class Exec, class Memory>
+basic_neighbor_lists<Memory> boxes_fill_with(const Exec& exec, const basic_bvh<T, Memory>& tree, const T* lower,
+                                             const T* upper, std::int64_t nq, bool sorted) {
+  check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
+  check_query_boxes(exec, lower, upper, nq);
+  const tree_view<T> t = view_of(tree);
+  basic_neighbor_lists<Memory> out;
+  out.offsets = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(nq + 1));
+  std::int64_t* off = out.offsets.data();
+  exec::for_each_uneven(exec, nq, ZORDER_LAMBDA(std::int64_t q) {
+    off[q] = box_count_one(t, lower + 3 * q, upper + 3 * q);
+  });
+  const std::int64_t total = exec::exclusive_scan(exec, off, off, nq);
+  exec::fill(exec, off + nq, 1, total);
+  out.indices = exec::make_array<index_t>(exec, static_cast<std::size_t>(total));
+  index_t* idx = out.indices.data();
+  exec::for_each_uneven(exec, nq, ZORDER_LAMBDA(std::int64_t q) {
+    index_t* row = idx + off[q];
+    const std::int64_t m = box_fill_one(t, lower + 3 * q, upper + 3 * q, row);
+    if (sorted) sort_indices(row, m);
+  });
+  return out;
+}
+
+// The broad phase as count, scan, fill: self_overlap_node run twice, first
+// counting each pair under its lower input index (pair_counter), then
+// writing the higher index into that row (pair_writer), each row sorted.
+// The same bytes as overlap_pairs' one-pass CPU version; this is the shape a
+// GPU runs (no per-thread lists), and the CPU tests check the two agree.
+template <class T, class Exec, class Memory>
+array_on<Exec, index_t> overlap_pairs_counted(const Exec& exec, const basic_bvh<T, Memory>& tree) {
+  check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
+  const std::int64_t n = tree.n;
+  const tree_view<T> t = view_of(tree);
+  const index_t* order = tree.order.data();
+  auto offsets = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(n + 1));
+  std::int64_t* off = offsets.data();
+  exec::fill(exec, off, n + 1, std::int64_t(0));
+  exec::for_each_uneven(exec, n - 1, ZORDER_LAMBDA(std::int64_t i) {
+    pair_counter v{order, off};
+    self_overlap_node(t, i, v);
+  });
+  const std::int64_t total = exec::exclusive_scan(exec, off, off, n);
+  exec::fill(exec, off + n, 1, total);
+  // cursor[i]: the next free slot of row i, from off[i].
+  auto cursors = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(n));
+  std::int64_t* cur = cursors.data();
+  exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) { cur[i] = off[i]; });
+  auto js = exec::make_array<index_t>(exec, static_cast<std::size_t>(total));
+  index_t* j = js.data();
+  exec::for_each_uneven(exec, n - 1, ZORDER_LAMBDA(std::int64_t i) {
+    pair_writer v{order, cur, j};
+    self_overlap_node(t, i, v);
+  });
+  exec::for_each_uneven(exec, n, ZORDER_LAMBDA(std::int64_t i) { sort_indices(j + off[i], off[i + 1] - off[i]); });
+  return rows_to_pairs(exec, off, j, n, total);
+}
+
+}  // namespace detail
+
 // For each query box [lower[q], upper[q]] (nq x 3 each, the tree's precision),
 // the input indices of the primitives whose boxes overlap it, in CSR form;
 // each list sorted when `sorted`, else in the tree's (deterministic) order.
 template <class T>
 neighbor_lists boxes_fill(const cpu& exec, const bvh<T>& tree, const T* lower, const T* upper, std::int64_t nq,
                           bool sorted = true) {
-  detail::check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
-  if (nq < 0) throw std::invalid_argument("lower: number of query boxes must be >= 0, got " + std::to_string(nq));
-  for (std::int64_t q = 0; q < nq; ++q)
-    for (int a = 0; a < 3; ++a) {
-      const T lo = lower[3 * q + a], hi = upper[3 * q + a];
-      if (std::isnan(double(lo)))
-        throw std::invalid_argument("lower: query box " + std::to_string(q) + " has a NaN coordinate");
-      if (std::isnan(double(hi)))
-        throw std::invalid_argument("upper: query box " + std::to_string(q) + " has a NaN coordinate");
-      if (lo > hi)
-        throw std::invalid_argument("lower/upper: query box " + std::to_string(q) + " has lower > upper");
-    }
-  const tree_view<T> t = detail::view_of(tree);
-  neighbor_lists out;
-  out.offsets = buffer<std::int64_t>(static_cast<std::size_t>(nq + 1));
-  std::int64_t* off = out.offsets.data();
-  exec::for_each_uneven(exec, nq, [=](std::int64_t q) { off[q] = box_count_one(t, lower + 3 * q, upper + 3 * q); });
-  off[nq] = exec::exclusive_scan(exec, off, off, nq);
-  out.indices = buffer<index_t>(static_cast<std::size_t>(off[nq]));
-  index_t* idx = out.indices.data();
-  exec::for_each_uneven(exec, nq, [=](std::int64_t q) {
-    index_t* row = idx + off[q];
-    const std::int64_t m = box_fill_one(t, lower + 3 * q, upper + 3 * q, row);
-    if (sorted) std::sort(row, row + m);
-  });
-  return out;
+  return detail::boxes_fill_with(exec, tree, lower, upper, nq, sorted);
 }
 
 // ---------------------------------------------------------------------------

@@ -120,17 +120,28 @@ bool any_nonfinite(const cpu& exec, const T* x, std::int64_t m) {
 
 // The same validation as a build (NaN/inf, lower > upper, face indices),
 // before anything is written: a refused refit leaves the tree as it was.
-template <class Source>
-void check_refit_input(const cpu& exec, const Source& prims) {
+// A reduction where the primitives are; the message names the first bad one
+// as the build's does (exec::traits<Exec>::throw_first_bad).
+template <class Exec, class Source>
+void check_refit_input(const Exec& exec, const Source& prims) {
   const std::uint32_t flags = exec::reduce(
       exec, prims.size(), std::uint32_t(0),
-      [&](std::int64_t i) {
+      ZORDER_LAMBDA(std::int64_t i) {
         std::uint32_t f;
         checked_box(prims, i, f);
         return f;
       },
-      [](std::uint32_t a, std::uint32_t b) { return a | b; });
-  if (flags) throw_first_bad(prims);
+      ZORDER_LAMBDA(std::uint32_t a, std::uint32_t b) { return a | b; });
+  if (flags) exec::traits<Exec>::throw_first_bad(exec, prims);
+}
+
+// SA of node v's box: 2 (dx dy + dy dz + dz dx), in double.
+template <class T>
+ZORDER_HD double surface_area(const T* lo, const T* hi, std::int64_t v) {
+  const double dx = double(hi[3 * v]) - double(lo[3 * v]);
+  const double dy = double(hi[3 * v + 1]) - double(lo[3 * v + 1]);
+  const double dz = double(hi[3 * v + 2]) - double(lo[3 * v + 2]);
+  return 2.0 * (dx * dy + dy * dz + dz * dx);
 }
 
 // The refit proper, leaf_box(i) being the new box of sorted leaf i: the runs
@@ -295,61 +306,78 @@ void refit_vertices(const cpu& exec, bvh<T>& tree, const refit_plan<T>& plan, co
   detail::refit_with_plan(exec, tree, plan, leaf_box_in_order<triangle_source<T>>{sorted});
 }
 
-// Refit without a plan: the build's own bottom-up pass (one task per leaf,
+// Refit without a plan (refit(exec, tree, prims) below): the build's own bottom-up pass (one task per leaf,
 // visit counters, detail/boxes.hpp propagate_boxes) after the build's
 // validation. Making a plan costs about as much as this pass, so it pays
-// from the second refit of the same tree on.
-template <class T, template <class> class Source>
-void refit(const cpu& exec, bvh<T>& tree, const Source<T>& prims) {
-  detail::check_options(exec, tree.morton_bits);
+// from the second refit of the same tree on. Written once over the context:
+// this is also the GPU's refit (a plan's runs of 8192 leaves suit a few CPU
+// threads, not a GPU's thousands).
+namespace detail {
+template <class T, class Exec, class Memory, class Source>
+void refit_on(const Exec& exec, basic_bvh<T, Memory>& tree, const Source& prims) {
+  exec::traits<Exec>::check_exec(exec);
+  detail::check_morton_bits(tree.morton_bits);
   const std::int64_t n = tree.n;
   if (n <= 0) throw std::invalid_argument("tree: is empty or not built");
   if (prims.size() != n)
     throw std::invalid_argument("primitives: the tree was built over " + std::to_string(n) + ", got " +
                                 std::to_string(prims.size()));
   detail::check_refit_input(exec, prims);
-  tree.point_leaves = std::is_same_v<Source<T>, point_source<T>>;
-  buffer<std::uint32_t> visits(static_cast<std::size_t>(n - 1));
+  tree.point_leaves = std::is_same_v<Source, point_source<T>>;
+  using visit_t = typename exec::traits<Exec>::visit;
+  auto visits = exec::make_array<std::uint32_t>(exec, static_cast<std::size_t>(n - 1));
   std::uint32_t* vis = visits.data();
   T* lo = tree.lower.data();
   T* hi = tree.upper.data();
   const index_t* ord = tree.order.data();
   const index_t* ch = tree.children.data();
   const index_t* par = tree.parent.data();
-  exec::for_each_bottom_up(exec, n, par, vis, [=](std::int64_t i, auto visit) {
+  exec::for_each_bottom_up(exec, n, par, vis, ZORDER_LAMBDA(std::int64_t i, visit_t visit) {
     propagate_boxes<T>(i, prims, n, ord, ch, par, vis, lo, hi, visit);
   });
 }
 
-template <class T>
-double sah_cost(const cpu& exec, const bvh<T>& tree) {
+// Every node counts once with weight 1 (C_trav for internal nodes, C_isect
+// for the one primitive of a leaf). Summed in fixed blocks of 4096 nodes,
+// then the blocks in order (one task), so the value is the same for every
+// thread count and on every backend.
+template <class T, class Exec, class Memory>
+double sah_cost_on(const Exec& exec, const basic_bvh<T, Memory>& tree) {
+  exec::traits<Exec>::check_exec(exec);
   const std::int64_t nodes = 2 * tree.n - 1;
   if (tree.n <= 0) throw std::invalid_argument("tree: is empty or not built");
   const T* lo = tree.lower.data();
   const T* hi = tree.upper.data();
-  auto area = [=](std::int64_t v) {
-    const double dx = double(hi[3 * v]) - double(lo[3 * v]);
-    const double dy = double(hi[3 * v + 1]) - double(lo[3 * v + 1]);
-    const double dz = double(hi[3 * v + 2]) - double(lo[3 * v + 2]);
-    return 2.0 * (dx * dy + dy * dz + dz * dx);
-  };
-  const double root = area(0);
-  if (!(root > 0.0)) return double(nodes);
-  // Every node counts once with weight 1 (C_trav for internal nodes, C_isect
-  // for the one primitive of a leaf). Summed in fixed blocks of 4096 nodes,
-  // then the blocks in order, so the value is the same for every thread count.
   constexpr std::int64_t block = 4096;
   const std::int64_t nb = (nodes + block - 1) / block;
-  buffer<double> part(static_cast<std::size_t>(nb));
+  auto part = exec::make_array<double>(exec, static_cast<std::size_t>(nb + 2));
   double* pp = part.data();
-  exec::for_each(exec, nb, [=](std::int64_t b) {
+  exec::for_each(exec, nb, ZORDER_LAMBDA(std::int64_t b) {
     double s = 0;
-    for (std::int64_t v = b * block; v < std::min(nodes, (b + 1) * block); ++v) s += area(v);
+    const std::int64_t e = (b + 1) * block < nodes ? (b + 1) * block : nodes;
+    for (std::int64_t v = b * block; v < e; ++v) s += detail::surface_area(lo, hi, v);
     pp[b] = s;
   });
-  double sum = 0;
-  for (std::int64_t b = 0; b < nb; ++b) sum += pp[b];
-  return sum / root;
+  exec::for_each(exec, 1, ZORDER_LAMBDA(std::int64_t) {
+    double sum = 0;
+    for (std::int64_t b = 0; b < nb; ++b) sum += pp[b];
+    pp[nb] = sum;
+    pp[nb + 1] = detail::surface_area(lo, hi, 0);
+  });
+  const double root = exec::load(exec, pp + nb + 1);
+  if (!(root > 0.0)) return double(nodes);
+  return exec::load(exec, pp + nb) / root;
+}
+}  // namespace detail
+
+template <class T, template <class> class Source>
+void refit(const cpu& exec, bvh<T>& tree, const Source<T>& prims) {
+  detail::refit_on(exec, tree, prims);
+}
+
+template <class T>
+double sah_cost(const cpu& exec, const bvh<T>& tree) {
+  return detail::sah_cost_on(exec, tree);
 }
 
 }  // namespace zorder

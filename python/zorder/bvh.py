@@ -130,14 +130,7 @@ class BVH:
         outwards, so a float32 tree never misses a primitive that touches a
         float64 query box (it may include one that is within an ulp)."""
         dt = self.dtype
-        lo, _ = _validate.query_points("lower", lower)
-        hi, _ = _validate.query_points("upper", upper)
-        if lo.shape != hi.shape:
-            raise ValueError(f"upper: shape {hi.shape} differs from lower's {lo.shape}")
-        if np.isnan(lo).any() or np.isnan(hi).any():
-            raise ValueError(f"{'lower' if np.isnan(lo).any() else 'upper'}: query boxes must not contain NaN")
-        if (lo > hi).any():
-            raise ValueError(f"lower/upper: query box {int(np.nonzero((lo > hi).any(axis=1))[0][0])} has lower > upper")
+        lo, hi = _check_query_boxes(lower, upper)
         lo, hi = _round_outwards(lo, hi, dt)
         f = self._core.query_boxes_f32 if dt == np.float32 else self._core.query_boxes_f64
         return f(lo, hi, bool(return_sorted), _validate.threads(threads))
@@ -309,6 +302,19 @@ class BVH:
             f"<zorder.BVH of {len(self)} {self.kind}, {self.dtype}, {self.morton_bits}-bit Morton codes, "
             f"built in {self.timings['total']:.3f} ms>"
         )
+
+
+def _check_query_boxes(lower, upper):
+    """Query boxes as float64 (m, 3) arrays: same shapes, no NaN, lower <= upper."""
+    lo, _ = _validate.query_points("lower", lower)
+    hi, _ = _validate.query_points("upper", upper)
+    if lo.shape != hi.shape:
+        raise ValueError(f"upper: shape {hi.shape} differs from lower's {lo.shape}")
+    if np.isnan(lo).any() or np.isnan(hi).any():
+        raise ValueError(f"{'lower' if np.isnan(lo).any() else 'upper'}: query boxes must not contain NaN")
+    if (lo > hi).any():
+        raise ValueError(f"lower/upper: query box {int(np.nonzero((lo > hi).any(axis=1))[0][0])} has lower > upper")
+    return lo, hi
 
 
 def _round_outwards(lo: np.ndarray, hi: np.ndarray, dt: np.dtype):

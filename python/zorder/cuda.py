@@ -143,6 +143,72 @@ class DeviceBVH(_DeviceTree):
         """:meth:`zorder.BVH.occluded` on the GPU: (R,) uint8 device array."""
         return self._rays(origins, directions, tmin, tmax, True)
 
+    def _in_dtype(self, name: str, a):
+        """An (m, 3) array in the tree's dtype: CUDA arrays as they are (the
+        binding checks dtype and shape), numpy validated and converted."""
+        import numpy as np
+
+        if _validate.is_cuda_array(a):
+            return a
+        return np.ascontiguousarray(_validate.coords(name, a), dtype=np.dtype(self._core.dtype))
+
+    def query_boxes(self, lower, upper, *, return_sorted: bool = True):
+        """:meth:`zorder.BVH.query_boxes` on the GPU, one thread per query box:
+        CSR ``(offsets, indices)`` device arrays, equal to the CPU's. numpy
+        boxes are validated and rounded outwards to the tree's dtype as on the
+        CPU; CUDA boxes must have the tree's dtype (NaN and lower > upper are
+        refused on the device, naming the first bad box)."""
+        import numpy as np
+
+        if _validate.is_cuda_array(lower) or _validate.is_cuda_array(upper):
+            lo, hi = lower, upper
+        else:
+            from .bvh import _check_query_boxes, _round_outwards
+
+            lo, hi = _check_query_boxes(lower, upper)
+            lo, hi = _round_outwards(lo, hi, np.dtype(self._core.dtype))
+        return _call(self._core.query_boxes, "lower/upper", lo, hi, bool(return_sorted))
+
+    def overlap_pairs(self):
+        """:meth:`zorder.BVH.overlap_pairs` (the broad phase) on the GPU: an
+        (P, 2) int32 device array, the CPU's pairs in the CPU's order. Counted,
+        then written (one thread per internal node, each pair found once at its
+        lowest common ancestor), each row sorted."""
+        return self._core.overlap_pairs()
+
+    def sah_cost(self) -> float:
+        """:meth:`zorder.BVH.sah_cost`, summed on the GPU in the CPU's order: the same float."""
+        return self._core.sah_cost()
+
+    def _refit_arg(self, name: str, a, kind: str, rows: int):
+        if self.kind != kind:
+            raise ValueError(f"{name}: this BVH was built from {self.kind}; use the refit for {self.kind}")
+        a = self._in_dtype(name, a)
+        shape = tuple(getattr(a, "shape", ()))
+        if shape != (rows, 3):
+            raise ValueError(f"{name}: expected shape ({rows}, 3), got {shape}")
+        return a
+
+    def refit(self, lower, upper) -> None:
+        """:meth:`zorder.BVH.refit` on the GPU: the build's bottom-up box pass
+        (one thread per leaf, visit counters) over the moved boxes, in place;
+        the same boxes as the CPU's refit. Refused input (NaN/inf, lower >
+        upper) leaves the tree as it was."""
+        lo = self._refit_arg("lower", lower, "boxes", len(self))
+        hi = self._refit_arg("upper", upper, "boxes", len(self))
+        _call(self._core.refit_boxes, "lower/upper", lo, hi)
+
+    def refit_points(self, points) -> None:
+        """refit() for a point BVH, on the GPU."""
+        _call(self._core.refit_points, "points", self._refit_arg("points", points, "points", len(self)))
+
+    def refit_triangles(self, vertices) -> None:
+        """refit() for a triangle BVH, on the GPU: new vertex positions, the
+        build's faces. The tree's mesh (for triangle distances, rays and
+        :meth:`cpu`) becomes the new vertices."""
+        v = self._refit_arg("vertices", vertices, "triangles", self._core.num_vertices)
+        _call(self._core.refit_triangles, "vertices", v)
+
     def cpu(self):
         """The same tree as a host :class:`zorder.BVH` (a copy), with every query."""
         from .bvh import BVH
@@ -175,6 +241,17 @@ class DeviceKDTree(_DeviceTree):
         """:meth:`zorder.KDTree.query_ball_point` on the GPU: CSR ``(offsets,
         indices)`` as device arrays."""
         return _radius(self._core, "x", x, r, return_sorted, "ball_point")
+
+    def query_pairs(self, r):
+        """:meth:`zorder.KDTree.query_pairs` on the GPU: every pair i < j within
+        distance r, an (P, 2) int32 device array, the CPU's pairs in its order."""
+        import math
+
+        r = float(r)
+
+        if math.isnan(r) or r < 0:
+            raise ValueError(f"r: must be >= 0, got {r}")
+        return self._core.pairs(r)
 
     def cpu(self):
         """The same tree as a host :class:`zorder.KDTree` (a copy), with every query."""

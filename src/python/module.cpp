@@ -508,6 +508,97 @@ nb::object cuda_kd_ball(const pycuda::DeviceKDTree& s, const X& x, radii_in r, b
   return csr_tuple(std::move(l), rows);
 }
 
+// Box queries on the GPU, boxes in the tree's dtype (host or device arrays;
+// the Python layer has validated and rounded host ones outwards).
+template <class T, class B>
+nb::object cuda_boxes(const pycuda::DeviceBVH& s, const B& lower, const B& upper, bool sorted) {
+  const auto* tree = std::get_if<zorder::device_bvh<T>>(&s.tree);
+  if (!tree) throw std::invalid_argument("lower/upper: query boxes must have the tree's dtype");
+  if (lower.shape(0) != upper.shape(0) || lower.shape(1) != 3 || upper.shape(1) != 3)
+    throw std::invalid_argument("lower/upper: expected two (m, 3) arrays of the same shape");
+  zorder::device_neighbor_lists l;
+  std::size_t rows = 0;
+  {
+    nb::gil_scoped_release release;
+    pycuda::device_input<T> lo(lower), hi(upper);
+    rows = lo.rows;
+    l = zorder::boxes_fill(zorder::cuda{}, *tree, lo.ptr, hi.ptr, std::int64_t(rows), sorted);
+  }
+  return csr_tuple(std::move(l), rows);
+}
+
+nb::object pairs_array(zorder::device_buffer<zorder::index_t>&& p) {
+  const std::size_t rows = p.size() / 2;
+  return pycuda::device_owned(std::move(p), rows, 2);
+}
+
+nb::object cuda_overlap_pairs(const pycuda::DeviceBVH& s) {
+  zorder::device_buffer<zorder::index_t> p;
+  {
+    nb::gil_scoped_release release;
+    p = s.visit([](auto& t) { return zorder::overlap_pairs(zorder::cuda{}, t); });
+  }
+  return pairs_array(std::move(p));
+}
+
+nb::object cuda_kd_pairs(const pycuda::DeviceKDTree& s, double r) {
+  zorder::device_buffer<zorder::index_t> p;
+  {
+    nb::gil_scoped_release release;
+    p = s.visit([&](auto& kd) { return zorder::pairs_within(zorder::cuda{}, kd.tree, r); });
+  }
+  return pairs_array(std::move(p));
+}
+
+double cuda_sah(const pycuda::DeviceBVH& s) {
+  nb::gil_scoped_release release;
+  return s.visit([](auto& t) { return zorder::sah_cost(zorder::cuda{}, t); });
+}
+
+// Refit on the GPU (the counters pass), in place; inputs in the tree's dtype,
+// host (uploaded) or device arrays, shapes checked by the Python layer.
+template <class T>
+zorder::device_bvh<T>& device_tree_of(pycuda::DeviceBVH& s, const char* name) {
+  auto* tree = std::get_if<zorder::device_bvh<T>>(&s.tree);
+  if (!tree) throw std::invalid_argument(std::string(name) + ": must have the tree's dtype");
+  return *tree;
+}
+
+template <class T, class B>
+void cuda_refit_boxes(pycuda::DeviceBVH& s, const B& lower, const B& upper) {
+  auto& tree = device_tree_of<T>(s, "lower/upper");
+  nb::gil_scoped_release release;
+  pycuda::device_input<T> lo(lower), hi(upper);
+  zorder::refit(zorder::cuda{}, tree, zorder::box_source<T>{lo.ptr, hi.ptr, std::int64_t(lo.rows)});
+}
+
+template <class T, class B>
+void cuda_refit_points(pycuda::DeviceBVH& s, const B& points) {
+  auto& tree = device_tree_of<T>(s, "points");
+  nb::gil_scoped_release release;
+  pycuda::device_input<T> p(points);
+  zorder::refit(zorder::cuda{}, tree, zorder::point_source<T>{p.ptr, std::int64_t(p.rows)});
+}
+
+// A triangle BVH's refit also replaces its mesh copies (device, for triangle
+// distances and rays on the GPU; host, for cpu()), after the refit succeeded.
+template <class T, class B>
+void cuda_refit_triangles(pycuda::DeviceBVH& s, const B& vertices) {
+  auto& tree = device_tree_of<T>(s, "vertices");
+  nb::gil_scoped_release release;
+  pycuda::device_input<T> v(vertices);
+  const std::int64_t nf = std::int64_t(s.device_faces.size() / 3);
+  zorder::refit(zorder::cuda{}, tree, zorder::triangle_source<T>{v.ptr, s.device_faces.data(), nf, std::int64_t(v.rows)});
+  auto host = pycuda::host_copy_of<T>(vertices, std::size_t(3 * v.rows));
+  if constexpr (std::is_same_v<T, float>) {
+    s.device_vertices_f = v.own();
+    s.vertices_f = std::move(host);
+  } else {
+    s.device_vertices_d = v.own();
+    s.vertices_d = std::move(host);
+  }
+}
+
 // The host copy of a device BVH: a full zorder BVH (every query).
 PyBVH bvh_to_host(const pycuda::DeviceBVH& d) {
   return d.visit([&](const auto& t) {
@@ -815,6 +906,7 @@ NB_MODULE(_core, m) {
     auto dbvh = nb::class_<pycuda::DeviceBVH>(m, "DeviceBVHCore");
     device_tree_arrays(dbvh, [](auto& t) -> auto& { return t; });
     dbvh.def_prop_ro("kind", [](const pycuda::DeviceBVH& s) { return s.kind; })
+        .def_prop_ro("num_vertices", [](const pycuda::DeviceBVH& s) { return s.num_vertices; })
         .def_prop_ro("domain_lo_side", [](const pycuda::DeviceBVH& s) { return s.visit([](auto& t) { return domain_tuple(t.domain); }); })
         .def_prop_ro("timings", [](const pycuda::DeviceBVH& s) { return s.visit([](auto& t) { return timings_of(t); }); })
         .def("to_host", [](const pycuda::DeviceBVH& s) {
@@ -828,7 +920,19 @@ NB_MODULE(_core, m) {
         .def("rays", &cuda_rays<float, pycuda::host_coords<float>>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a)
         .def("rays", &cuda_rays<float, pycuda::device_coords<float>>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a)
         .def("rays", &cuda_rays<double, pycuda::host_coords<double>>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a)
-        .def("rays", &cuda_rays<double, pycuda::device_coords<double>>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a);
+        .def("rays", &cuda_rays<double, pycuda::device_coords<double>>, "origins"_a, "directions"_a, "tmin"_a, "tmax"_a, "any_hit"_a)
+        .def("overlap_pairs", &cuda_overlap_pairs)
+        .def("sah_cost", &cuda_sah);
+#define ZORDER_CUDA_TREE_DEFS(T, A)                                                                          \
+  dbvh.def("query_boxes", &cuda_boxes<T, A>, "lower"_a, "upper"_a, "sorted"_a)                               \
+      .def("refit_boxes", &cuda_refit_boxes<T, A>, "lower"_a, "upper"_a)                                     \
+      .def("refit_points", &cuda_refit_points<T, A>, "points"_a)                                             \
+      .def("refit_triangles", &cuda_refit_triangles<T, A>, "vertices"_a);
+    ZORDER_CUDA_TREE_DEFS(float, pycuda::host_coords<float>)
+    ZORDER_CUDA_TREE_DEFS(float, pycuda::device_coords<float>)
+    ZORDER_CUDA_TREE_DEFS(double, pycuda::host_coords<double>)
+    ZORDER_CUDA_TREE_DEFS(double, pycuda::device_coords<double>)
+#undef ZORDER_CUDA_TREE_DEFS
     auto dkd = nb::class_<pycuda::DeviceKDTree>(m, "DeviceKDTreeCore");
     device_tree_arrays(dkd, [](auto& k) -> auto& { return k.tree; });
     dkd.def_prop_ro("split_axis", [](const pycuda::DeviceKDTree& s) {
@@ -845,7 +949,8 @@ NB_MODULE(_core, m) {
         .def("knn", &cuda_kd_knn<queries_in>, "x"_a, "k"_a, "distance_upper_bound"_a)
         .def("knn", &cuda_kd_knn<pycuda::device_coords<double>>, "x"_a, "k"_a, "distance_upper_bound"_a)
         .def("ball_point", &cuda_kd_ball<queries_in>, "x"_a, "r"_a, "sorted"_a)
-        .def("ball_point", &cuda_kd_ball<pycuda::device_coords<double>>, "x"_a, "r"_a, "sorted"_a);
+        .def("ball_point", &cuda_kd_ball<pycuda::device_coords<double>>, "x"_a, "r"_a, "sorted"_a)
+        .def("pairs", &cuda_kd_pairs, "r"_a);
   }
   {
     using O = pycuda::DeviceOctree;

@@ -269,3 +269,87 @@ TEST(CudaQueries, TriangleDistancesEqualCpu) {
   expect_same(rc.offsets, rg.offsets.to_host(), "triangle radius offsets");
   expect_same(rc.indices, rg.indices.to_host(), "triangle radius indices");
 }
+
+// Box queries, the broad phase, point pairs, refit and the SAH cost on the GPU:
+// the CPU's bytes (and the CPU's double for the SAH cost).
+TEST(CudaQueries, BoxesPairsRefitAndSahEqualCpu) {
+  if (!have_gpu()) GTEST_SKIP() << "no CUDA device: " << cuda_rt::unavailable_reason();
+  std::mt19937 rng(31);
+  std::uniform_real_distribution<double> u(0, 1);
+  const std::int64_t n = 30000, nq = 2000;
+  std::vector<float> lo(3 * n), hi(3 * n), qlo(3 * nq), qhi(3 * nq);
+  for (std::int64_t i = 0; i < n; ++i)
+    for (int a = 0; a < 3; ++a) {
+      const float c = float(std::floor(u(rng) * 256) / 256);  // a coarse grid: many boxes touch exactly
+      lo[3 * i + a] = c;
+      hi[3 * i + a] = c + float(std::floor(u(rng) * 4) / 256);
+    }
+  for (std::int64_t q = 0; q < nq; ++q)
+    for (int a = 0; a < 3; ++a) {
+      qlo[3 * q + a] = float(u(rng));
+      qhi[3 * q + a] = qlo[3 * q + a] + float(u(rng) * 0.05);
+    }
+  const auto dlo = upload(lo), dhi = upload(hi), dqlo = upload(qlo), dqhi = upload(qhi);
+  auto c = build_bvh(cpu{}, box_source<float>{lo.data(), hi.data(), n});
+  auto g = build_bvh(cuda{}, box_source<float>{dlo.data(), dhi.data(), n});
+  for (bool sorted : {true, false}) {
+    const auto bc = boxes_fill(cpu{}, c, qlo.data(), qhi.data(), nq, sorted);
+    const auto bg = boxes_fill(cuda{}, g, dqlo.data(), dqhi.data(), nq, sorted);
+    expect_same(bc.offsets, bg.offsets.to_host(), "box query offsets");
+    expect_same(bc.indices, bg.indices.to_host(), "box query indices");
+  }
+  expect_same(overlap_pairs(cpu{}, c), overlap_pairs(cuda{}, g).to_host(), "overlap_pairs");
+  EXPECT_EQ(sah_cost(cpu{}, c), sah_cost(cuda{}, g));
+
+  // Refit to moved boxes: the same boxes as the CPU's refit.
+  for (auto& x : lo) x += float(u(rng) * 0.01);
+  for (std::size_t k = 0; k < hi.size(); ++k) hi[k] = std::max(hi[k], lo[k]);
+  const auto mlo = upload(lo), mhi = upload(hi);
+  refit(cpu{}, c, box_source<float>{lo.data(), hi.data(), n});
+  refit(cuda{}, g, box_source<float>{mlo.data(), mhi.data(), n});
+  expect_same_tree(c, to_host(g));
+  EXPECT_EQ(sah_cost(cpu{}, c), sah_cost(cuda{}, g));
+  // A bad box: the CPU's message, and the device tree is left as it was.
+  std::vector<float> bad(lo);
+  bad[3 * 17 + 2] = std::numeric_limits<float>::quiet_NaN();
+  const auto dbad = upload(bad);
+  const auto before = to_host(g);
+  try { refit(cuda{}, g, box_source<float>{dbad.data(), mhi.data(), n}); FAIL(); }
+  catch (const std::invalid_argument& e) { EXPECT_NE(std::string(e.what()).find("17"), std::string::npos) << e.what(); }
+  expect_same_tree(before, to_host(g));
+  std::vector<float> bq(qlo);
+  bq[3 * 5] = std::numeric_limits<float>::quiet_NaN();
+  const auto dbq = upload(bq);
+  try { boxes_fill(cuda{}, g, dbq.data(), dqhi.data(), nq); FAIL(); }
+  catch (const std::invalid_argument& e) { EXPECT_STREQ(e.what(), "lower: query box 5 has a NaN coordinate"); }
+
+  // Pairs of points within r (the k-d tree's query_pairs) and refit of points and triangles.
+  const auto p = ref::make_points<double>(ref::dist::clustered, 20000, 5);
+  const std::int64_t np = std::int64_t(p.size() / 3);
+  const auto dp = upload(p);
+  auto pc = build_bvh(cpu{}, point_source<double>{p.data(), np});
+  auto pg = build_bvh(cuda{}, point_source<double>{dp.data(), np});
+  for (double r : {0.0, 0.003, 0.02})
+    expect_same(pairs_within(cpu{}, pc, r), pairs_within(cuda{}, pg, r).to_host(), "pairs_within");
+  std::vector<double> moved(p);
+  for (auto& x : moved) x += u(rng) * 1e-3;
+  const auto dmoved = upload(moved);
+  refit(cpu{}, pc, point_source<double>{moved.data(), np});
+  refit(cuda{}, pg, point_source<double>{dmoved.data(), np});
+  expect_same_tree(pc, to_host(pg));
+  const int nv = 2000, nf = 5000;
+  std::vector<double> v(3 * nv);
+  for (auto& x : v) x = u(rng);
+  std::vector<index_t> f(3 * nf);
+  std::uniform_int_distribution<int> pick(0, nv - 1);
+  for (auto& x : f) x = pick(rng);
+  const auto dv = upload(v);
+  const auto df = upload(f);
+  auto tc = build_bvh(cpu{}, triangle_source<double>{v.data(), f.data(), nf, nv});
+  auto tg = build_bvh(cuda{}, triangle_source<double>{dv.data(), df.data(), nf, nv});
+  for (auto& x : v) x += u(rng) * 1e-2;
+  const auto dv2 = upload(v);
+  refit(cpu{}, tc, triangle_source<double>{v.data(), f.data(), nf, nv});
+  refit(cuda{}, tg, triangle_source<double>{dv2.data(), df.data(), nf, nv});
+  expect_same_tree(tc, to_host(tg));
+}

@@ -527,6 +527,24 @@ TEST(QueryOverlap, PairsMatchBruteForce) {
     }
 }
 
+// The count-then-fill broad phase (the GPU's shape, detail::overlap_pairs_counted)
+// gives the one-pass CPU version's bytes.
+TEST(QueryOverlap, CountedPairsEqualTheOnePassPairs) {
+  for (std::int64_t n : {1, 2, 3, 50, 1000, 20000})
+    for (double size : {0.0, 1.0, 8.0}) {
+      std::vector<double> hi;
+      const auto lo = random_boxes<double>(n, unsigned(n) + 9, hi, size);
+      const auto tree = build_bvh(cpu{2}, box_source<double>{lo.data(), hi.data(), n});
+      const auto one_pass = overlap_pairs(cpu{2}, tree);
+      for (int threads : {1, 2}) {
+        const auto counted = detail::overlap_pairs_counted(cpu{threads}, tree);
+        ASSERT_EQ(std::vector<index_t>(counted.begin(), counted.end()),
+                  std::vector<index_t>(one_pass.begin(), one_pass.end()))
+            << "n=" << n << " size=" << size << " threads=" << threads;
+      }
+    }
+}
+
 TEST(QueryOverlap, QueryBoxesMatchBruteForce) {
   const std::int64_t n = 4000, nq = 300;
   std::vector<double> hi, qhi;
@@ -550,6 +568,25 @@ TEST(QueryOverlap, QueryBoxesMatchBruteForce) {
   std::vector<double> bad_lo(qlo.begin(), qlo.begin() + 3), bad_hi(qhi.begin(), qhi.begin() + 3);
   bad_lo[1] = bad_hi[1] + 1;
   EXPECT_THROW(boxes_fill(cpu{}, tree, bad_lo.data(), bad_hi.data(), 1), std::invalid_argument);
+  // The first bad box is named, and what is wrong with it (by axis: NaN lower, NaN upper, lower > upper).
+  std::vector<double> lo5(qlo.begin(), qlo.begin() + 15), hi5(qhi.begin(), qhi.begin() + 15);
+  lo5[3 * 3 + 2] = hi5[3 * 3 + 2] + 1;                       // box 3, axis 2: lower > upper
+  hi5[3 * 3 + 1] = std::numeric_limits<double>::quiet_NaN();  // box 3, axis 1: NaN upper (reported first)
+  lo5[3 * 4] = std::numeric_limits<double>::quiet_NaN();      // box 4: later, not reported
+  auto message = [&](std::int64_t m) {
+    try {
+      boxes_fill(cpu{2}, tree, lo5.data(), hi5.data(), m);
+    } catch (const std::invalid_argument& e) {
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  EXPECT_EQ(message(5), "upper: query box 3 has a NaN coordinate");
+  EXPECT_EQ(message(3), "no error");
+  hi5[3 * 3 + 1] = qhi[3 * 3 + 1];
+  EXPECT_EQ(message(5), "lower/upper: query box 3 has lower > upper");
+  lo5[3 * 3 + 2] = qlo[3 * 3 + 2];
+  EXPECT_EQ(message(5), "lower: query box 4 has a NaN coordinate");
 }
 
 // k-NN over a BVH of boxes: the distance to a leaf is the distance to its box.

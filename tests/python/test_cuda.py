@@ -179,6 +179,70 @@ def test_kdtree_queries_on_the_gpu_equal_cpu():
 
 
 @needs_gpu
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_boxes_pairs_refit_and_sah_on_the_gpu_equal_cpu(dtype):
+    rng = np.random.default_rng(11)
+    lo = (np.floor(rng.uniform(0, 1, (20_000, 3)) * 128) / 128).astype(dtype)  # touching boxes
+    hi = (lo + np.floor(rng.uniform(0, 3, (20_000, 3))) / 128).astype(dtype)
+    host, dev = zorder.BVH.from_boxes(lo, hi), zorder.BVH.from_boxes(lo, hi, device="cuda")
+    assert same(host.overlap_pairs(), to_host(dev.overlap_pairs()))
+    assert host.sah_cost() == dev.sah_cost()
+    qlo = rng.uniform(0, 1, (500, 3))
+    qhi = qlo + rng.uniform(0, 0.05, (500, 3))
+    for srt in (True, False):
+        oh, xh = host.query_boxes(qlo, qhi, return_sorted=srt)
+        od, xd = dev.query_boxes(qlo, qhi, return_sorted=srt)
+        assert same(oh, to_host(od)) and same(xh, to_host(xd))
+    with pytest.raises(ValueError, match="lower > upper"):
+        dev.query_boxes(qhi + 1, qhi)
+    lo2 = (lo + rng.uniform(0, 0.01, lo.shape)).astype(dtype)
+    hi2 = np.maximum(hi, lo2)
+    host.refit(lo2, hi2)
+    dev.refit(lo2, hi2)
+    check_same_bvh(host, dev)
+    assert host.sah_cost() == dev.sah_cost()
+    bad = lo2.copy()
+    bad[5, 0] = np.nan
+    with pytest.raises(ValueError) as cpu_err:
+        host.refit(bad, hi2)
+    with pytest.raises(ValueError) as gpu_err:
+        dev.refit(bad, hi2)
+    assert str(cpu_err.value) == str(gpu_err.value)
+    check_same_bvh(host, dev)  # both refused before writing
+    with pytest.raises(ValueError, match="use the refit for boxes"):
+        dev.refit_points(lo2)
+
+
+@needs_gpu
+def test_refit_points_and_triangles_and_query_pairs_on_the_gpu_equal_cpu(bunny):
+    p = rng_points(20_000, np.float64, seed=6, dup=True)
+    host, dev = zorder.BVH.from_points(p), zorder.BVH.from_points(p, device="cuda")
+    moved = p + np.random.default_rng(1).uniform(-1e-3, 1e-3, p.shape)
+    host.refit_points(moved)
+    dev.refit_points(moved)
+    check_same_bvh(host, dev)
+    kh, kd = zorder.KDTree(p), zorder.KDTree(p, device="cuda")
+    for r in (0.0, 0.004, 0.02):
+        assert same(kh.query_pairs(r).astype(np.int32), to_host(kd.query_pairs(r)))
+    with pytest.raises(ValueError, match="r: must be >= 0"):
+        kd.query_pairs(-1.0)
+    v, f = bunny
+    th, td = zorder.BVH.from_triangles(v, f), zorder.BVH.from_triangles(v, f, device="cuda")
+    v2 = (v + np.random.default_rng(2).uniform(-1e-3, 1e-3, v.shape)).astype(v.dtype)
+    th.refit_triangles(v2)
+    td.refit_triangles(v2)
+    check_same_bvh(th, td)
+    q = np.random.default_rng(3).uniform(v.min(axis=0), v.max(axis=0), (500, 3))
+    dh, ih = th.nearest(q, k=2)
+    dd, idd = td.nearest(q, k=2)  # the device mesh moved with the refit
+    assert same(np.asarray(dh), to_host(dd)) and same(np.asarray(ih), to_host(idd))
+    o = np.tile(v.mean(axis=0) + 2 * (v.max(axis=0) - v.min(axis=0)), (500, 1)).astype(v.dtype)
+    d = (q - o).astype(v.dtype)
+    a, b = th.raycast(o, d), td.cpu().raycast(o, d)  # cpu() carries the moved vertices too
+    assert same(a.t, b.t) and same(a.prim, b.prim)
+
+
+@needs_gpu
 def test_bad_input_same_message_as_cpu():
     p = rng_points(100, np.float32)
     p[17, 1] = np.nan
