@@ -55,7 +55,7 @@ fi
 tail -n 3 "$out/pytest_cuda.txt" 2>/dev/null | tee -a "$report"
 
 if [ -d "$data" ]; then
-  step "Table 1 on the GPU (bench_cuda)"
+  step "Table 1 and the queries on the GPU (bench_cuda)"
   python3 bench/suite.py --write-raw "$data" build/raw > /dev/null 2>&1 || build/gpu-venv/bin/python bench/suite.py --write-raw "$data" build/raw > /dev/null
   meshes=()
   for m in stanford_dragon_871k stanford_bunny_69k turbine_blade_decimated_199k armadillo_decimated_86k; do
