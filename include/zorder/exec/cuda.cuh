@@ -166,6 +166,7 @@ void sort_codes(const cuda& c, const Code* codes, std::int64_t n, int key_bits, 
 // flag_boundary is not called.
 template <class FlagBoundary, class F>
 void for_each_bottom_up_flagged(const cuda& c, std::int64_t n, std::uint32_t* visits, FlagBoundary, F f) {
+  if (n <= 0) return;  // a launch of zero blocks is an error (cudaErrorInvalidConfiguration)
   if (n > 1) ZORDER_CUDA_CHECK(cudaMemsetAsync(visits, 0, sizeof(std::uint32_t) * std::size_t(n - 1), stream_of(c)));
   detail::bottom_up_kernel<<<detail::blocks_for(n), detail::block_size, 0, stream_of(c)>>>(n, f, device_visit{});
   ZORDER_CUDA_CHECK(cudaGetLastError());
