@@ -30,7 +30,10 @@
 //                          (LOW is not REFIT) that reuses the scene's memory.
 //
 // Environment: BENCH_EMBREE_CONFIG is appended to the device config string
-// (e.g. "verbose=2" to see which builder Embree picks).
+// (e.g. "verbose=2" to see which builder Embree picks). BENCH_EMBREE_ROUNDS=1
+// prints every round (each variant's ms and page faults, zorder's stages);
+// BENCH_EMBREE_GAP_MS=N sleeps N ms before each variant's run, so that one
+// builder's worker threads have gone to sleep before the next starts.
 #include <embree3/rtcore.h>
 
 #include <algorithm>
@@ -41,6 +44,8 @@
 #include <cstring>
 #include <ctime>
 #include <dirent.h>
+#include <sys/resource.h>
+#include <thread>
 #include <unistd.h>
 #include <functional>
 #include <string>
@@ -95,7 +100,14 @@ struct sample {
   double cpu = 0;     // process CPU ms over the same region
   double wall = 0;    // wall ms over the same region (= ms except for zorder)
   zorder::bvh_timings stages{};
+  long faults = 0;    // minor + major page faults of the process over the same region
 };
+
+long page_faults() {
+  rusage ru{};
+  getrusage(RUSAGE_SELF, &ru);
+  return ru.ru_minflt + ru.ru_majflt;
+}
 
 struct variant {
   std::string name;
@@ -162,6 +174,10 @@ int main(int argc, char** argv) {
   const zorder::triangle_source<float> src{mesh.vertices.data(), mesh.faces.data(), nf, nv};
 
   const char* extra = std::getenv("BENCH_EMBREE_CONFIG");
+  const char* gap_env = std::getenv("BENCH_EMBREE_GAP_MS");
+  const int gap_ms = gap_env ? std::atoi(gap_env) : 0;
+  const char* rounds_env = std::getenv("BENCH_EMBREE_ROUNDS");
+  const bool print_rounds = rounds_env && *rounds_env && *rounds_env != '0';
   std::printf("mesh %s: %lld triangles, %lld vertices; warm-up 1, rounds %d (interleaved)\n", stem.c_str(),
               (long long)nf, (long long)nv, repeats);
 
@@ -182,12 +198,14 @@ int main(int argc, char** argv) {
       vs.push_back({"zorder-" + std::to_string(bits), [&, bits, threads] {
                       zorder::bvh_options opt;
                       opt.morton_bits = bits;
+                      const long f0 = page_faults();
                       const double c0 = process_cpu_ms();
                       const auto t0 = clock_type::now();
                       auto tree = zorder::build_bvh(zorder::cpu{threads}, src, opt);
                       const auto t1 = clock_type::now();
                       const double c1 = process_cpu_ms();
                       sample s;
+                      s.faults = page_faults() - f0;
                       s.ms = tree.timings.total;
                       s.wall = ms_between(t0, t1);
                       s.cpu = c1 - c0;
@@ -201,6 +219,7 @@ int main(int argc, char** argv) {
     for (const auto& [name, q] : qualities) {
       vs.push_back({name, [&, q = q] {
                       RTCScene scene = make_scene(dev, mv, q);
+                      const long f0 = page_faults();
                       const double c0 = process_cpu_ms();
                       const auto t0 = clock_type::now();
                       rtcCommitScene(scene);
@@ -208,6 +227,7 @@ int main(int argc, char** argv) {
                       const double c1 = process_cpu_ms();
                       rtcReleaseScene(scene);
                       sample s;
+                      s.faults = page_faults() - f0;
                       s.ms = s.wall = ms_between(t0, t1);
                       s.cpu = c1 - c0;
                       return s;
@@ -254,7 +274,10 @@ int main(int argc, char** argv) {
     const double busy0 = machine_busy_s(), cpu0 = process_cpu_ms();
     const auto wall0 = clock_type::now();
     for (int r = 0; r < repeats; ++r)
-      for (variant& v : vs) v.samples.push_back(v.run());
+      for (variant& v : vs) {
+        if (gap_ms > 0) std::this_thread::sleep_for(std::chrono::milliseconds(gap_ms));
+        v.samples.push_back(v.run());
+      }
     const double phase_wall_s = ms_between(wall0, clock_type::now()) * 1e-3;
     const double foreign = (machine_busy_s() - busy0 - (process_cpu_ms() - cpu0) * 1e-3) / phase_wall_s;
 
@@ -285,6 +308,18 @@ int main(int argc, char** argv) {
                   v.name.c_str(), med(&zorder::bvh_timings::bounds), med(&zorder::bvh_timings::morton),
                   med(&zorder::bvh_timings::sort), med(&zorder::bvh_timings::build),
                   med(&zorder::bvh_timings::boxes));
+    }
+    if (print_rounds) {  // per round: every variant's ms (page faults), zorder's stages
+      for (int r = 0; r < repeats; ++r) {
+        std::printf("round %2d:", r);
+        for (const variant& v : vs) std::printf(" %s %.1f (%ld pf)", v.name.c_str(), v.samples[r].ms, v.samples[r].faults);
+        std::printf("\n");
+        for (int k = 0; k < 2; ++k) {
+          const zorder::bvh_timings& t = vs[k].samples[r].stages;
+          std::printf("          %s: bounds %.2f morton %.2f sort %.2f build %.2f boxes %.2f cpu %.1f\n",
+                      vs[k].name.c_str(), t.bounds, t.morton, t.sort, t.build, t.boxes, vs[k].samples[r].cpu);
+        }
+      }
     }
     const variant& low = vs[2];
     for (int k = 0; k < 2; ++k) {
