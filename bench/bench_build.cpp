@@ -5,25 +5,112 @@
 // reported as `build` with `boxes` 0). The repeats alternate the two methods,
 // so both see the same machine state.
 // Usage: bench_build [--method karras|apetrei|both] <mesh-stem> [repeats] [lmax_initial lmax_shift]
+//        bench_build --radix-ab <mesh-stem> [repeats]: the radix-tree stage alone, Figure 4's
+//        searches against the scanning pass (see radix_ab below)
 // or bench_build [--method M] --synthetic N [repeats]: a random triangle soup
 // of N triangles (the tiny run CTest uses so this driver never rots).
 // Column `tree` is the best build + boxes over the repeats, the part the two
 // methods differ in; `vs karras` is the ratio of the Karras `tree` to this
 // method's (> 1: this method is faster).
 #include <algorithm>
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
 #include <random>
+#include <ctime>
 #include <string>
 #include <vector>
 
 #include "mesh_io.hpp"
 #include "zorder/zorder.hpp"
 
+namespace {
+
+double cpu_ms() {  // process CPU time: the busy thread's alone at 1 thread, robust to other load
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return ts.tv_sec * 1e3 + ts.tv_nsec * 1e-6;
+}
+
+double ms_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+// --radix-ab: the radix-tree stage alone on the mesh's sorted codes, Figure
+// 4's searches as written (build_radix_node: what the library ran before the
+// scanning pass) against the scanning pass the library runs now
+// (adjacent_prefix_byte + build_radix_node_scan), alternating round by round
+// in one process; both trees are checked equal. Best and median ms.
+template <int Bits>
+void radix_ab(const zorder::triangle_source<float>& src, int repeats, int maxt) {
+  zorder::bvh_options o;
+  o.morton_bits = Bits;
+  const auto tree = zorder::build_bvh(zorder::cpu{1}, src, o);
+  const std::int64_t n = tree.n;
+  const auto* k = [&] {
+    if constexpr (Bits == 30) return tree.morton30.data(); else return tree.morton63.data();
+  }();
+  zorder::buffer<zorder::index_t> c1(std::size_t(2 * (n - 1))), p1(std::size_t(2 * n - 1));
+  zorder::buffer<zorder::index_t> c2(std::size_t(2 * (n - 1))), p2(std::size_t(2 * n - 1));
+  for (int t = 1; t <= maxt; ++t) {
+    std::vector<double> a, b, ca, cb;
+    for (int r = 0; r <= repeats; ++r) {
+      zorder::index_t *ch = c1.data(), *par = p1.data();
+      double c0 = cpu_ms();
+      auto t0 = std::chrono::steady_clock::now();
+      zorder::exec::for_each(zorder::cpu{t}, n - 1,
+                             [=](std::int64_t i) { zorder::build_radix_node<Bits>(i, k, n, ch, par); });
+      const double fa = ms_since(t0), ga = cpu_ms() - c0;
+      ch = c2.data();
+      par = p2.data();
+      c0 = cpu_ms();
+      t0 = std::chrono::steady_clock::now();
+      const std::int64_t na = n - 1 + 2 * zorder::adjacent_pad;
+      zorder::buffer<std::uint8_t> adj{std::size_t(na)};
+      std::uint8_t* base = adj.data();
+      zorder::exec::for_each(zorder::cpu{t}, na,
+                             [=](std::int64_t q) { zorder::detail::adjacent_prefix_byte<Bits>(q, k, n, base); });
+      const std::uint8_t* ad = base + zorder::adjacent_pad;
+      zorder::exec::for_each(zorder::cpu{t}, n - 1,
+                             [=](std::int64_t i) { zorder::build_radix_node_scan<Bits>(i, ad, k, n, ch, par); });
+      const double fb = ms_since(t0), gb = cpu_ms() - c0;
+      if (r == 0) continue;  // warm-up
+      a.push_back(fa);
+      b.push_back(fb);
+      ca.push_back(ga);
+      cb.push_back(gb);
+    }
+    p1[0] = p2[0] = -1;
+    if (!std::equal(c1.begin(), c1.end(), c2.begin()) || !std::equal(p1.begin(), p1.end(), p2.begin())) {
+      std::fprintf(stderr, "radix-ab: the trees differ\n");
+      std::exit(1);
+    }
+    auto med = [](std::vector<double> v) {
+      std::sort(v.begin(), v.end());
+      return v[v.size() / 2];
+    };
+    const double ba = *std::min_element(a.begin(), a.end()), bb = *std::min_element(b.begin(), b.end());
+    std::printf("radix %d-bit thr %d: figure4 best %.2f median %.2f | scan best %.2f median %.2f | speed-up best %.2fx median %.2fx"
+                " | cpu ms best %.2f vs %.2f (%.2fx)\n",
+                Bits, t, ba, med(a), bb, med(b), ba / bb, med(a) / med(b), *std::min_element(ca.begin(), ca.end()),
+                *std::min_element(cb.begin(), cb.end()),
+                *std::min_element(ca.begin(), ca.end()) / *std::min_element(cb.begin(), cb.end()));
+  }
+}
+
+}  // namespace
+
 int main(int argc, char** argv) {
+  bool ab = false;
   std::vector<zorder::bvh_method> methods = {zorder::bvh_method::karras, zorder::bvh_method::apetrei};
   std::vector<char*> args(argv, argv + argc);
+  for (std::size_t a = 1; a < args.size(); ++a)
+    if (std::string(args[a]) == "--radix-ab") {
+      ab = true;
+      args.erase(args.begin() + std::ptrdiff_t(a));
+      break;
+    }
   for (std::size_t a = 1; a + 1 < args.size(); ++a)
     if (std::string(args[a]) == "--method") {
       const std::string m = args[a + 1];
@@ -64,6 +151,11 @@ int main(int argc, char** argv) {
   if (argc > 4) opt.search = {std::atoi(argv[3]), std::atoi(argv[4])};
   const zorder::triangle_source<float> src{m.vertices.data(), m.faces.data(), m.num_faces(), m.num_vertices()};
   const int maxt = zorder::exec::thread_count(zorder::cpu{});
+  if (ab) {
+    radix_ab<30>(src, repeats, maxt);
+    radix_ab<63>(src, repeats, maxt);
+    return 0;
+  }
   std::printf("%lld triangles, lmax start %d growth x%d, best of %d\n", (long long)m.num_faces(),
               opt.search.initial, 1 << opt.search.growth_shift, repeats);
   std::printf("bits thr method   bounds   morton     sort    build    boxes    total |     tree vs karras | sort-alone\n");

@@ -23,12 +23,19 @@ namespace baselines::ours {
 
 using zorder::index_t;
 
-// The BVH's "build" stage: one task per internal node (Figure 4).
+// The BVH's "build" stage as bvh.hpp runs it on the CPU: the byte array of
+// adjacent prefix lengths (one pass), then one task per internal node
+// (Figure 4 by scanning those bytes, radix_tree.hpp).
 template <int Bits, class Runner>
 void radix_tree(Runner& run, const zorder::morton_code_t<Bits>* codes, std::int64_t n, index_t* children,
                 index_t* parent) {
   parent[0] = -1;
-  run.kernel(n - 1, [=](std::int64_t i) { zorder::build_radix_node<Bits>(i, codes, n, children, parent); });
+  const std::int64_t na = n - 1 + 2 * zorder::adjacent_pad;
+  zorder::buffer<std::uint8_t> adj{static_cast<std::size_t>(na)};
+  std::uint8_t* base = adj.data();
+  run.kernel(na, [=](std::int64_t q) { zorder::detail::adjacent_prefix_byte<Bits>(q, codes, n, base); });
+  const std::uint8_t* a = base + zorder::adjacent_pad;
+  run.kernel(n - 1, [=](std::int64_t i) { zorder::build_radix_node_scan<Bits>(i, a, codes, n, children, parent); });
 }
 
 // The BVH's "boxes" stage as zorder::exec::for_each_bottom_up runs it on N

@@ -218,6 +218,8 @@ template <>
 struct traits<cpu> {
   using memory = host_memory;
   using visit = cpu_visit;
+  // The radix tree scans a byte array of adjacent prefix lengths (radix_tree.hpp).
+  static constexpr bool scan_radix_tree = true;
   static void check_exec(const cpu& exec) { zorder::detail::check_threads(exec); }
   static void check_memory(const cpu&, std::uint64_t need, const char* what, const char* structure, std::int64_t n) {
     zorder::detail::check_memory(need, what, structure, n);
@@ -285,6 +287,14 @@ void encode_and_sort(const Exec& exec, const Source& prims, const morton_domain<
   exec::sort_codes(exec, c, n, Bits, sorted.data(), order.data());
   sort_ms = ms_since(clock);
 }
+
+// Whether a backend's traits ask for the scanning radix-tree pass
+// (build_radix_node_scan) rather than Figure 4's searches as written.
+template <class Exec, class = void>
+struct scans_radix_tree : std::false_type {};
+template <class Exec>
+struct scans_radix_tree<Exec, std::void_t<decltype(exec::traits<Exec>::scan_radix_tree)>>
+    : std::bool_constant<exec::traits<Exec>::scan_radix_tree> {};
 
 inline void check_method(bvh_method m) {
   if (m != bvh_method::karras && m != bvh_method::apetrei)
@@ -360,8 +370,20 @@ void build_bvh_bits(const Exec& exec, const Source& prims, const bvh_options& op
   t.range_last = exec::make_array<index_t>(exec, nr);
   index_t* rf = opt.keep_ranges ? t.range_first.data() : nullptr;
   index_t* rl = opt.keep_ranges ? t.range_last.data() : nullptr;
-  exec::for_each(exec, n - 1,
-                 ZORDER_LAMBDA(std::int64_t i) { build_radix_node<Bits>(i, k, n, ch, par, search, rf, rl, nd); });
+  if constexpr (scans_radix_tree<Exec>::value) {
+    // The adjacent prefix lengths, one byte each with zero padding (radix_tree.hpp).
+    const std::int64_t na = n - 1 + 2 * adjacent_pad;
+    auto adj_buf = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(na));
+    std::uint8_t* base = adj_buf.data();
+    exec::for_each(exec, na, ZORDER_LAMBDA(std::int64_t q) { adjacent_prefix_byte<Bits>(q, k, n, base); });
+    const std::uint8_t* adj = base + adjacent_pad;
+    exec::for_each(exec, n - 1, ZORDER_LAMBDA(std::int64_t i) {
+      build_radix_node_scan<Bits>(i, adj, k, n, ch, par, search, rf, rl, nd);
+    });
+  } else {
+    exec::for_each(exec, n - 1,
+                   ZORDER_LAMBDA(std::int64_t i) { build_radix_node<Bits>(i, k, n, ch, par, search, rf, rl, nd); });
+  }
   t.timings.build = ms_since(clock);
 
   // Stage "boxes": bottom-up, one task per leaf, atomic visit counters.

@@ -30,7 +30,70 @@ ref::tree<morton_code_t<Bits>> build(const std::vector<morton_code_t<Bits>>& k, 
   return t;
 }
 
+// The scanning pass (build_radix_node_scan over the padded byte array), with
+// every optional output; `fig4` gets the same outputs from Figure 4's searches.
+template <int Bits>
+struct full_tree {
+  std::vector<index_t> children, parent, first, last;
+  std::vector<std::int32_t> delta;
+  bool operator==(const full_tree& o) const {
+    return children == o.children && parent == o.parent && first == o.first && last == o.last && delta == o.delta;
+  }
+};
+template <int Bits>
+full_tree<Bits> build_full(const std::vector<morton_code_t<Bits>>& k, int threads, bool scan) {
+  const std::int64_t n = std::int64_t(k.size());
+  full_tree<Bits> t;
+  t.children.assign(std::size_t(2 * (n - 1)), -2);
+  t.parent.assign(std::size_t(2 * n - 1), -2);
+  t.first.assign(std::size_t(n - 1), -2);
+  t.last.assign(std::size_t(n - 1), -2);
+  t.delta.assign(std::size_t(n - 1), -2);
+  t.parent[0] = -1;
+  index_t* ch = t.children.data();
+  index_t* par = t.parent.data();
+  index_t* f = t.first.data();
+  index_t* l = t.last.data();
+  std::int32_t* d = t.delta.data();
+  const auto* kp = k.data();
+  std::vector<std::uint8_t> base(std::size_t(n - 1 + 2 * adjacent_pad), 0xee);
+  std::uint8_t* b = base.data();
+  exec::for_each(cpu{threads}, n - 1 + 2 * adjacent_pad,
+                 [=](std::int64_t q) { detail::adjacent_prefix_byte<Bits>(q, kp, n, b); });
+  const std::uint8_t* adj = b + adjacent_pad;
+  exec::for_each(cpu{threads}, n - 1, [=](std::int64_t i) {
+    if (scan)
+      build_radix_node_scan<Bits>(i, adj, kp, n, ch, par, {}, f, l, d);
+    else
+      build_radix_node<Bits>(i, kp, n, ch, par, {}, f, l, d);
+  });
+  return t;
+}
+
 }  // namespace
+
+// The byte-scan helpers: the SSE2 forms (where compiled) equal the scalar
+// ones on random bytes, every threshold and every length.
+TEST(RadixTreeScan, HelpersAgreeWithScalar) {
+  std::mt19937 rng(5);
+  std::vector<std::uint8_t> buf(4 * scan_window + 64);
+  for (int round = 0; round < 2000; ++round) {
+    const int hi = 1 + int(rng() % 97);
+    for (auto& v : buf) v = std::uint8_t(rng() % std::uint32_t(hi));
+    const std::uint8_t* mid = buf.data() + 2 * scan_window;
+    const int t = int(rng() % 98);
+    EXPECT_EQ(detail::scan_up(mid, t), detail::scan_up_scalar(mid, t)) << "t " << t;
+    EXPECT_EQ(detail::scan_down(mid, t), detail::scan_down_scalar(mid, t)) << "t " << t;
+    const int len = 1 + int(rng() % scan_window);
+    EXPECT_EQ(detail::argmin_bytes(mid, len), detail::argmin_scalar(mid, len)) << "len " << len;
+  }
+  // Scalar semantics on a hand-made case: 9 9 3 | 5 at p.
+  const std::uint8_t b[] = {0, 9, 3, 9, 9, 5, 4, 7, 2};
+  const std::uint8_t* p = b + 5;
+  EXPECT_EQ(detail::scan_up_scalar(p, 4), 1);    // 5 > 4, then 4 <= 4
+  EXPECT_EQ(detail::scan_down_scalar(p, 4), 2);  // 9 9 > 4, then 3
+  EXPECT_EQ(detail::argmin_scalar(b + 1, 4), 1);  // 9 3 9 9
+}
 
 // Figure 2: eight 5-bit keys. Figure 3: the internal nodes' layout.
 TEST(RadixTree, PaperFigure3Golden) {
@@ -85,6 +148,11 @@ TEST_P(RadixTreeOracle, MatchesNaiveReferenceForEveryThreadCount) {
       ASSERT_EQ(t.children, r.children) << "30-bit, threads " << threads;
       ASSERT_EQ(t.parent, r.parent) << "30-bit, threads " << threads;
     }
+    // The scanning pass gives the same tree, ranges and prefix lengths as
+    // Figure 4's searches (whose children/parent match the reference above).
+    const auto f4 = build_full<30>(k, 1, false);
+    ASSERT_EQ(f4.children, r.children);
+    for (int threads : {1, 2}) ASSERT_TRUE(build_full<30>(k, threads, true) == f4) << "30-bit scan, threads " << threads;
     // Every range-search tuning gives the same tree: the paper's pseudocode
     // (l_max from 2, doubling) and its GPU choice (from 128, x4).
     for (const lmax_search s : {lmax_search{2, 1}, lmax_search{128, 2}, lmax_search{1, 3}}) {
@@ -100,6 +168,9 @@ TEST_P(RadixTreeOracle, MatchesNaiveReferenceForEveryThreadCount) {
       ASSERT_EQ(t.children, r.children) << "63-bit, threads " << threads;
       ASSERT_EQ(t.parent, r.parent) << "63-bit, threads " << threads;
     }
+    const auto f4 = build_full<63>(k, 1, false);
+    ASSERT_EQ(f4.children, r.children);
+    for (int threads : {1, 2}) ASSERT_TRUE(build_full<63>(k, threads, true) == f4) << "63-bit scan, threads " << threads;
   }
 }
 

@@ -15,6 +15,13 @@
 #include "zorder/detail/bits.hpp"
 #include "zorder/detail/morton.hpp"
 
+#if defined(__SSE2__) && !defined(__CUDA_ARCH__)
+#include <emmintrin.h>
+#define ZORDER_RADIX_SSE2 1
+#else
+#define ZORDER_RADIX_SSE2 0
+#endif
+
 namespace zorder {
 
 // Tuning of the range search of Figure 4, lines 5-8 (the output does not
@@ -128,6 +135,200 @@ ZORDER_HD void build_radix_node(std::int64_t i, const morton_code_t<Bits>* codes
   if (range_first) range_first[i] = index_t(lo);
   if (range_last) range_last[i] = index_t(hi);
   if (node_delta) node_delta[i] = delta_node;
+}
+
+// ---------------------------------------------------------------------------
+// Figure 4 by scanning adjacent prefix lengths (the CPU's radix-tree pass).
+//
+// Every delta of Figure 4 is a minimum of adjacent ones: for sorted unique
+// (augmented) keys, delta(i, j) = min(delta(k, k+1) : min(i,j) <= k < max(i,j)).
+// So with the n-1 adjacent prefix lengths in a byte array `adj` (delta + 1,
+// so that the -1 outside [0, n-1] is the byte 0):
+//   direction   d = +1 iff adj[i] > adj[i-1] (they never tie: two adjacent
+//               pairs of unique sorted keys cannot differ first at one bit);
+//   other end   j = the first position from i in direction d where the
+//               adjacent length drops to <= delta_min (adj[i-d's side]);
+//   split       gamma = the position of the minimum of adj over the node's
+//               range [lo, hi-1], which is unique (the range's keys differ
+//               first at bit delta_node, which flips 0 -> 1 exactly once).
+// Figure 4 finds each of these by dependent binary-search steps whose
+// branches a CPU cannot predict (about 28 ns per node per thread measured on
+// the dragon). Most internal nodes cover a handful of keys, so here a node
+// scans at most scan_window bytes around i instead — 16 at a time with SSE2,
+// compare, movemask, count trailing zeros — and only nodes with longer ranges
+// (a few percent) fall back to Figure 4's searches. The output is identical
+// (tests/cpp/test_radix_tree.cpp). The GPU keeps Figure 4 as written (one
+// thread per node, no byte array; cuda.cuh).
+inline constexpr int scan_window = 64;  // bytes scanned before falling back; a multiple of 16
+inline constexpr int adjacent_pad = scan_window;  // zero bytes before adj[0] and after adj[n-2]
+
+namespace detail {
+
+// Element function, k in [0, n-1 + 2*adjacent_pad): byte k of the padded
+// array, i.e. adj[k - adjacent_pad] where adj = base + adjacent_pad.
+template <int Bits>
+ZORDER_HD void adjacent_prefix_byte(std::int64_t k, const morton_code_t<Bits>* codes, std::int64_t n,
+                                    std::uint8_t* base) {
+  const std::int64_t i = k - adjacent_pad;
+  const prefix_length<Bits> delta{codes, n};
+  base[k] = (i >= 0 && i < n - 1) ? std::uint8_t(delta(i, i + 1) + 1) : std::uint8_t(0);
+}
+
+// How many bytes p[0], p[1], ... exceed t before the first <= t; -1 if none
+// of the first scan_window does. Scalar and SSE2 forms agree (tested).
+ZORDER_HD int scan_up_scalar(const std::uint8_t* p, int t) {
+  for (int c = 0; c < scan_window; ++c)
+    if (p[c] <= t) return c;
+  return -1;
+}
+// How many bytes p[-1], p[-2], ... exceed t before the first <= t; -1 if none
+// of the scan_window bytes below p does.
+ZORDER_HD int scan_down_scalar(const std::uint8_t* p, int t) {
+  for (int c = 1; c <= scan_window; ++c)
+    if (p[-c] <= t) return c - 1;
+  return -1;
+}
+// Position of the (unique) smallest of p[0..len), 1 <= len <= scan_window;
+// the first of equal smallest ones otherwise.
+ZORDER_HD int argmin_scalar(const std::uint8_t* p, int len) {
+  int at = 0;
+  for (int c = 1; c < len; ++c)
+    if (p[c] < p[at]) at = c;
+  return at;
+}
+
+#if ZORDER_RADIX_SSE2
+// Bytes hold 0..96 (delta + 1 <= 63 + 32 + 1), so signed compares are exact.
+inline int scan_up_sse2(const std::uint8_t* p, int t) {
+  const __m128i tt = _mm_set1_epi8(char(t));
+  for (int c = 0; c < scan_window; c += 16) {
+    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p + c));
+    const unsigned m = ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(v, tt))) & 0xffffu;
+    if (m) return c + __builtin_ctz(m);
+  }
+  return -1;
+}
+inline int scan_down_sse2(const std::uint8_t* p, int t) {
+  const __m128i tt = _mm_set1_epi8(char(t));
+  for (int c = 16; c <= scan_window; c += 16) {
+    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p - c));
+    const unsigned m = ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(v, tt))) & 0xffffu;
+    if (m) return c - 1 - (31 - __builtin_clz(m));  // the highest such byte, p[-c + bit]
+  }
+  return -1;
+}
+// Reads p[0..round_up(len, 16)); bytes at len and beyond count as 0xff.
+inline int argmin_sse2(const std::uint8_t* p, int len) {
+  const __m128i lane = _mm_setr_epi8(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+  const __m128i ones = _mm_set1_epi8(char(0xff));
+  const __m128i ll = _mm_set1_epi8(char(len));
+  __m128i mn = ones;
+  for (int c = 0; c < len; c += 16) {
+    const __m128i in = _mm_cmplt_epi8(_mm_add_epi8(lane, _mm_set1_epi8(char(c))), ll);
+    const __m128i v = _mm_or_si128(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p + c)), _mm_andnot_si128(in, ones));
+    mn = _mm_min_epu8(mn, v);
+  }
+  mn = _mm_min_epu8(mn, _mm_srli_si128(mn, 8));
+  mn = _mm_min_epu8(mn, _mm_srli_si128(mn, 4));
+  mn = _mm_min_epu8(mn, _mm_srli_si128(mn, 2));
+  mn = _mm_min_epu8(mn, _mm_srli_si128(mn, 1));
+  const __m128i m = _mm_set1_epi8(char(_mm_cvtsi128_si32(mn) & 0xff));
+  for (int c = 0;; c += 16) {  // the minimum lies in [0, len): found before c reaches len
+    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p + c));
+    const unsigned e = unsigned(_mm_movemask_epi8(_mm_cmpeq_epi8(v, m)));
+    if (e) return c + __builtin_ctz(e);
+  }
+}
+#endif
+
+ZORDER_HD int scan_up(const std::uint8_t* p, int t) {
+#if ZORDER_RADIX_SSE2
+  return scan_up_sse2(p, t);
+#else
+  return scan_up_scalar(p, t);
+#endif
+}
+ZORDER_HD int scan_down(const std::uint8_t* p, int t) {
+#if ZORDER_RADIX_SSE2
+  return scan_down_sse2(p, t);
+#else
+  return scan_down_scalar(p, t);
+#endif
+}
+ZORDER_HD int argmin_bytes(const std::uint8_t* p, int len) {
+#if ZORDER_RADIX_SSE2
+  return argmin_sse2(p, len);
+#else
+  return argmin_scalar(p, len);
+#endif
+}
+
+}  // namespace detail
+
+// Element function: internal node i, the same output as build_radix_node.
+// `adj` = base + adjacent_pad of the padded byte array (adjacent_prefix_byte);
+// `codes` and `search` serve the long-range fallback.
+template <int Bits>
+ZORDER_HD void build_radix_node_scan(std::int64_t i, const std::uint8_t* adj, const morton_code_t<Bits>* codes,
+                                     std::int64_t n, index_t* children, index_t* parent, lmax_search search = {},
+                                     index_t* range_first = nullptr, index_t* range_last = nullptr,
+                                     std::int32_t* node_delta = nullptr) {
+  const int a_next = adj[i], a_prev = adj[i - 1];
+  const bool up = a_next > a_prev;
+  std::int64_t lo, gamma;
+  int l;
+#if ZORDER_RADIX_SSE2
+  // Ranges of up to 15 keys past i (most nodes) in one 16-byte load per
+  // side, without a branch on the direction (it is a coin toss per node, so
+  // a branch would mispredict half the time): scan both sides, select.
+  const __m128i t = _mm_set1_epi8(char(a_prev < a_next ? a_prev : a_next));  // the far side's length
+  const unsigned m_up =
+      ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(adj + i)), t))) &
+      0xffffu;
+  const unsigned m_dn =
+      ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(adj + i - 16)), t))) &
+      0xffffu;
+  const int l_up = __builtin_ctz(m_up | 0x10000u);               // 16: none <= t in the 16 bytes
+  const int l_dn = __builtin_clz((m_dn << 16) | 0x8000u);        // bytes above the highest <= t; 16: none
+  l = up ? l_up : l_dn;
+  if (l < 16) {
+    lo = up ? i : i - l;
+    // The split is the unique position of the range's smallest adjacent
+    // length, delta(lo, hi) + 1; read off the codes, then found by one
+    // compare (the first match from lo lies in the range: every byte in it
+    // is larger but that one).
+    // delta(lo, lo + l) without a branch on duplicate codes (a fifth of the
+    // dragon's adjacent 30-bit codes are equal, at random: a branch there
+    // mispredicted often). x | 1 keeps clz defined; its value is unused then.
+    using code_t = morton_code_t<Bits>;
+    const code_t x = codes[lo] ^ codes[lo + l];
+    const int d_code = detail::clz(static_cast<code_t>(x | 1u)) - detail::prefix_length<Bits>::unused;
+    const int d_index = Bits + detail::clz(static_cast<std::uint32_t>(lo ^ (lo + l)));
+    const int dn = (x != 0 ? d_code : d_index) + 1;
+    const unsigned e = unsigned(_mm_movemask_epi8(
+        _mm_cmpeq_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(adj + lo)), _mm_set1_epi8(char(dn)))));
+    gamma = lo + __builtin_ctz(e);
+  } else
+#endif
+  {
+    l = up ? detail::scan_up(adj + i, a_prev) : detail::scan_down(adj + i, a_next);
+    if (l < 0) {  // longer than scan_window: Figure 4's searches
+      build_radix_node<Bits>(i, codes, n, children, parent, search, range_first, range_last, node_delta);
+      return;
+    }
+    lo = up ? i : i - l;
+    gamma = lo + detail::argmin_bytes(adj + lo, l);
+  }
+  const std::int64_t hi = lo + l;
+  const index_t left = lo == gamma ? detail::leaf_node(n, gamma) : index_t(gamma);
+  const index_t right = hi == gamma + 1 ? detail::leaf_node(n, gamma + 1) : index_t(gamma + 1);
+  children[2 * i] = left;
+  children[2 * i + 1] = right;
+  parent[left] = index_t(i);
+  parent[right] = index_t(i);
+  if (range_first) range_first[i] = index_t(lo);
+  if (range_last) range_last[i] = index_t(hi);
+  if (node_delta) node_delta[i] = int(adj[gamma]) - 1;
 }
 
 }  // namespace zorder
