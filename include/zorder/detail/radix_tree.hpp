@@ -164,14 +164,33 @@ inline constexpr int adjacent_pad = scan_window;  // zero bytes before adj[0] an
 
 namespace detail {
 
+// delta(a, b) for a != b both in [0, n). For 30-bit codes without a branch
+// on duplicates: a fifth of the dragon's adjacent 30-bit codes are equal, at
+// random, so a branch there mispredicts often (x | 1 keeps clz defined; its
+// value is unused when x == 0). 63-bit codes rarely repeat, and there the
+// predicted branch measured faster than the select.
+template <int Bits>
+ZORDER_HD int prefix_length_select(const morton_code_t<Bits>* codes, std::int64_t a, std::int64_t b) {
+  using code_t = morton_code_t<Bits>;
+  const code_t x = codes[a] ^ codes[b];
+  if constexpr (Bits == 30) {
+    const int d_code = clz(static_cast<code_t>(x | 1u)) - prefix_length<Bits>::unused;
+    const int d_index = Bits + clz(static_cast<std::uint32_t>(a ^ b));
+    const int same = -int(x == 0);  // all ones for duplicates: a mask, so that GCC keeps no branch
+    return (d_code & ~same) | (d_index & same);
+  } else {
+    if (x != 0) return clz(x) - prefix_length<Bits>::unused;
+    return Bits + clz(static_cast<std::uint32_t>(a ^ b));
+  }
+}
+
 // Element function, k in [0, n-1 + 2*adjacent_pad): byte k of the padded
 // array, i.e. adj[k - adjacent_pad] where adj = base + adjacent_pad.
 template <int Bits>
 ZORDER_HD void adjacent_prefix_byte(std::int64_t k, const morton_code_t<Bits>* codes, std::int64_t n,
                                     std::uint8_t* base) {
   const std::int64_t i = k - adjacent_pad;
-  const prefix_length<Bits> delta{codes, n};
-  base[k] = (i >= 0 && i < n - 1) ? std::uint8_t(delta(i, i + 1) + 1) : std::uint8_t(0);
+  base[k] = (i >= 0 && i < n - 1) ? std::uint8_t(prefix_length_select<Bits>(codes, i, i + 1) + 1) : std::uint8_t(0);
 }
 
 // How many bytes p[0], p[1], ... exceed t before the first <= t; -1 if none
@@ -290,21 +309,16 @@ ZORDER_HD void build_radix_node_scan(std::int64_t i, const std::uint8_t* adj, co
       0xffffu;
   const int l_up = __builtin_ctz(m_up | 0x10000u);               // 16: none <= t in the 16 bytes
   const int l_dn = __builtin_clz((m_dn << 16) | 0x8000u);        // bytes above the highest <= t; 16: none
-  l = up ? l_up : l_dn;
+  // Masks, not ?:, which GCC turned back into a branch on the direction.
+  const int up_mask = -int(up);
+  l = (l_up & up_mask) | (l_dn & ~up_mask);
   if (l < 16) {
-    lo = up ? i : i - l;
+    lo = i - (l & ~up_mask);
     // The split is the unique position of the range's smallest adjacent
     // length, delta(lo, hi) + 1; read off the codes, then found by one
     // compare (the first match from lo lies in the range: every byte in it
     // is larger but that one).
-    // delta(lo, lo + l) without a branch on duplicate codes (a fifth of the
-    // dragon's adjacent 30-bit codes are equal, at random: a branch there
-    // mispredicted often). x | 1 keeps clz defined; its value is unused then.
-    using code_t = morton_code_t<Bits>;
-    const code_t x = codes[lo] ^ codes[lo + l];
-    const int d_code = detail::clz(static_cast<code_t>(x | 1u)) - detail::prefix_length<Bits>::unused;
-    const int d_index = Bits + detail::clz(static_cast<std::uint32_t>(lo ^ (lo + l)));
-    const int dn = (x != 0 ? d_code : d_index) + 1;
+    const int dn = detail::prefix_length_select<Bits>(codes, lo, lo + l) + 1;
     const unsigned e = unsigned(_mm_movemask_epi8(
         _mm_cmpeq_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(adj + lo)), _mm_set1_epi8(char(dn)))));
     gamma = lo + __builtin_ctz(e);
