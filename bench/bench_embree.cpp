@@ -33,7 +33,8 @@
 // (e.g. "verbose=2" to see which builder Embree picks). BENCH_EMBREE_ROUNDS=1
 // prints every round (each variant's ms and page faults, zorder's stages);
 // BENCH_EMBREE_GAP_MS=N sleeps N ms before each variant's run, so that one
-// builder's worker threads have gone to sleep before the next starts.
+// builder's worker threads have gone to sleep before the next starts
+// (BENCH_EMBREE_GAP_ALTERNATE=1: in odd rounds only, to compare both in one run).
 #include <embree3/rtcore.h>
 
 #include <algorithm>
@@ -176,6 +177,8 @@ int main(int argc, char** argv) {
   const char* extra = std::getenv("BENCH_EMBREE_CONFIG");
   const char* gap_env = std::getenv("BENCH_EMBREE_GAP_MS");
   const int gap_ms = gap_env ? std::atoi(gap_env) : 0;
+  const char* alt_env = std::getenv("BENCH_EMBREE_GAP_ALTERNATE");  // gap in odd rounds only: A/B in one run
+  const bool gap_alternate = alt_env && *alt_env && *alt_env != '0';
   const char* rounds_env = std::getenv("BENCH_EMBREE_ROUNDS");
   const bool print_rounds = rounds_env && *rounds_env && *rounds_env != '0';
   std::printf("mesh %s: %lld triangles, %lld vertices; warm-up 1, rounds %d (interleaved)\n", stem.c_str(),
@@ -275,7 +278,8 @@ int main(int argc, char** argv) {
     const auto wall0 = clock_type::now();
     for (int r = 0; r < repeats; ++r)
       for (variant& v : vs) {
-        if (gap_ms > 0) std::this_thread::sleep_for(std::chrono::milliseconds(gap_ms));
+        if (gap_ms > 0 && (!gap_alternate || r % 2 == 1))
+          std::this_thread::sleep_for(std::chrono::milliseconds(gap_ms));
         v.samples.push_back(v.run());
       }
     const double phase_wall_s = ms_between(wall0, clock_type::now()) * 1e-3;
