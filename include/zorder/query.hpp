@@ -148,6 +148,22 @@ ZORDER_HD vec3<double> query_point(const Q* x, std::int64_t q) {
 
 namespace detail {
 
+// The packed k-NN tree of a tree with node ranges (knn_pack_node): one record
+// per internal node of more than knn_bucket points, numbered by an exclusive
+// scan of their flags; empty when the root is itself a bucket.
+template <class Exec, class T>
+auto make_knn_pack(const Exec& exec, const tree_view<T>& t) {
+  const std::int64_t m = t.n - 1;
+  auto slot = exec::make_array<index_t>(exec, std::size_t(m > 0 ? m : 0));
+  index_t* sl = slot.data();
+  exec::for_each(exec, m, ZORDER_LAMBDA(std::int64_t i) { knn_pack_flag(t, i, sl); });
+  const std::int64_t records = m > 0 ? exec::exclusive_scan(exec, sl, sl, m) : 0;
+  auto pack = exec::make_array<knn_pack_node<T>>(exec, std::size_t(records));
+  knn_pack_node<T>* pn = pack.data();
+  exec::for_each(exec, m, ZORDER_LAMBDA(std::int64_t i) { knn_pack_fill(t, i, sl, pn); });
+  return pack;
+}
+
 // The shared body of every k-NN query; leaf_for(t, q) makes the leaf
 // distance of query point q (leaf_box_dist or leaf_triangle_dist).
 template <class T, class Exec, class Memory, class Q, class LeafFor>
@@ -170,9 +186,21 @@ basic_knn_result<Memory> knn_with(const Exec& exec, const basic_bvh<T, Memory>& 
   const tree_view<T> t = view_of(tree);
   double* dist = res.distances.data();
   index_t* idx = res.indices.data();
+  if (!t.range_first) {
+    exec::for_each_uneven(exec, nq, ZORDER_LAMBDA(std::int64_t q) {
+      const vec3<double> p = query_point(x, q);
+      knn_row(t, p, k, bound2, dist + q * k, idx + q * k, leaf_for(&t, p));
+    });
+    return res;
+  }
+  // A tree with node ranges (k-d trees): query the packed copy of its top
+  // (traverse.hpp, knn_pack_node), made here in a few ms per call; the same
+  // result as knn_row on the tree itself.
+  const auto pack = make_knn_pack(exec, t);
+  const knn_pack_view<T> pk{t, pack.size() ? pack.data() : nullptr};
   exec::for_each_uneven(exec, nq, ZORDER_LAMBDA(std::int64_t q) {
     const vec3<double> p = query_point(x, q);
-    knn_row(t, p, k, bound2, dist + q * k, idx + q * k, leaf_for(&t, p));
+    knn_row_packed(pk, p, k, bound2, dist + q * k, idx + q * k, leaf_for(&pk.t, p));
   });
   return res;
 }

@@ -588,3 +588,91 @@ TEST(QueryKnn, BoxLeavesUseTheDistanceToTheBox) {
     EXPECT_THROW(pairs_within(cpu{}, tree, 0.1), std::invalid_argument);
   }
 }
+
+// The packed k-NN tree (trees with node ranges, traverse.hpp knn_pack_node)
+// must give the very bytes of the unpacked traversal: the same tree built
+// without ranges is queried by knn_search on the tree itself. Sizes around
+// the bucket threshold (a root bucket at n <= 16, one record at 17), large
+// coordinate offsets (LiDAR-like: where float boxes would be coarse), float
+// and double, 1 and 2 threads over enough queries to run in parallel.
+TEST(QueryKnn, PackedTreeMatchesUnpackedBitForBit) {
+  for (dist d : all_dists)
+    for (std::int64_t n : {1, 2, 15, 16, 17, 18, 33, 1000, 4000})
+      for (double offset : {0.0, 6.5e6}) {
+        SCOPED_TRACE(std::string(name(d)) + " n=" + std::to_string(n) + " offset=" + std::to_string(offset));
+        auto p = make_points(d, n, 77u + unsigned(n));
+        auto q = make_queries(p, 2500, 5u);
+        for (auto& v : p) v += offset;
+        for (auto& v : q) v += offset;
+        const auto pf = cast<float>(p);
+        const auto qf = cast<float>(q);
+        const auto plain_d = build(p), packed_d = build(p, 1, 63, true);
+        const auto plain_f = build(pf), packed_f = build(pf, 1, 63, true);
+        for (std::int64_t k : {1, 8, 40}) {  // 40: the heap form of the candidates
+          const auto want_d = knn(cpu{1}, plain_d, q.data(), 2500, k);
+          EXPECT_TRUE(same(want_d, knn(cpu{2}, packed_d, q.data(), 2500, k)));
+          const auto want_f = knn(cpu{1}, plain_f, qf.data(), 2500, k);
+          EXPECT_TRUE(same(want_f, knn(cpu{k == 8 ? 1 : 2}, packed_f, qf.data(), 2500, k)));
+        }
+        // and a distance bound that cuts through the buckets
+        const auto want = knn(cpu{1}, plain_d, q.data(), 2500, 8, 0.05);
+        EXPECT_TRUE(same(want, knn(cpu{2}, packed_d, q.data(), 2500, 8, 0.05)));
+      }
+}
+
+// The packed records hold each expanded node's children (their boxes, and the
+// record or bucket of each), and knn_pack_dist2's SSE2 lanes compute exactly
+// box_dist2 of the children's boxes (queries at infinity included).
+TEST(QueryKnn, PackedRecordsMirrorTheTree) {
+  const auto p = make_points(dist::clustered, 3000, 4u);
+  const auto tree = build(p, 2, 63, true);
+  const tree_view<double> t = detail::view_of(tree);
+  const auto pack = detail::make_knn_pack(cpu{2}, t);
+  auto q = make_queries(p, 40, 6u);
+  for (double v : {inf, -inf}) q.insert(q.end(), {v, 0.5, v});
+  std::int64_t records = 0;
+  // walk the tree from the root in the record numbering (records are in node
+  // order: the k-th expanded node is record k)
+  for (std::int64_t i = 0; i < tree.n - 1; ++i) {
+    if (tree.range_last[i] - tree.range_first[i] < knn_bucket) continue;
+    ASSERT_LT(records, std::int64_t(pack.size()));
+    const auto& r = pack[std::size_t(records++)];
+    for (int s = 0; s < 2; ++s) {
+      const std::int64_t c = tree.children[2 * i + s];
+      const bool expanded = c < tree.n - 1 && tree.range_last[c] - tree.range_first[c] >= knn_bucket;
+      EXPECT_EQ(r.ref[s] >= 0, expanded) << "node " << i;
+      const std::int64_t first = c >= tree.n - 1 ? c - (tree.n - 1) : tree.range_first[c];
+      if (!expanded) {
+        EXPECT_EQ(~r.ref[s], s == 0 ? first : r.mid);
+      }
+    }
+    EXPECT_EQ(r.last, tree.range_last[i]);
+    for (std::size_t j = 0; j < q.size() / 3; ++j) {
+      const vec3<double> x{q[3 * j], q[3 * j + 1], q[3 * j + 2]};
+      double got[2];
+      knn_pack_dist2(r, x, got);
+      for (int s = 0; s < 2; ++s) EXPECT_EQ(got[s], detail::box_dist2(t, tree.children[2 * i + s], x));
+    }
+  }
+  EXPECT_EQ(records, std::int64_t(pack.size()));
+}
+
+// Triangle leaves through the packed tree (a triangle BVH with node ranges):
+// the same bytes as the unpacked traversal, which test_rays_nearest.py checks
+// against brute force.
+TEST(QueryKnn, PackedTreeOverTrianglesMatchesUnpacked) {
+  std::mt19937 rng(12);
+  const auto v = make_points(dist::uniform, 2000, 3u);
+  std::vector<index_t> f(3 * 5000);
+  for (std::size_t i = 0; i < f.size(); i += 3) {  // small triangles: a vertex and two near it in index
+    const index_t a = index_t(rng() % 1990);
+    f[i] = a, f[i + 1] = index_t(a + 1 + rng() % 5), f[i + 2] = index_t(a + 1 + rng() % 9);
+  }
+  const triangle_source<double> mesh{v.data(), f.data(), 5000, 2000};
+  const auto q = make_queries(v, 3000, 9u);
+  bvh_options plain, ranged;
+  ranged.keep_ranges = true;
+  const auto a = build_bvh(cpu{1}, mesh, plain), b = build_bvh(cpu{2}, mesh, ranged);
+  for (std::int64_t k : {1, 8})
+    EXPECT_TRUE(same(knn(cpu{1}, a, mesh, q.data(), 3000, k), knn(cpu{2}, b, mesh, q.data(), 3000, k)));
+}
