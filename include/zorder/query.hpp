@@ -151,8 +151,11 @@ namespace detail {
 // The packed k-NN tree of a tree with node ranges (knn_pack_node): one record
 // per internal node of more than knn_bucket points, numbered by an exclusive
 // scan of their flags; empty when the root is itself a bucket.
+// (The return type is spelled out: nvcc refuses extended lambdas in a
+// function with a deduced one.)
 template <class Exec, class T>
-auto make_knn_pack(const Exec& exec, const tree_view<T>& t) {
+typename exec::traits<Exec>::memory::template array<knn_pack_node<T>> make_knn_pack(const Exec& exec,
+                                                                                      const tree_view<T>& t) {
   const std::int64_t m = t.n - 1;
   auto slot = exec::make_array<index_t>(exec, std::size_t(m > 0 ? m : 0));
   index_t* sl = slot.data();

@@ -70,6 +70,14 @@ __global__ void queries(zorder::tree_view<T> t, const double* q, std::int64_t nq
   if (j >= nq) return;
   const zorder::vec3<double> x{q[3 * j], q[3 * j + 1], q[3 * j + 2]};
   zorder::knn_row(t, x, 8, 1e300, d + 8 * j, idx + 8 * j, zorder::leaf_box_dist<T>{&t, x});
+  // The packed k-NN tree: flags, records (a scan between them in a real
+  // backend), the packed query.
+  auto* slot = reinterpret_cast<zorder::index_t*>(counts);
+  auto* records = reinterpret_cast<zorder::knn_pack_node<T>*>(d);
+  if (j < t.n - 1) zorder::knn_pack_flag(t, j, slot);
+  if (j < t.n - 1) zorder::knn_pack_fill(t, j, slot, records);
+  const zorder::knn_pack_view<T> pk{t, records};
+  zorder::knn_row_packed(pk, x, 8, 1e300, d + 8 * j, idx + 8 * j, zorder::leaf_box_dist<T>{&t, x});
   counts[j] = zorder::ball_count_one(t, x, 0.01, zorder::leaf_box_dist<T>{&t, x});
   if (j < t.n - 1) {
     zorder::detail::pair_counter pc{t.order, counts};
