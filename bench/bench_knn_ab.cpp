@@ -84,17 +84,21 @@ int main(int argc, char** argv) {
       const zorder::tree_view<double> tv = zorder::detail::view_of(kd.tree);
       const auto pack = zorder::detail::make_knn_pack(zorder::cpu{1}, tv);
       const zorder::knn_pack_view<double> pk{tv, pack.size() ? pack.data() : nullptr};
-      std::int64_t co = 0, cn = 0;
+      std::int64_t co = 0, cn = 0, recs = 0, bkts = 0;
       std::vector<double> d(k);
       std::vector<zorder::index_t> ix(k);
       for (std::int64_t q = 0; q < n; q += 7) {
         const zorder::vec3<double> p{pts[3 * q], pts[3 * q + 1], pts[3 * q + 2]};
         zorder::knn_search(tv, p, k, INFINITY, d.data(), ix.data(), counting_leaf{{&tv, p}, &co});
-        zorder::knn_search_packed(pk, p, k, INFINITY, d.data(), ix.data(), counting_leaf{{&tv, p}, &cn});
+        zorder::knn_stats st;
+        zorder::knn_search_packed(pk, p, k, INFINITY, d.data(), ix.data(), counting_leaf{{&tv, p}, &cn}, st, &st);
+        recs += st.records, bkts += st.buckets;
       }
       const double nq7 = double((n + 6) / 7);
-      std::printf("threads %d: %zu packed records (%.1f MB); leaf distances per query old %.1f new %.1f\n", t,
-                  pack.size(), pack.size() * sizeof(pack[0]) * 1e-6, co / nq7, cn / nq7);
+      std::printf(
+          "threads %d: %zu packed records (%.1f MB); per query: leaf distances old %.1f new %.1f, new: %.1f records "
+          "expanded (2 box distances each), %.1f buckets scanned\n",
+          t, pack.size(), pack.size() * sizeof(pack[0]) * 1e-6, co / nq7, cn / nq7, recs / nq7, bkts / nq7);
     }
     if (std::getenv("KNN_SORTED_PROBE")) {  // probe: the queries pre-sorted in the tree's (Morton) order
       std::vector<double> sq(pts.size());

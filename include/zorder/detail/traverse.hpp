@@ -510,11 +510,25 @@ struct knn_pack_view {
   const knn_pack_node<T>* nodes;
 };
 
+// Counters for knn_search_packed (benchmarks): records expanded, buckets
+// scanned; knn_no_stats compiles to nothing.
+struct knn_no_stats {
+  ZORDER_HD void record() {}
+  ZORDER_HD void bucket() {}
+};
+struct knn_stats {
+  std::int64_t records = 0, buckets = 0;
+  ZORDER_HD void record() { ++records; }
+  ZORDER_HD void bucket() { ++buckets; }
+};
+
 // Element function: knn_search over the packed tree; the same contract and
 // the same result. Depth-first, nearer child first (ties: child 0).
-template <class T, class LeafDist>
+template <class T, class LeafDist, class Stats = knn_no_stats>
 ZORDER_HD std::int64_t knn_search_packed(const knn_pack_view<T>& pk, const vec3<double>& q, std::int64_t k,
-                                         double bound2, double* d2, index_t* idx, const LeafDist& leaf) {
+                                         double bound2, double* d2, index_t* idx, const LeafDist& leaf,
+                                         Stats stats_in = {}, Stats* stats_out = nullptr) {
+  Stats stats = stats_in;
   const tree_view<T>& t = pk.t;
   const std::int64_t n = t.n;
   detail::knn_heap h{d2, idx, k < n ? k : n, 0, bound2};
@@ -542,10 +556,12 @@ ZORDER_HD std::int64_t knn_search_packed(const knn_pack_view<T>& pk, const vec3<
   };
   for (;;) {
     if (ref < 0) {
+      stats.bucket();
       for (std::int64_t p = ~ref; p <= last; ++p) h.offer(leaf(p), t.order[p]);
       if (!pop()) break;
       continue;
     }
+    stats.record();
     const knn_pack_node<T>& r = pk.nodes[ref];
     double dc[2];
     knn_pack_dist2(r, q, dc);
@@ -570,6 +586,7 @@ ZORDER_HD std::int64_t knn_search_packed(const knn_pack_view<T>& pk, const vec3<
     }
     if (!pop()) break;
   }
+  if (stats_out) *stats_out = stats;
   h.finish();
   return h.m;
 }
