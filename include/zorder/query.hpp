@@ -479,22 +479,36 @@ struct bucket_lists {
 
 }  // namespace detail
 
-template <class T>
-buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
-  detail::check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
-  const std::int64_t n = tree.n;
-  const tree_view<T> t = detail::view_of(tree);
-  const index_t* order = tree.order.data();
-  // Rows per bucket 2^shift: at most 2^11 buckets, of at least 1 row.
-  const int bits = n > 1 ? 64 - detail::clz(std::uint64_t(n - 1)) : 0;
-  const int shift = bits > 11 ? bits - 11 : 0;
-  const std::int64_t nb = ((n - 1) >> shift) + 1;
-  const int p = exec::thread_count(exec);
+namespace detail {
 
-  // Each thread files the (lower << 32 | higher) keys it finds by bucket.
+// Rows per bucket of lower indices: 2^shift, at most 2^11 buckets, of at
+// least 1 row.
+inline int pair_bucket_shift(std::int64_t n) {
+  const int bits = n > 1 ? 64 - clz(std::uint64_t(n - 1)) : 0;
+  return bits > 11 ? bits - 11 : 0;
+}
+
+struct big_node {
+  index_t node, first, last;
+};
+
+// The broad phase's first step: every overlapping pair, filed by each thread
+// into its own lists[tid] by bucket of the lower input index, as
+// (lower << 32 | higher). The tree is walked over leaf buckets
+// (self_overlap_bucketed) from a sorted-position SoA copy of the leaf boxes.
+template <class T>
+void overlap_collect(const cpu& exec, const bvh<T>& tree, bucket_lists* lists, int shift) {
+  const std::int64_t n = tree.n;
+  const tree_view<T> t = view_of(tree);
+  const index_t* order = tree.order.data();
+  const std::int64_t stride = leaf_soa_stride(n);
+  buffer<T> soa(static_cast<std::size_t>(6 * stride));
+  T* d = soa.data();
+  exec::for_each(exec, stride, [=](std::int64_t p) { fill_leaf_soa(t, p, d, stride); });
+  const leaf_soa<T> s{d, stride};
   struct sink {
     const index_t* order;
-    detail::bucket_lists* out;
+    bucket_lists* out;
     int shift;
     void operator()(std::int64_t pa, std::int64_t pb) const {
       const std::uint32_t x = std::uint32_t(order[pa]), y = std::uint32_t(order[pb]);
@@ -502,14 +516,75 @@ buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
       out->push(std::int64_t(lo >> shift), std::uint64_t(lo) << 32 | hi);
     }
   };
-  std::vector<detail::bucket_lists> found;
-  found.reserve(static_cast<std::size_t>(p));
-  for (int l = 0; l < p; ++l) found.emplace_back(nb);
-  detail::bucket_lists* lists = found.data();
-  exec::for_each_uneven_tid(exec, n - 1, [=](std::int64_t i, int tid) {
+  if (n <= overlap_bucket) {  // one bucket (or a single leaf)
+    sink v{order, lists, shift};
+    detail::overlap_within_run(s, 0, n - 1, v);
+    return;
+  }
+  // The big nodes and their ranges, top-down (children's ranges from the
+  // layout: detail::split_of); a few per cent of all nodes.
+  // (At most n - 1 of them; buffer<> so that the pages are reused.)
+  buffer<big_node> big_buf(static_cast<std::size_t>(n - 1));
+  big_node* bn = big_buf.data();
+  std::int64_t nbig = 0;
+  {
+    big_node stack[traverse_stack_size];  // one pending sibling per level
+    int sp = 0;
+    stack[sp++] = {0, 0, index_t(n - 1)};
+    while (sp > 0) {
+      const big_node v = stack[--sp];
+      bn[nbig++] = v;
+      const std::int64_t g = split_of(t, v.node);
+      if (g - v.first + 1 > overlap_bucket) stack[sp++] = {t.children[2 * v.node], v.first, index_t(g)};
+      if (v.last - g > overlap_bucket) stack[sp++] = {t.children[2 * v.node + 1], index_t(g + 1), v.last};
+    }
+  }
+  exec::for_each_uneven_tid(exec, nbig, [=](std::int64_t k, int tid) {
     sink v{order, lists + tid, shift};
-    self_overlap_node(t, i, v);
+    self_overlap_big(t, s, bn[k].node, bn[k].first, bn[k].last, v);
   });
+}
+
+// Rows of at most pair_rank_row entries are ordered by rank (rank_row).
+inline constexpr std::int64_t pair_rank_row = 16;
+
+// Write the k (<= pair_rank_row) distinct js of row i as pairs (i, j) in
+// ascending j to out: each j goes to the slot of its rank. js may be read up
+// to three entries past k (masked).
+inline void rank_row(const index_t* js, std::int64_t k, index_t i, index_t* out) {
+#if ZORDER_RAY_SSE
+  // rank = the number of lanes with js[q] < js[e], summed as -1s in four
+  // lanes; lanes at or past k masked off.
+  __m128i valid[pair_rank_row / 4];
+  const __m128i kv = _mm_set1_epi32(int(k)), lane = _mm_set_epi32(3, 2, 1, 0);
+  for (int q = 0; q < pair_rank_row / 4; ++q) valid[q] = _mm_cmplt_epi32(_mm_add_epi32(lane, _mm_set1_epi32(4 * q)), kv);
+  const int quads = int((k + 3) / 4);
+  for (std::int64_t e = 0; e < k; ++e) {
+    const __m128i x = _mm_set1_epi32(js[e]);
+    __m128i acc = _mm_setzero_si128();
+    for (int q = 0; q < quads; ++q) {
+      const __m128i y = _mm_loadu_si128(reinterpret_cast<const __m128i*>(js + 4 * q));
+      acc = _mm_sub_epi32(acc, _mm_and_si128(_mm_cmplt_epi32(y, x), valid[q]));
+    }
+    acc = _mm_add_epi32(acc, _mm_shuffle_epi32(acc, 0x4E));
+    acc = _mm_add_epi32(acc, _mm_shuffle_epi32(acc, 0xB1));
+    const int rank = _mm_cvtsi128_si32(acc);
+    out[2 * rank] = i;
+    out[2 * rank + 1] = js[e];
+  }
+#else
+  for (std::int64_t e = 0; e < k; ++e) {
+    int rank = 0;
+    for (std::int64_t q = 0; q < k; ++q) rank += js[q] < js[e];
+    out[2 * rank] = i;
+    out[2 * rank + 1] = js[e];
+  }
+#endif
+}
+
+// The second step: the pairs in order, (P, 2), from the p threads' lists.
+inline buffer<index_t> overlap_write(const cpu& exec, const bucket_lists* lists, int p, std::int64_t n, int shift) {
+  const std::int64_t nb = ((n - 1) >> shift) + 1;
   // Bucket b's pairs are output range [st[b], st[b + 1]).
   buffer<std::int64_t> starts(static_cast<std::size_t>(nb + 1));
   std::int64_t* st = starts.data();
@@ -536,7 +611,7 @@ buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
     const std::int64_t b0 = st[b], m = st[b + 1] - b0;
     if (m == 0) return;
     bucket_scratch& w = scr[tid];
-    if (w.js.size() < std::size_t(m)) w.js.resize(std::size_t(m));
+    if (w.js.size() < std::size_t(m + 3)) w.js.resize(std::size_t(m + 3));  // + 3: a row's last quad
     w.off.assign(std::size_t(rows + 1), 0);
     std::int64_t* off = w.off.data();
     index_t* js = w.js.data();
@@ -545,20 +620,43 @@ buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
     for (std::int64_t r = 0; r < rows; ++r) off[r + 1] += off[r];
     for (int l = 0; l < p; ++l)
       lists[l].each(b, [=](std::uint64_t key) { js[off[(key >> 32) - base]++] = index_t(key & 0xffffffffu); });
-    // off[r] is now the end of row r (the start of row r + 1).
+    // off[r] is now the end of row r (the start of row r + 1). A row's js
+    // are distinct (each pair once); short rows, almost all of them, are put
+    // in order by rank (how many of the row are smaller), written straight
+    // to their output slots: branch-free, unlike a sort's compares.
     std::int64_t begin = 0;
     for (std::int64_t r = 0; r < rows; ++r) {
-      const std::int64_t end = off[r];
-      if (end - begin > 1) std::sort(js + begin, js + end);
+      const std::int64_t end = off[r], k = end - begin;
       const index_t i = index_t(base + std::uint64_t(r));
-      for (std::int64_t e = begin; e < end; ++e) {
-        out[2 * (b0 + e)] = i;
-        out[2 * (b0 + e) + 1] = js[e];
+      index_t* row = out + 2 * (b0 + begin);
+      if (k <= pair_rank_row) {
+        rank_row(js + begin, k, i, row);
+      } else {
+        std::sort(js + begin, js + end);
+        for (std::int64_t e = 0; e < k; ++e) {
+          row[2 * e] = i;
+          row[2 * e + 1] = js[begin + e];
+        }
       }
       begin = end;
     }
   });
   return pairs;
+}
+
+}  // namespace detail
+
+template <class T>
+buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
+  detail::check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
+  const int shift = detail::pair_bucket_shift(tree.n);
+  const std::int64_t nb = ((tree.n - 1) >> shift) + 1;
+  const int p = exec::thread_count(exec);
+  std::vector<detail::bucket_lists> found;
+  found.reserve(static_cast<std::size_t>(p));
+  for (int l = 0; l < p; ++l) found.emplace_back(nb);
+  detail::overlap_collect(exec, tree, found.data(), shift);
+  return detail::overlap_write(exec, found.data(), p, tree.n, shift);
 }
 
 // For each query box [lower[q], upper[q]] (nq x 3 each, the tree's precision),

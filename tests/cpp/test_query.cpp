@@ -527,6 +527,120 @@ TEST(QueryOverlap, PairsMatchBruteForce) {
     }
 }
 
+// The bucketed broad phase (self_overlap_bucketed, leaf runs of at most
+// overlap_bucket leaves tested all-against-all): every size around the bucket
+// size, so trees that are one bucket, a root with one or two bucket children,
+// and deeper ones; float (the SSE path on x86) and double (scalar), thread
+// counts 1 and 2 byte-identical, against brute force.
+template <class T>
+void check_pairs_brute(const std::vector<T>& lo, const std::vector<T>& hi, std::int64_t n, const char* what) {
+  std::vector<index_t> expect;
+  for (std::size_t i = 0; i < std::size_t(n); ++i)
+    for (std::size_t j = i + 1; j < std::size_t(n); ++j)
+      if (boxes_touch(lo, hi, i, j)) {
+        expect.push_back(index_t(i));
+        expect.push_back(index_t(j));
+      }
+  for (auto method : {bvh_method::apetrei, bvh_method::karras}) {
+    bvh_options opt;
+    opt.method = method;
+    const auto tree = build_bvh(cpu{1}, box_source<T>{lo.data(), hi.data(), n}, opt);
+    const auto one = overlap_pairs(cpu{1}, tree);
+    const auto two = overlap_pairs(cpu{2}, tree);
+    ASSERT_EQ(std::vector<index_t>(one.begin(), one.end()), expect) << what << " n=" << n;
+    ASSERT_EQ(std::vector<index_t>(two.begin(), two.end()), expect) << what << " n=" << n;
+  }
+}
+
+TEST(QueryOverlap, BucketedPairsEverySizeFloatAndDouble) {
+  for (std::int64_t n = 1; n <= 4 * overlap_bucket + 3; ++n)
+    for (double size : {0.0, 2.0, 16.0}) {
+      std::vector<float> hf;
+      const auto lf = random_boxes<float>(n, unsigned(7 * n + 1), hf, size);
+      check_pairs_brute(lf, hf, n, "float");
+      std::vector<double> hd;
+      const auto ld = random_boxes<double>(n, unsigned(7 * n + 2), hd, size);
+      check_pairs_brute(ld, hd, n, "double");
+    }
+}
+
+// All boxes identical: every pair overlaps, rows far longer than the rank
+// sort's limit (pair_rank_row) take std::sort.
+TEST(QueryOverlap, BucketedPairsAllBoxesIdentical) {
+  for (std::int64_t n : {2, 17, 100, 700}) {
+    const std::vector<float> lo(std::size_t(3 * n), 0.25f), hi(std::size_t(3 * n), 0.5f);
+    check_pairs_brute(lo, hi, n, "identical");
+    const std::vector<double> pl(std::size_t(3 * n), 1.0);  // identical points: zero-extent boxes that touch
+    check_pairs_brute(pl, pl, n, "identical points");
+  }
+}
+
+// Unit cubes on a grid, each touching its 26 neighbours at a face, edge or
+// corner only (closed boxes), plus clusters of very unequal sizes.
+TEST(QueryOverlap, BucketedPairsTouchingGridAndMixedSizes) {
+  const int m = 9;
+  std::vector<float> lo, hi;
+  for (int x = 0; x < m; ++x)
+    for (int y = 0; y < m; ++y)
+      for (int z = 0; z < m; ++z)
+        for (int a = 0; a < 3; ++a) {
+          const int c = a == 0 ? x : a == 1 ? y : z;
+          lo.push_back(float(c));
+          hi.push_back(float(c + 1));
+        }
+  check_pairs_brute(lo, hi, std::int64_t(lo.size() / 3), "grid");
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  std::vector<double> dl, dh;
+  for (int i = 0; i < 2500; ++i) {
+    const double e = i % 97 == 0 ? 0.5 : i % 5 == 0 ? 0.05 : 0.004;  // a few huge boxes over many small ones
+    for (int a = 0; a < 3; ++a) {
+      const double c = u(rng);
+      dl.push_back(c);
+      dh.push_back(c + e);
+    }
+  }
+  check_pairs_brute(dl, dh, 2500, "mixed");
+}
+
+// The element functions directly: over all internal nodes the bucketed walk
+// reports exactly the pairs the plain self-join does, each once, with
+// pos_a < pos_b; and the ranges it derives from the layout contract match the
+// leftmost/rightmost walks.
+TEST(QueryOverlap, BucketedElementFunctionMatchesPlainSelfJoin) {
+  for (std::int64_t n : {2, 5, 16, 17, 33, 400, 3000}) {
+    std::vector<float> hi;
+    const auto lo = random_boxes<float>(n, unsigned(n) + 99, hi, 4.0);
+    const auto tree = build_bvh(cpu{2}, box_source<float>{lo.data(), hi.data(), n});
+    const tree_view<float> t = detail::view_of(tree);
+    std::vector<float> soa(std::size_t(6 * leaf_soa_stride(n)));
+    for (std::int64_t p = 0; p < leaf_soa_stride(n); ++p) fill_leaf_soa(t, p, soa.data(), leaf_soa_stride(n));
+    const leaf_soa<float> s{soa.data(), leaf_soa_stride(n)};
+    struct collect {
+      std::vector<std::pair<std::int64_t, std::int64_t>>* out;
+      void operator()(std::int64_t a, std::int64_t b) const { out->push_back({a, b}); }
+    };
+    std::vector<std::pair<std::int64_t, std::int64_t>> plain, bucketed;
+    collect cp{&plain}, cb{&bucketed};
+    for (std::int64_t i = 0; i < n - 1; ++i) {
+      self_overlap_node(t, i, cp);
+      self_overlap_bucketed(t, s, i, cb);
+      std::int64_t f, l;
+      detail::internal_range(t, i, f, l);
+      ASSERT_EQ(f, detail::first_leaf(t, i));
+      ASSERT_EQ(l, detail::last_leaf(t, i));
+      ASSERT_EQ(detail::split_of(t, i), detail::last_leaf(t, t.children[2 * i]));
+    }
+    for (const auto& p : bucketed) ASSERT_LT(p.first, p.second);
+    for (auto& p : plain)
+      if (p.first > p.second) std::swap(p.first, p.second);
+    std::sort(plain.begin(), plain.end());
+    std::sort(bucketed.begin(), bucketed.end());
+    ASSERT_TRUE(std::adjacent_find(bucketed.begin(), bucketed.end()) == bucketed.end()) << "a pair twice, n=" << n;
+    ASSERT_EQ(bucketed, plain) << "n=" << n;
+  }
+}
+
 TEST(QueryOverlap, QueryBoxesMatchBruteForce) {
   const std::int64_t n = 4000, nq = 300;
   std::vector<double> hi, qhi;

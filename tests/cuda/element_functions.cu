@@ -77,6 +77,20 @@ __global__ void queries(zorder::tree_view<T> t, const double* q, std::int64_t nq
   }
 }
 
+// The broad phase over leaf buckets: the SoA copy, then one task per
+// internal node counting its pairs.
+template <class T>
+__global__ void broad_phase(zorder::tree_view<T> t, T* soa, std::int64_t stride, std::int64_t* counts) {
+  const std::int64_t j = std::int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (j < stride) zorder::fill_leaf_soa(t, j, soa, stride);
+  if (j < t.n - 1) {
+    zorder::detail::pair_counter pc{t.order, counts};
+    zorder::self_overlap_bucketed(t, zorder::leaf_soa<T>{soa, stride}, j, pc);
+  }
+}
+template __global__ void broad_phase<float>(zorder::tree_view<float>, float*, std::int64_t, std::int64_t*);
+template __global__ void broad_phase<double>(zorder::tree_view<double>, double*, std::int64_t, std::int64_t*);
+
 // Triangle queries: packing the ray scene, closest and any hit, exact
 // point-triangle k-NN and radius counts.
 template <class T>

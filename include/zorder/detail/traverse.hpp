@@ -625,6 +625,259 @@ ZORDER_HD void self_overlap_node(const tree_view<T>& t, std::int64_t i, Visit& v
   }
 }
 
+// ---------------------------------------------------------------------------
+// The broad phase over leaf buckets. Most overlapping pairs are near
+// neighbours in Morton order, so in the plain self-join above most of the
+// work is deep descents ending in pairs of leaves a few positions apart:
+// ~40 ns per reported pair on the dragon, mostly node-pair tests. Here a
+// subtree of at most overlap_bucket leaves is never descended: its leaves are
+// one contiguous run of sorted positions, and two such runs are tested
+// all-against-all straight from a sorted-position SoA copy of the leaf boxes
+// (leaf_soa: lo_x[pos] ... hi_z[pos]), four boxes per SSE compare on the CPU.
+// A node with more than overlap_bucket leaves is BIG; a subtree of at most
+// overlap_bucket leaves whose parent is big is a BUCKET. Every pair is found
+// exactly once:
+// - both leaves in one bucket: by the bucket's parent's task, all pairs
+//   within the bucket's run (the root's task, if the whole tree is a bucket);
+// - else at their lowest common ancestor, a big node, whose task descends its
+//   two subtrees against each other, splitting only big nodes, and tests two
+//   runs all-against-all once both sides are buckets or inside one.
+// Node ranges come from the layout contract (docs/layout.md): an internal
+// node's number is the first or the last of its sorted range, and a node
+// covering [f, l] split at gamma has its left child covering [f, gamma],
+// gamma = the left child's number if it is internal (a left child is numbered
+// by its last leaf), so the descent carries ranges without reading any.
+
+// Leaves per bucket. 8: two SSE float quads per run; 4 and 16 measured slower
+// on the dragon (docs/benchmarks.md).
+inline constexpr std::int64_t overlap_bucket = 16;
+
+// Sorted-position SoA copy of the leaf boxes: lower x, y, z then upper x, y,
+// z, each `stride` values (stride >= n + 3: a run's last quad may read up to
+// three entries past it, masked off).
+template <class T>
+struct leaf_soa {
+  const T* data;
+  std::int64_t stride;
+  ZORDER_HD const T* lo(int a) const { return data + a * stride; }
+  ZORDER_HD const T* hi(int a) const { return data + (3 + a) * stride; }
+};
+
+// Element function, one per p in [0, stride): entry p of the SoA copy (the
+// box of sorted leaf p; zeros in the padding past n).
+template <class T>
+ZORDER_HD void fill_leaf_soa(const tree_view<T>& t, std::int64_t p, T* data, std::int64_t stride) {
+  const T* lo = t.lower + 3 * (t.n - 1 + p);
+  const T* hi = t.upper + 3 * (t.n - 1 + p);
+  for (int a = 0; a < 3; ++a) {
+    data[a * stride + p] = p < t.n ? lo[a] : T(0);
+    data[(3 + a) * stride + p] = p < t.n ? hi[a] : T(0);
+  }
+}
+
+// The stride of a tree's SoA copy: at least n + 3, whole quads.
+ZORDER_HD std::int64_t leaf_soa_stride(std::int64_t n) { return (n + 6) / 4 * 4; }
+
+namespace detail {
+
+// Do the closed boxes of sorted leaves pa and pb overlap? The same compares
+// as box_overlaps, in the tree's precision.
+template <class T>
+ZORDER_HD bool leaf_pair_overlaps(const leaf_soa<T>& s, std::int64_t pa, std::int64_t pb) {
+  const T* d = s.data;
+  const std::int64_t w = s.stride;
+  return d[pa] <= d[3 * w + pb] && d[pb] <= d[3 * w + pa] && d[w + pa] <= d[4 * w + pb] &&
+         d[w + pb] <= d[4 * w + pa] && d[2 * w + pa] <= d[5 * w + pb] && d[2 * w + pb] <= d[5 * w + pa];
+}
+
+// visit(pa, pb) for every pb in [fb, lb] whose box overlaps leaf pa's, in
+// ascending pb. CPU float trees: four compares per SSE instruction (exact:
+// the same <= on the same floats), then the set lanes in order.
+template <class T, class Visit>
+ZORDER_HD void overlap_leaf_run(const leaf_soa<T>& s, std::int64_t pa, std::int64_t fb, std::int64_t lb,
+                                Visit& visit) {
+#if ZORDER_RAY_SSE
+  if constexpr (std::is_same_v<T, float>) {
+    const __m128 alx = _mm_set1_ps(s.lo(0)[pa]), aly = _mm_set1_ps(s.lo(1)[pa]), alz = _mm_set1_ps(s.lo(2)[pa]);
+    const __m128 ahx = _mm_set1_ps(s.hi(0)[pa]), ahy = _mm_set1_ps(s.hi(1)[pa]), ahz = _mm_set1_ps(s.hi(2)[pa]);
+    for (std::int64_t pb = fb; pb <= lb; pb += 4) {
+      __m128 m = _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(0) + pb), ahx), _mm_cmple_ps(alx, _mm_loadu_ps(s.hi(0) + pb)));
+      m = _mm_and_ps(m, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(1) + pb), ahy),
+                                   _mm_cmple_ps(aly, _mm_loadu_ps(s.hi(1) + pb))));
+      m = _mm_and_ps(m, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(2) + pb), ahz),
+                                   _mm_cmple_ps(alz, _mm_loadu_ps(s.hi(2) + pb))));
+      const std::int64_t left = lb - pb + 1;  // lanes inside the run
+      unsigned bits = unsigned(_mm_movemask_ps(m)) & (left >= 4 ? 15u : (1u << left) - 1u);
+      while (bits) {
+        visit(pa, pb + __builtin_ctz(bits));
+        bits &= bits - 1;
+      }
+    }
+    return;
+  }
+#endif
+  for (std::int64_t pb = fb; pb <= lb; ++pb)
+    if (leaf_pair_overlaps(s, pa, pb)) visit(pa, pb);
+}
+
+#if ZORDER_RAY_SSE
+// Bit k set when leaf f + k (k < m <= 32) overlaps the box [lo, hi].
+ZORDER_HD unsigned run_mask(const leaf_soa<float>& s, std::int64_t f, std::int64_t m, const float* lo,
+                            const float* hi) {
+  const __m128 lx = _mm_set1_ps(lo[0]), ly = _mm_set1_ps(lo[1]), lz = _mm_set1_ps(lo[2]);
+  const __m128 hx = _mm_set1_ps(hi[0]), hy = _mm_set1_ps(hi[1]), hz = _mm_set1_ps(hi[2]);
+  unsigned bits = 0;
+  for (std::int64_t q = 0; q < m; q += 4) {
+    const std::int64_t p = f + q;
+    __m128 c = _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(0) + p), hx), _mm_cmple_ps(lx, _mm_loadu_ps(s.hi(0) + p)));
+    c = _mm_and_ps(c, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(1) + p), hy), _mm_cmple_ps(ly, _mm_loadu_ps(s.hi(1) + p))));
+    c = _mm_and_ps(c, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(2) + p), hz), _mm_cmple_ps(lz, _mm_loadu_ps(s.hi(2) + p))));
+    bits |= unsigned(_mm_movemask_ps(c)) << q;
+  }
+  return m >= 32 ? bits : bits & ((1u << m) - 1u);
+}
+#endif
+
+// Every overlapping pair (pa, pb), pa in [fa, la] under node a, pb in
+// [fb, lb] under node b (both runs at most 32 leaves). On the CPU (float) a
+// leaf of one run can only overlap the other run if it overlaps the other
+// node's box: both runs are first filtered by that (one SSE compare per four
+// leaves), and only the survivors are tested pairwise. Same pairs, same order
+// (ascending pa, then pb) as the scalar loop.
+template <class T, class Visit>
+ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::int64_t a, std::int64_t fa,
+                            std::int64_t la, std::int64_t b, std::int64_t fb, std::int64_t lb, Visit& visit) {
+#if ZORDER_RAY_SSE
+  if constexpr (std::is_same_v<T, float>) {
+    unsigned ma = run_mask(s, fa, la - fa + 1, t.lower + 3 * b, t.upper + 3 * b);
+    if (!ma) return;
+    const unsigned mb = run_mask(s, fb, lb - fb + 1, t.lower + 3 * a, t.upper + 3 * a);
+    if (!mb) return;
+    while (ma) {
+      const std::int64_t pa = fa + __builtin_ctz(ma);
+      ma &= ma - 1;
+      const __m128 alx = _mm_set1_ps(s.lo(0)[pa]), aly = _mm_set1_ps(s.lo(1)[pa]), alz = _mm_set1_ps(s.lo(2)[pa]);
+      const __m128 ahx = _mm_set1_ps(s.hi(0)[pa]), ahy = _mm_set1_ps(s.hi(1)[pa]), ahz = _mm_set1_ps(s.hi(2)[pa]);
+      for (int q = 0; q < 32; q += 4) {
+        const unsigned want = (mb >> q) & 15u;
+        if (q > 0 && (mb >> q) == 0) break;
+        if (!want) continue;
+        const std::int64_t p = fb + q;
+        __m128 c = _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(0) + p), ahx), _mm_cmple_ps(alx, _mm_loadu_ps(s.hi(0) + p)));
+        c = _mm_and_ps(c, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(1) + p), ahy), _mm_cmple_ps(aly, _mm_loadu_ps(s.hi(1) + p))));
+        c = _mm_and_ps(c, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(2) + p), ahz), _mm_cmple_ps(alz, _mm_loadu_ps(s.hi(2) + p))));
+        unsigned bits = unsigned(_mm_movemask_ps(c)) & want;
+        while (bits) {
+          visit(pa, p + __builtin_ctz(bits));
+          bits &= bits - 1;
+        }
+      }
+    }
+    return;
+  }
+#endif
+  (void)t;
+  (void)a;
+  (void)b;
+  for (std::int64_t pa = fa; pa <= la; ++pa)
+    for (std::int64_t pb = fb; pb <= lb; ++pb)
+      if (leaf_pair_overlaps(s, pa, pb)) visit(pa, pb);
+}
+
+// Every overlapping pair (pa, pb), f <= pa < pb <= l.
+template <class T, class Visit>
+ZORDER_HD void overlap_within_run(const leaf_soa<T>& s, std::int64_t f, std::int64_t l, Visit& visit) {
+  for (std::int64_t pa = f; pa < l; ++pa) overlap_leaf_run(s, pa, pa + 1, l, visit);
+}
+
+// The sorted range [f, l] of internal node i (layout contract, see above):
+// i is f or l; the other end is one walk down the leftmost or rightmost path.
+template <class T>
+ZORDER_HD void internal_range(const tree_view<T>& t, std::int64_t i, std::int64_t& f, std::int64_t& l) {
+  if (t.range_first) {
+    f = t.range_first[i];
+    l = t.range_last[i];
+    return;
+  }
+  f = first_leaf(t, i);
+  l = f == i ? last_leaf(t, i) : i;
+}
+
+// The last sorted leaf of internal node a's left child (its split).
+template <class T>
+ZORDER_HD std::int64_t split_of(const tree_view<T>& t, std::int64_t a) {
+  const std::int64_t c = t.children[2 * a];
+  return t.is_leaf(c) ? t.leaf_position(c) : c;
+}
+
+}  // namespace detail
+
+// Element function, one per internal node i: visit(pos_a, pos_b) for every
+// overlapping pair of sorted leaves whose lowest common ancestor is i, unless
+// i lies inside a bucket, and for every pair inside a bucket child of i (or
+// inside the whole tree when it is one bucket and i is the root). Over all
+// internal nodes, every overlapping pair exactly once, pos_a < pos_b.
+template <class T, class Visit>
+ZORDER_HD void self_overlap_big(const tree_view<T>& t, const leaf_soa<T>& s, std::int64_t i, std::int64_t f,
+                                std::int64_t l, Visit& visit);
+
+template <class T, class Visit>
+ZORDER_HD void self_overlap_bucketed(const tree_view<T>& t, const leaf_soa<T>& s, std::int64_t i, Visit& visit) {
+  std::int64_t f, l;
+  detail::internal_range(t, i, f, l);
+  if (l - f + 1 <= overlap_bucket) {
+    if (i == 0) detail::overlap_within_run(s, f, l, visit);
+    return;
+  }
+  self_overlap_big(t, s, i, f, l, visit);
+}
+
+// The task of a big internal node i covering sorted leaves [f, l] (the CPU
+// lists the big nodes with their ranges in one top-down walk, and calls this
+// directly: no range walk per node, no task for the many nodes inside
+// buckets).
+template <class T, class Visit>
+ZORDER_HD void self_overlap_big(const tree_view<T>& t, const leaf_soa<T>& s, std::int64_t i, std::int64_t f,
+                                std::int64_t l, Visit& visit) {
+  constexpr std::int64_t B = overlap_bucket;
+  const std::int64_t g = detail::split_of(t, i);
+  if (g - f + 1 <= B) detail::overlap_within_run(s, f, g, visit);
+  if (l - g <= B) detail::overlap_within_run(s, g + 1, l, visit);
+  // Pending pairs (a, b) with their ranges; same bound as self_overlap_node.
+  // (Testing both children at a split and pushing only the overlapping ones,
+  // branch-free, measured no faster: docs/benchmarks.md.)
+  struct pending {
+    index_t a, b, fa, la, fb, lb;
+  };
+  pending st[pair_stack_size];
+  int sp = 0;
+  st[sp++] = {t.children[2 * i], t.children[2 * i + 1], index_t(f), index_t(g), index_t(g + 1), index_t(l)};
+  auto extent = [&](std::int64_t v) {
+    const T* lo = t.lower + 3 * v;
+    const T* hi = t.upper + 3 * v;
+    return (hi[0] - lo[0]) + (hi[1] - lo[1]) + (hi[2] - lo[2]);
+  };
+  while (sp > 0) {
+    const pending p = st[--sp];
+    if (!detail::box_overlaps(t, p.b, t.lower + 3 * std::int64_t(p.a), t.upper + 3 * std::int64_t(p.a))) continue;
+    const bool big_a = p.la - p.fa >= B, big_b = p.lb - p.fb >= B;
+    if (!big_a && !big_b) {
+      detail::overlap_runs(t, s, p.a, p.fa, p.la, p.b, p.fb, p.lb, visit);
+      continue;
+    }
+    // Split the big side; of two big sides, the larger box.
+    if (big_a && (!big_b || extent(p.a) >= extent(p.b))) {
+      const index_t ga = index_t(detail::split_of(t, p.a));
+      st[sp++] = {t.children[2 * p.a + 1], p.b, index_t(ga + 1), p.la, p.fb, p.lb};
+      st[sp++] = {t.children[2 * p.a], p.b, p.fa, ga, p.fb, p.lb};
+    } else {
+      const index_t gb = index_t(detail::split_of(t, p.b));
+      st[sp++] = {p.a, t.children[2 * p.b + 1], p.fa, p.la, index_t(gb + 1), p.lb};
+      st[sp++] = {p.a, t.children[2 * p.b], p.fa, p.la, p.fb, gb};
+    }
+  }
+}
+
 namespace detail {
 
 // Visitors of the two passes of the broad phase: a pair is filed under its
