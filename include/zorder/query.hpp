@@ -418,37 +418,39 @@ struct chunked_list {
 // lexicographically, each pair exactly once. Works on any BVH (boxes,
 // triangles, points); exact, in the tree's precision.
 //
-// A self-join of the tree (self_overlap_node, one task per internal node,
-// each pair found once at its lowest common ancestor). The CPU runs it once,
-// each thread appending the pairs it finds to its own list and counting them
-// per bucket of 2^shift consecutive lower indices (a GPU backend runs the
-// same element function twice instead, counting then writing: see
-// detail::pair_counter / pair_writer). Then the pairs are put in order in two
-// cache-friendly steps, an MSD radix sort: each thread scatters its list by
-// bucket (a few thousand buckets, offsets bucket-major, thread-minor), then
-// each bucket, whose pairs are one contiguous range of the output, is laid
-// out by row (a counting sort in a few KB), each row sorted, and written as
-// the final pairs. The output does not depend on which thread found what.
-// (This replaced a global histogram by lower index, a scatter over all of
-// it and a separate pass writing the pairs: docs/benchmarks.md.)
+// A self-join of the tree over leaf buckets (self_overlap_bucketed /
+// self_overlap_big in detail/traverse.hpp: subtrees of at most
+// overlap_bucket leaves are tested all-against-all as runs of sorted leaves
+// from an SoA copy of the leaf boxes; each pair found once, at its lowest
+// common ancestor or inside its bucket). The CPU lists the big nodes top-down
+// and runs them once, each thread filing the pairs it finds straight into its
+// own list for the bucket of 2^shift consecutive lower indices (a GPU backend
+// runs the same element function twice instead, counting then writing: see
+// detail::pair_counter / pair_writer). Each bucket, whose pairs are one
+// contiguous range of the output, is then laid out by row (a counting sort in
+// a few KB: an MSD radix sort overall), each row ordered (by rank, branch-free,
+// for rows of up to 16) and written as the final pairs. The output does not
+// depend on which thread found what. (docs/benchmarks.md, "Broad phase over
+// leaf buckets", has what each step bought.)
 namespace detail {
 
 // Per-thread pair lists of the broad phase, one per bucket of lower indices:
 // each a chain of fixed-size blocks carved from the thread's slabs (buffer<>,
 // so repeated calls reuse pages). Pushing touches only the bucket's tail.
+template <class K>
 struct bucket_lists {
   static constexpr std::size_t block = 256;     // keys per block
   static constexpr std::size_t slab = 1 << 16;  // keys per slab
   struct list {
-    std::uint64_t* tail = nullptr;
+    K* tail = nullptr;
     std::size_t used = block;
-    std::vector<std::uint64_t*> blocks;
+    std::vector<K*> blocks;
   };
   std::vector<list> lists;
-  std::vector<buffer<std::uint64_t>> slabs;
+  std::vector<buffer<K>> slabs;
   std::size_t slab_used = slab;
   explicit bucket_lists(std::int64_t nb) : lists(static_cast<std::size_t>(nb)) {}
-  void push(std::int64_t b, std::uint64_t key) {
+  void push(std::int64_t b, K key) {
     list& l = lists[static_cast<std::size_t>(b)];
     if (l.used == block) {
       if (slab_used == slab) {
@@ -471,7 +473,7 @@ struct bucket_lists {
     const list& l = lists[static_cast<std::size_t>(b)];
     for (std::size_t k = 0; k < l.blocks.size(); ++k) {
       const std::size_t m = k + 1 == l.blocks.size() ? l.used : block;
-      const std::uint64_t* x = l.blocks[k];
+      const K* x = l.blocks[k];
       for (std::size_t e = 0; e < m; ++e) f(x[e]);
     }
   }
@@ -493,11 +495,11 @@ struct big_node {
 };
 
 // The broad phase's first step: every overlapping pair, filed by each thread
-// into its own lists[tid] by bucket of the lower input index, as
-// (lower << 32 | higher). The tree is walked over leaf buckets
+// into its own lists[tid] by bucket of the lower input index, as the key
+// (lower's row in the bucket) << hb | higher. The tree is walked over leaf buckets
 // (self_overlap_bucketed) from a sorted-position SoA copy of the leaf boxes.
-template <class T>
-void overlap_collect(const cpu& exec, const bvh<T>& tree, bucket_lists* lists, int shift) {
+template <class T, class K>
+void overlap_collect(const cpu& exec, const bvh<T>& tree, bucket_lists<K>* lists, int shift, int hb) {
   const std::int64_t n = tree.n;
   const tree_view<T> t = view_of(tree);
   const index_t* order = tree.order.data();
@@ -508,40 +510,62 @@ void overlap_collect(const cpu& exec, const bvh<T>& tree, bucket_lists* lists, i
   const leaf_soa<T> s{d, stride};
   struct sink {
     const index_t* order;
-    bucket_lists* out;
-    int shift;
+    bucket_lists<K>* out;
+    int shift, hb;
     void operator()(std::int64_t pa, std::int64_t pb) const {
       const std::uint32_t x = std::uint32_t(order[pa]), y = std::uint32_t(order[pb]);
       const std::uint32_t lo = x < y ? x : y, hi = x < y ? y : x;
-      out->push(std::int64_t(lo >> shift), std::uint64_t(lo) << 32 | hi);
+      out->push(std::int64_t(lo >> shift), K(lo & ((1u << shift) - 1u)) << hb | K(hi));
     }
   };
   if (n <= overlap_bucket) {  // one bucket (or a single leaf)
-    sink v{order, lists, shift};
+    sink v{order, lists, shift, hb};
     detail::overlap_within_run(s, 0, n - 1, v);
     return;
   }
   // The big nodes and their ranges, top-down (children's ranges from the
-  // layout: detail::split_of); a few per cent of all nodes.
-  // (At most n - 1 of them; buffer<> so that the pages are reused.)
-  buffer<big_node> big_buf(static_cast<std::size_t>(n - 1));
-  big_node* bn = big_buf.data();
-  std::int64_t nbig = 0;
+  // layout: detail::split_of; a few per cent of all nodes, and no task for
+  // the others). The walk itself is a chain of cache misses (~100 ns a node),
+  // so only its top is walked here: a big node of more than `cut` leaves is
+  // a task of its own, one of at most `cut` is a task walking its subtree's
+  // big nodes itself. A few thousand tasks, in parallel.
+  const std::int64_t cut = std::max<std::int64_t>(4 * overlap_bucket, n / 1024);
+  std::vector<big_node> single, subtree;
   {
     big_node stack[traverse_stack_size];  // one pending sibling per level
     int sp = 0;
     stack[sp++] = {0, 0, index_t(n - 1)};
     while (sp > 0) {
       const big_node v = stack[--sp];
-      bn[nbig++] = v;
+      if (v.last - v.first + 1 <= cut) {
+        subtree.push_back(v);
+        continue;
+      }
+      single.push_back(v);
       const std::int64_t g = split_of(t, v.node);
       if (g - v.first + 1 > overlap_bucket) stack[sp++] = {t.children[2 * v.node], v.first, index_t(g)};
       if (v.last - g > overlap_bucket) stack[sp++] = {t.children[2 * v.node + 1], index_t(g + 1), v.last};
     }
   }
-  exec::for_each_uneven_tid(exec, nbig, [=](std::int64_t k, int tid) {
-    sink v{order, lists + tid, shift};
-    self_overlap_big(t, s, bn[k].node, bn[k].first, bn[k].last, v);
+  const std::int64_t n1 = std::int64_t(single.size()), n2 = std::int64_t(subtree.size());
+  const big_node* sg = single.data();
+  const big_node* sb = subtree.data();
+  exec::for_each_task(exec, n1 + n2, [=](std::int64_t k) {
+    sink v{order, lists + exec::thread_id(), shift, hb};
+    if (k < n1) {
+      self_overlap_big(t, s, sg[k].node, sg[k].first, sg[k].last, v);
+      return;
+    }
+    big_node stack[traverse_stack_size];
+    int sp = 0;
+    stack[sp++] = sb[k - n1];
+    while (sp > 0) {
+      const big_node w = stack[--sp];
+      self_overlap_big(t, s, w.node, w.first, w.last, v);
+      const std::int64_t g = split_of(t, w.node);
+      if (g - w.first + 1 > overlap_bucket) stack[sp++] = {t.children[2 * w.node], w.first, index_t(g)};
+      if (w.last - g > overlap_bucket) stack[sp++] = {t.children[2 * w.node + 1], index_t(g + 1), w.last};
+    }
   });
 }
 
@@ -583,7 +607,8 @@ inline void rank_row(const index_t* js, std::int64_t k, index_t i, index_t* out)
 }
 
 // The second step: the pairs in order, (P, 2), from the p threads' lists.
-inline buffer<index_t> overlap_write(const cpu& exec, const bucket_lists* lists, int p, std::int64_t n, int shift) {
+template <class K>
+buffer<index_t> overlap_write(const cpu& exec, const bucket_lists<K>* lists, int p, std::int64_t n, int shift, int hb) {
   const std::int64_t nb = ((n - 1) >> shift) + 1;
   // Bucket b's pairs are output range [st[b], st[b + 1]).
   buffer<std::int64_t> starts(static_cast<std::size_t>(nb + 1));
@@ -616,10 +641,11 @@ inline buffer<index_t> overlap_write(const cpu& exec, const bucket_lists* lists,
     std::int64_t* off = w.off.data();
     index_t* js = w.js.data();
     const std::uint64_t base = std::uint64_t(b) << shift;
-    for (int l = 0; l < p; ++l) lists[l].each(b, [=](std::uint64_t key) { ++off[(key >> 32) - base + 1]; });
+    const K jmask = K((K(1) << hb) - 1);
+    for (int l = 0; l < p; ++l) lists[l].each(b, [=](K key) { ++off[(key >> hb) + 1]; });
     for (std::int64_t r = 0; r < rows; ++r) off[r + 1] += off[r];
     for (int l = 0; l < p; ++l)
-      lists[l].each(b, [=](std::uint64_t key) { js[off[(key >> 32) - base]++] = index_t(key & 0xffffffffu); });
+      lists[l].each(b, [=](K key) { js[off[key >> hb]++] = index_t(key & jmask); });
     // off[r] is now the end of row r (the start of row r + 1). A row's js
     // are distinct (each pair once); short rows, almost all of them, are put
     // in order by rank (how many of the row are smaller), written straight
@@ -646,17 +672,36 @@ inline buffer<index_t> overlap_write(const cpu& exec, const bucket_lists* lists,
 
 }  // namespace detail
 
+namespace detail {
+
+// overlap_pairs' body; wide_keys forces the 64-bit keys (a test compares the
+// two key widths on inputs that fit 32 bits).
+template <class T>
+buffer<index_t> overlap_pairs_keyed(const cpu& exec, const bvh<T>& tree, bool wide_keys) {
+  check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
+  const std::int64_t n = tree.n;
+  const int shift = pair_bucket_shift(n);
+  const int p = exec::thread_count(exec);
+  // A pair is filed as (lower's row within its bucket) << hb | higher, in 32
+  // bits when it fits (up to 2M primitives: half the bytes to write and read
+  // back), else in 64.
+  const int bits = n > 1 ? 64 - clz(std::uint64_t(n - 1)) : 0;
+  auto run = [&](auto key, int hb) {
+    using K = decltype(key);
+    std::vector<bucket_lists<K>> found;
+    found.reserve(static_cast<std::size_t>(p));
+    for (int l = 0; l < p; ++l) found.emplace_back(((n - 1) >> shift) + 1);
+    overlap_collect(exec, tree, found.data(), shift, hb);
+    return overlap_write(exec, found.data(), p, n, shift, hb);
+  };
+  return shift + bits <= 32 && !wide_keys ? run(std::uint32_t(0), bits) : run(std::uint64_t(0), 32);
+}
+
+}  // namespace detail
+
 template <class T>
 buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
-  detail::check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
-  const int shift = detail::pair_bucket_shift(tree.n);
-  const std::int64_t nb = ((tree.n - 1) >> shift) + 1;
-  const int p = exec::thread_count(exec);
-  std::vector<detail::bucket_lists> found;
-  found.reserve(static_cast<std::size_t>(p));
-  for (int l = 0; l < p; ++l) found.emplace_back(nb);
-  detail::overlap_collect(exec, tree, found.data(), shift);
-  return detail::overlap_write(exec, found.data(), p, tree.n, shift);
+  return detail::overlap_pairs_keyed(exec, tree, false);
 }
 
 // For each query box [lower[q], upper[q]] (nq x 3 each, the tree's precision),

@@ -547,8 +547,10 @@ void check_pairs_brute(const std::vector<T>& lo, const std::vector<T>& hi, std::
     const auto tree = build_bvh(cpu{1}, box_source<T>{lo.data(), hi.data(), n}, opt);
     const auto one = overlap_pairs(cpu{1}, tree);
     const auto two = overlap_pairs(cpu{2}, tree);
+    const auto wide = detail::overlap_pairs_keyed(cpu{2}, tree, true);  // 64-bit keys (n > 2M otherwise)
     ASSERT_EQ(std::vector<index_t>(one.begin(), one.end()), expect) << what << " n=" << n;
     ASSERT_EQ(std::vector<index_t>(two.begin(), two.end()), expect) << what << " n=" << n;
+    ASSERT_EQ(std::vector<index_t>(wide.begin(), wide.end()), expect) << what << " n=" << n;
   }
 }
 

@@ -32,6 +32,7 @@
 
 #include "zorder/config.hpp"
 #include "zorder/detail/atomic.hpp"
+#include "zorder/detail/bits.hpp"
 #include "zorder/detail/geometry.hpp"
 #include "zorder/detail/primitives.hpp"
 #include "zorder/types.hpp"
@@ -629,7 +630,7 @@ ZORDER_HD void self_overlap_node(const tree_view<T>& t, std::int64_t i, Visit& v
 // The broad phase over leaf buckets. Most overlapping pairs are near
 // neighbours in Morton order, so in the plain self-join above most of the
 // work is deep descents ending in pairs of leaves a few positions apart:
-// ~40 ns per reported pair on the dragon, mostly node-pair tests. Here a
+// ~35 ns per reported pair on the dragon, mostly node-pair tests. Here a
 // subtree of at most overlap_bucket leaves is never descended: its leaves are
 // one contiguous run of sorted positions, and two such runs are tested
 // all-against-all straight from a sorted-position SoA copy of the leaf boxes
@@ -648,9 +649,12 @@ ZORDER_HD void self_overlap_node(const tree_view<T>& t, std::int64_t i, Visit& v
 // gamma = the left child's number if it is internal (a left child is numbered
 // by its last leaf), so the descent carries ranges without reading any.
 
-// Leaves per bucket. 8: two SSE float quads per run; 4 and 16 measured slower
-// on the dragon (docs/benchmarks.md).
+// Leaves per bucket: 16, four SSE float quads per run (at most 32: the runs'
+// filters are 32-bit masks). Dragon, count-only walk, 1 thread: 4 leaves
+// 179 ms, 8 128, 16 107, 32 104; 32 was within the noise of 16 with the real
+// output, and a smaller bucket keeps the scalar (double, GPU) path cheaper.
 inline constexpr std::int64_t overlap_bucket = 16;
+static_assert(overlap_bucket <= 32, "run filters are 32-bit masks");
 
 // Sorted-position SoA copy of the leaf boxes: lower x, y, z then upper x, y,
 // z, each `stride` values (stride >= n + 3: a run's last quad may read up to
@@ -776,12 +780,28 @@ ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::in
     return;
   }
 #endif
-  (void)t;
-  (void)a;
-  (void)b;
-  for (std::int64_t pa = fa; pa <= la; ++pa)
-    for (std::int64_t pb = fb; pb <= lb; ++pb)
+  // Scalar: the same filter, one leaf at a time.
+  auto mask = [&](std::int64_t f, std::int64_t l, std::int64_t v) {
+    const T* lo = t.lower + 3 * v;
+    const T* hi = t.upper + 3 * v;
+    unsigned m = 0;
+    for (std::int64_t p = f; p <= l; ++p)
+      m |= unsigned(s.lo(0)[p] <= hi[0] && lo[0] <= s.hi(0)[p] && s.lo(1)[p] <= hi[1] && lo[1] <= s.hi(1)[p] &&
+                    s.lo(2)[p] <= hi[2] && lo[2] <= s.hi(2)[p])
+           << (p - f);
+    return m;
+  };
+  unsigned ma = mask(fa, la, b);
+  if (!ma) return;
+  const unsigned mb = mask(fb, lb, a);
+  if (!mb) return;
+  for (; ma; ma &= ma - 1) {
+    const std::int64_t pa = fa + ctz(std::uint64_t(ma));
+    for (unsigned m = mb; m; m &= m - 1) {
+      const std::int64_t pb = fb + ctz(std::uint64_t(m));
       if (leaf_pair_overlaps(s, pa, pb)) visit(pa, pb);
+    }
+  }
 }
 
 // Every overlapping pair (pa, pb), f <= pa < pb <= l.
