@@ -26,6 +26,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -543,7 +544,7 @@ struct big_node {
 // (lower's row in the bucket) << hb | higher. The tree is walked over leaf buckets
 // (self_overlap_bucketed) from a sorted-position SoA copy of the leaf boxes.
 template <class T, class K>
-void overlap_collect(const cpu& exec, const bvh<T>& tree, bucket_lists<K>* lists, int shift, int hb) {
+void overlap_collect(const cpu& exec, const bvh<T>& tree, bucket_lists<K>* lists, int shift, int hb, bool avx2) {
   const std::int64_t n = tree.n;
   const tree_view<T> t = view_of(tree);
   const index_t* order = tree.order.data();
@@ -551,7 +552,12 @@ void overlap_collect(const cpu& exec, const bvh<T>& tree, bucket_lists<K>* lists
   buffer<T> soa(static_cast<std::size_t>(6 * stride));
   T* d = soa.data();
   exec::for_each(exec, stride, [=](std::int64_t p) { fill_leaf_soa(t, p, d, stride); });
+#if ZORDER_BROAD_AVX2
+  const leaf_soa<T> s{d, stride, avx2 && cpu_has_avx2()};
+#else
+  (void)avx2;
   const leaf_soa<T> s{d, stride};
+#endif
   struct sink {
     const index_t* order;
     bucket_lists<K>* out;
@@ -616,9 +622,20 @@ void overlap_collect(const cpu& exec, const bvh<T>& tree, bucket_lists<K>* lists
 // Rows of at most pair_rank_row entries are ordered by rank (rank_row).
 inline constexpr std::int64_t pair_rank_row = 16;
 
+// Store the pair (i, j) at out[0], out[1].
+inline void store_pair(index_t* out, index_t i, index_t j) {
+#if ZORDER_RAY_SSE  // x86: little-endian, one 8-byte store
+  const std::uint64_t w = std::uint64_t(std::uint32_t(i)) | std::uint64_t(std::uint32_t(j)) << 32;
+  std::memcpy(out, &w, sizeof w);
+#else
+  out[0] = i;
+  out[1] = j;
+#endif
+}
+
 // Write the k (<= pair_rank_row) distinct js of row i as pairs (i, j) in
 // ascending j to out: each j goes to the slot of its rank. js may be read up
-// to three entries past k (masked).
+// to seven entries past k (masked).
 inline void rank_row(const index_t* js, std::int64_t k, index_t i, index_t* out) {
 #if ZORDER_RAY_SSE
   // rank = the number of lanes with js[q] < js[e], summed as -1s in four
@@ -637,22 +654,81 @@ inline void rank_row(const index_t* js, std::int64_t k, index_t i, index_t* out)
     acc = _mm_add_epi32(acc, _mm_shuffle_epi32(acc, 0x4E));
     acc = _mm_add_epi32(acc, _mm_shuffle_epi32(acc, 0xB1));
     const int rank = _mm_cvtsi128_si32(acc);
-    out[2 * rank] = i;
-    out[2 * rank + 1] = js[e];
+    store_pair(out + 2 * rank, i, js[e]);
   }
 #else
   for (std::int64_t e = 0; e < k; ++e) {
     int rank = 0;
     for (std::int64_t q = 0; q < k; ++q) rank += js[q] < js[e];
-    out[2 * rank] = i;
-    out[2 * rank + 1] = js[e];
+    store_pair(out + 2 * rank, i, js[e]);
   }
 #endif
 }
 
+// Row r of a bucket (lower index i0 + r) holds js[end[r - 1] .. end[r])
+// (from 0 for r = 0); each row is written in ascending j as
+// pairs to out, row after row. The js of a row are distinct (each pair once).
+// Short rows, almost all of them, are put in order by rank (how many of the
+// row are smaller), straight to their output slots: branch-free, unlike a
+// sort's compares.
+inline void write_rows(const std::int64_t* end, std::int64_t rows, index_t* js, index_t i0, index_t* out) {
+  std::int64_t begin = 0;
+  for (std::int64_t r = 0; r < rows; ++r) {
+    const std::int64_t e = end[r], k = e - begin;
+    const index_t i = index_t(i0 + r);
+    if (k <= pair_rank_row) {
+      rank_row(js + begin, k, i, out + 2 * begin);
+    } else {
+      std::sort(js + begin, js + e);
+      for (std::int64_t q = 0; q < k; ++q) store_pair(out + 2 * (begin + q), i, js[begin + q]);
+    }
+    begin = e;
+  }
+}
+
+#if ZORDER_BROAD_AVX2
+// write_rows with 8-lane ranks: a row of up to 8 is one vector, each entry's
+// rank one compare and a popcount of the mask (up to 16: two).
+__attribute__((target("avx2,popcnt"))) inline void write_rows_avx2(const std::int64_t* end, std::int64_t rows,
+                                                                  index_t* js, index_t i0, index_t* out) {
+  std::int64_t begin = 0;
+  for (std::int64_t r = 0; r < rows; ++r) {
+    const std::int64_t e = end[r], k = e - begin;
+    const index_t i = index_t(i0 + r);
+    const index_t* x = js + begin;
+    index_t* row = out + 2 * begin;
+    if (k <= 8) {
+      const __m256i v = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(x));
+      const unsigned valid = (1u << k) - 1u;
+      for (std::int64_t q = 0; q < k; ++q) {
+        const __m256i c = _mm256_cmpgt_epi32(_mm256_set1_epi32(x[q]), v);
+        const int rank = __builtin_popcount(unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(c))) & valid);
+        store_pair(row + 2 * rank, i, x[q]);
+      }
+    } else if (k <= 16) {
+      const __m256i v0 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(x));
+      const __m256i v1 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(x + 8));
+      const unsigned valid = (1u << k) - 1u;
+      for (std::int64_t q = 0; q < k; ++q) {
+        const __m256i y = _mm256_set1_epi32(x[q]);
+        const unsigned m0 = unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(y, v0))));
+        const unsigned m1 = unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(y, v1))));
+        const int rank = __builtin_popcount((m0 | m1 << 8) & valid);
+        store_pair(row + 2 * rank, i, x[q]);
+      }
+    } else {
+      std::sort(js + begin, js + e);
+      for (std::int64_t q = 0; q < k; ++q) store_pair(row + 2 * q, i, js[begin + q]);
+    }
+    begin = e;
+  }
+}
+#endif
+
 // The second step: the pairs in order, (P, 2), from the p threads' lists.
 template <class K>
-buffer<index_t> overlap_write(const cpu& exec, const bucket_lists<K>* lists, int p, std::int64_t n, int shift, int hb) {
+buffer<index_t> overlap_write(const cpu& exec, const bucket_lists<K>* lists, int p, std::int64_t n, int shift, int hb,
+                              bool avx2 = true) {
   const std::int64_t nb = ((n - 1) >> shift) + 1;
   // Bucket b's pairs are output range [st[b], st[b + 1]).
   buffer<std::int64_t> starts(static_cast<std::size_t>(nb + 1));
@@ -664,6 +740,11 @@ buffer<index_t> overlap_write(const cpu& exec, const bucket_lists<K>* lists, int
   });
   const std::int64_t total = exec::exclusive_scan(exec, st, st, nb);
   st[nb] = total;
+#if ZORDER_BROAD_AVX2
+  const bool wide = avx2 && cpu_has_avx2();
+#else
+  (void)avx2;
+#endif
 
   // Each bucket: rows by lower index (a counting sort), each row sorted,
   // written as pairs.
@@ -680,40 +761,27 @@ buffer<index_t> overlap_write(const cpu& exec, const bucket_lists<K>* lists, int
     const std::int64_t b0 = st[b], m = st[b + 1] - b0;
     if (m == 0) return;
     bucket_scratch& w = scr[tid];
-    if (w.js.size() < std::size_t(m + 3)) w.js.resize(std::size_t(m + 3));  // + 3: a row's last quad
+    if (w.js.size() < std::size_t(m + 7)) w.js.resize(std::size_t(m + 7));  // + 7: a row's last octet
     w.off.assign(std::size_t(rows + 1), 0);
     std::int64_t* off = w.off.data();
     index_t* js = w.js.data();
-    const std::uint64_t base = std::uint64_t(b) << shift;
     const K jmask = K((K(1) << hb) - 1);
     for (int l = 0; l < p; ++l) lists[l].each(b, [=](K key) { ++off[(key >> hb) + 1]; });
     for (std::int64_t r = 0; r < rows; ++r) off[r + 1] += off[r];
     for (int l = 0; l < p; ++l)
       lists[l].each(b, [=](K key) { js[off[key >> hb]++] = index_t(key & jmask); });
-    // off[r] is now the end of row r (the start of row r + 1). A row's js
-    // are distinct (each pair once); short rows, almost all of them, are put
-    // in order by rank (how many of the row are smaller), written straight
-    // to their output slots: branch-free, unlike a sort's compares.
-    std::int64_t begin = 0;
-    for (std::int64_t r = 0; r < rows; ++r) {
-      const std::int64_t end = off[r], k = end - begin;
-      const index_t i = index_t(base + std::uint64_t(r));
-      index_t* row = out + 2 * (b0 + begin);
-      if (k <= pair_rank_row) {
-        rank_row(js + begin, k, i, row);
-      } else {
-        std::sort(js + begin, js + end);
-        for (std::int64_t e = 0; e < k; ++e) {
-          row[2 * e] = i;
-          row[2 * e + 1] = js[begin + e];
-        }
-      }
-      begin = end;
+    // off[r] is now the end of row r (the start of row r + 1).
+    const index_t i0 = index_t(std::uint64_t(b) << shift);
+#if ZORDER_BROAD_AVX2
+    if (wide) {
+      write_rows_avx2(off, rows, js, i0, out + 2 * b0);
+      return;
     }
+#endif
+    write_rows(off, rows, js, i0, out + 2 * b0);
   });
   return pairs;
 }
-
 
 // Query boxes: none may hold a NaN or have lower > upper. The first bad box
 // is found by a reduction where the boxes are; its six values are then read
@@ -800,9 +868,10 @@ array_on<Exec, index_t> overlap_pairs_counted(const Exec& exec, const basic_bvh<
 }
 
 // overlap_pairs' body; wide_keys forces the 64-bit keys (a test compares the
-// two key widths on inputs that fit 32 bits).
+// two key widths on inputs that fit 32 bits); avx2 = false keeps the walk's
+// float kernels on SSE2 even where the CPU has AVX2 (tests, benchmarks).
 template <class T>
-buffer<index_t> overlap_pairs_keyed(const cpu& exec, const bvh<T>& tree, bool wide_keys) {
+buffer<index_t> overlap_pairs_keyed(const cpu& exec, const bvh<T>& tree, bool wide_keys, bool avx2 = true) {
   check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
   const std::int64_t n = tree.n;
   const int shift = pair_bucket_shift(n);
@@ -816,8 +885,8 @@ buffer<index_t> overlap_pairs_keyed(const cpu& exec, const bvh<T>& tree, bool wi
     std::vector<bucket_lists<K>> found;
     found.reserve(static_cast<std::size_t>(p));
     for (int l = 0; l < p; ++l) found.emplace_back(((n - 1) >> shift) + 1);
-    overlap_collect(exec, tree, found.data(), shift, hb);
-    return overlap_write(exec, found.data(), p, n, shift, hb);
+    overlap_collect(exec, tree, found.data(), shift, hb, avx2);
+    return overlap_write(exec, found.data(), p, n, shift, hb, avx2);
   };
   return shift + bits <= 32 && !wide_keys ? run(std::uint32_t(0), bits) : run(std::uint64_t(0), 32);
 }

@@ -566,9 +566,47 @@ void check_pairs_brute(const std::vector<T>& lo, const std::vector<T>& hi, std::
     const auto one = overlap_pairs(cpu{1}, tree);
     const auto two = overlap_pairs(cpu{2}, tree);
     const auto wide = detail::overlap_pairs_keyed(cpu{2}, tree, true);  // 64-bit keys (n > 2M otherwise)
+    // The SSE2 kernels (walk and row ranks) where the default took AVX2.
+    const auto sse1 = detail::overlap_pairs_keyed(cpu{1}, tree, false, false);
+    const auto sse2 = detail::overlap_pairs_keyed(cpu{2}, tree, true, false);
     ASSERT_EQ(std::vector<index_t>(one.begin(), one.end()), expect) << what << " n=" << n;
     ASSERT_EQ(std::vector<index_t>(two.begin(), two.end()), expect) << what << " n=" << n;
     ASSERT_EQ(std::vector<index_t>(wide.begin(), wide.end()), expect) << what << " n=" << n;
+    ASSERT_EQ(std::vector<index_t>(sse1.begin(), sse1.end()), expect) << what << " n=" << n << " (SSE2)";
+    ASSERT_EQ(std::vector<index_t>(sse2.begin(), sse2.end()), expect) << what << " n=" << n << " (SSE2, wide keys)";
+  }
+}
+
+// Which kernels the broad phase's float walk takes on this CPU (the tests
+// above check the AVX2 and SSE2 ones against brute force where both exist).
+TEST(QueryOverlap, ReportsTheBroadPhaseKernels) {
+#if ZORDER_BROAD_AVX2
+  std::printf("broad phase float kernels: %s\n", detail::cpu_has_avx2() ? "AVX2 (and SSE2 checked)" : "SSE2 (no AVX2 on this CPU)");
+#elif ZORDER_RAY_SSE
+  std::printf("broad phase float kernels: SSE2 (AVX2 not compiled)\n");
+#else
+  std::printf("broad phase float kernels: scalar\n");
+#endif
+}
+
+// Tight clusters: rows of every length from a few to well past the rank
+// limit (pair_rank_row = 16; the AVX2 ranks take rows of up to 8 in one
+// vector, up to 16 in two), runs whose filters keep most leaves.
+TEST(QueryOverlap, BucketedPairsClustered) {
+  std::mt19937 rng(17);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  for (int per : {3, 6, 9, 13, 20}) {
+    std::vector<float> lo, hi;
+    for (int c = 0; c < 40; ++c) {
+      const double cx = u(rng), cy = u(rng), cz = u(rng);
+      for (int k = 0; k < per; ++k)
+        for (int a = 0; a < 3; ++a) {
+          const double x = (a == 0 ? cx : a == 1 ? cy : cz) + 0.01 * u(rng);
+          lo.push_back(float(x));
+          hi.push_back(float(x + 0.004 + 0.01 * u(rng)));
+        }
+    }
+    check_pairs_brute(lo, hi, std::int64_t(lo.size() / 3), "clustered");
   }
 }
 
@@ -636,21 +674,28 @@ TEST(QueryOverlap, BucketedElementFunctionMatchesPlainSelfJoin) {
     std::vector<float> soa(std::size_t(6 * leaf_soa_stride(n)));
     for (std::int64_t p = 0; p < leaf_soa_stride(n); ++p) fill_leaf_soa(t, p, soa.data(), leaf_soa_stride(n));
     const leaf_soa<float> s{soa.data(), leaf_soa_stride(n)};
+#if ZORDER_BROAD_AVX2
+    const leaf_soa<float> s8{soa.data(), leaf_soa_stride(n), detail::cpu_has_avx2()};
+#else
+    const leaf_soa<float> s8 = s;
+#endif
     struct collect {
       std::vector<std::pair<std::int64_t, std::int64_t>>* out;
       void operator()(std::int64_t a, std::int64_t b) const { out->push_back({a, b}); }
     };
-    std::vector<std::pair<std::int64_t, std::int64_t>> plain, bucketed;
-    collect cp{&plain}, cb{&bucketed};
+    std::vector<std::pair<std::int64_t, std::int64_t>> plain, bucketed, bucketed8;
+    collect cp{&plain}, cb{&bucketed}, cb8{&bucketed8};
     for (std::int64_t i = 0; i < n - 1; ++i) {
       self_overlap_node(t, i, cp);
       self_overlap_bucketed(t, s, i, cb);
+      self_overlap_bucketed(t, s8, i, cb8);  // AVX2 kernels where the CPU has them: same pairs, same order
       std::int64_t f, l;
       detail::internal_range(t, i, f, l);
       ASSERT_EQ(f, detail::first_leaf(t, i));
       ASSERT_EQ(l, detail::last_leaf(t, i));
       ASSERT_EQ(detail::split_of(t, i), detail::last_leaf(t, t.children[2 * i]));
     }
+    ASSERT_EQ(bucketed8, bucketed) << "n=" << n;
     for (const auto& p : bucketed) ASSERT_LT(p.first, p.second);
     for (auto& p : plain)
       if (p.first > p.second) std::swap(p.first, p.second);

@@ -30,6 +30,18 @@
 #define ZORDER_RAY_SSE 0
 #endif
 
+// AVX2 kernels of the broad phase (8 floats per compare), for x86 CPUs that
+// have it, chosen at run time: the library is built without -march, so these
+// functions carry their own target attribute and the SSE2 / scalar paths stay.
+// Not under nvcc (its host pass keeps the SSE2 path).
+#if ZORDER_RAY_SSE && !defined(__CUDACC__) && (defined(__x86_64__) || defined(__i386__)) && \
+    (defined(__GNUC__) || defined(__clang__))
+#include <immintrin.h>
+#define ZORDER_BROAD_AVX2 1
+#else
+#define ZORDER_BROAD_AVX2 0
+#endif
+
 #include "zorder/config.hpp"
 #include "zorder/detail/atomic.hpp"
 #include "zorder/detail/bits.hpp"
@@ -886,12 +898,14 @@ inline constexpr std::int64_t overlap_bucket = 16;
 static_assert(overlap_bucket <= 32, "run filters are 32-bit masks");
 
 // Sorted-position SoA copy of the leaf boxes: lower x, y, z then upper x, y,
-// z, each `stride` values (stride >= n + 3: a run's last quad may read up to
-// three entries past it, masked off).
+// z, each `stride` values (stride >= n + 7: a run's last quad or octet may
+// read up to seven entries past it, masked off). avx2: run the float kernels
+// 8 lanes wide (set only where the CPU has AVX2: cpu_has_avx2).
 template <class T>
 struct leaf_soa {
   const T* data;
   std::int64_t stride;
+  bool avx2 = false;
   ZORDER_HD const T* lo(int a) const { return data + a * stride; }
   ZORDER_HD const T* hi(int a) const { return data + (3 + a) * stride; }
 };
@@ -908,8 +922,8 @@ ZORDER_HD void fill_leaf_soa(const tree_view<T>& t, std::int64_t p, T* data, std
   }
 }
 
-// The stride of a tree's SoA copy: at least n + 3, whole quads.
-ZORDER_HD std::int64_t leaf_soa_stride(std::int64_t n) { return (n + 6) / 4 * 4; }
+// The stride of a tree's SoA copy: at least n + 7, whole octets.
+ZORDER_HD std::int64_t leaf_soa_stride(std::int64_t n) { return (n + 14) / 8 * 8; }
 
 namespace detail {
 
@@ -971,6 +985,88 @@ ZORDER_HD unsigned run_mask(const leaf_soa<float>& s, std::int64_t f, std::int64
 }
 #endif
 
+#if ZORDER_BROAD_AVX2
+// Does this CPU have AVX2 (and the OS its registers) and POPCNT? Asked once
+// (__builtin_cpu_init: safe even from a static initialiser).
+inline bool cpu_has_avx2() {
+  static const bool has = (__builtin_cpu_init(), __builtin_cpu_supports("avx2") && __builtin_cpu_supports("popcnt"));
+  return has;
+}
+
+// The 8-lane forms of run_mask / overlap_runs / overlap_within_run below:
+// the same <= on the same floats (_CMP_LE_OQ = cmpleps without the signal),
+// the same pairs in the same order. Called, not inlined, from the generic
+// walk (a target mismatch); one call per run pair.
+__attribute__((target("avx2"), always_inline)) inline unsigned run_mask_avx2(const leaf_soa<float>& s, std::int64_t f,
+                                                              std::int64_t m, const float* lo, const float* hi) {
+  const __m256 lx = _mm256_broadcast_ss(lo), ly = _mm256_broadcast_ss(lo + 1), lz = _mm256_broadcast_ss(lo + 2);
+  const __m256 hx = _mm256_broadcast_ss(hi), hy = _mm256_broadcast_ss(hi + 1), hz = _mm256_broadcast_ss(hi + 2);
+  unsigned bits = 0;
+  for (std::int64_t q = 0; q < m; q += 8) {
+    const std::int64_t p = f + q;
+    __m256 c = _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(0) + p), hx, _CMP_LE_OQ),
+                             _mm256_cmp_ps(lx, _mm256_loadu_ps(s.hi(0) + p), _CMP_LE_OQ));
+    c = _mm256_and_ps(c, _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(1) + p), hy, _CMP_LE_OQ),
+                                       _mm256_cmp_ps(ly, _mm256_loadu_ps(s.hi(1) + p), _CMP_LE_OQ)));
+    c = _mm256_and_ps(c, _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(2) + p), hz, _CMP_LE_OQ),
+                                       _mm256_cmp_ps(lz, _mm256_loadu_ps(s.hi(2) + p), _CMP_LE_OQ)));
+    bits |= unsigned(_mm256_movemask_ps(c)) << q;
+  }
+  return m >= 32 ? bits : bits & ((1u << m) - 1u);
+}
+
+// Leaf pa's box against the 8 leaves from p on, lanes not in `want` off.
+template <class Visit>
+__attribute__((target("avx2"), always_inline)) inline void leaf_octet_avx2(const leaf_soa<float>& s, std::int64_t pa,
+                                                            std::int64_t p, unsigned want, Visit& visit) {
+  const __m256 alx = _mm256_broadcast_ss(s.lo(0) + pa), aly = _mm256_broadcast_ss(s.lo(1) + pa),
+               alz = _mm256_broadcast_ss(s.lo(2) + pa);
+  const __m256 ahx = _mm256_broadcast_ss(s.hi(0) + pa), ahy = _mm256_broadcast_ss(s.hi(1) + pa),
+               ahz = _mm256_broadcast_ss(s.hi(2) + pa);
+  __m256 c = _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(0) + p), ahx, _CMP_LE_OQ),
+                           _mm256_cmp_ps(alx, _mm256_loadu_ps(s.hi(0) + p), _CMP_LE_OQ));
+  c = _mm256_and_ps(c, _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(1) + p), ahy, _CMP_LE_OQ),
+                                     _mm256_cmp_ps(aly, _mm256_loadu_ps(s.hi(1) + p), _CMP_LE_OQ)));
+  c = _mm256_and_ps(c, _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(2) + p), ahz, _CMP_LE_OQ),
+                                     _mm256_cmp_ps(alz, _mm256_loadu_ps(s.hi(2) + p), _CMP_LE_OQ)));
+  unsigned bits = unsigned(_mm256_movemask_ps(c)) & want;
+  while (bits) {
+    visit(pa, p + __builtin_ctz(bits));
+    bits &= bits - 1;
+  }
+}
+
+template <class Visit>
+__attribute__((target("avx2"))) void overlap_runs_avx2(const leaf_soa<float>& s, const float* alo, const float* ahi,
+                                                       std::int64_t fa, std::int64_t la, const float* blo,
+                                                       const float* bhi, std::int64_t fb, std::int64_t lb,
+                                                       Visit& visit) {
+  unsigned ma = run_mask_avx2(s, fa, la - fa + 1, blo, bhi);
+  if (!ma) return;
+  const unsigned mb = run_mask_avx2(s, fb, lb - fb + 1, alo, ahi);
+  if (!mb) return;
+  while (ma) {
+    const std::int64_t pa = fa + __builtin_ctz(ma);
+    ma &= ma - 1;
+    for (int q = 0; q < 32; q += 8) {
+      if (q > 0 && (mb >> q) == 0) break;
+      const unsigned want = (mb >> q) & 255u;
+      if (want) leaf_octet_avx2(s, pa, fb + q, want, visit);
+    }
+  }
+}
+
+template <class Visit>
+__attribute__((target("avx2"))) void overlap_within_run_avx2(const leaf_soa<float>& s, std::int64_t f,
+                                                             std::int64_t l, Visit& visit) {
+  for (std::int64_t pa = f; pa < l; ++pa)
+    for (std::int64_t pb = pa + 1; pb <= l; pb += 8) {
+      const std::int64_t left = l - pb + 1;  // lanes inside the run
+      leaf_octet_avx2(s, pa, pb, left >= 8 ? 255u : (1u << left) - 1u, visit);
+    }
+}
+#endif
+
 // Every overlapping pair (pa, pb), pa in [fa, la] under node a, pb in
 // [fb, lb] under node b (both runs at most 32 leaves). On the CPU (float) a
 // leaf of one run can only overlap the other run if it overlaps the other
@@ -982,6 +1078,12 @@ ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::in
                             std::int64_t la, std::int64_t b, std::int64_t fb, std::int64_t lb, Visit& visit) {
 #if ZORDER_RAY_SSE
   if constexpr (std::is_same_v<T, float>) {
+#if ZORDER_BROAD_AVX2
+    if (s.avx2) {
+      overlap_runs_avx2(s, t.lower + 3 * a, t.upper + 3 * a, fa, la, t.lower + 3 * b, t.upper + 3 * b, fb, lb, visit);
+      return;
+    }
+#endif
     unsigned ma = run_mask(s, fa, la - fa + 1, t.lower + 3 * b, t.upper + 3 * b);
     if (!ma) return;
     const unsigned mb = run_mask(s, fb, lb - fb + 1, t.lower + 3 * a, t.upper + 3 * a);
@@ -1036,6 +1138,13 @@ ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::in
 // Every overlapping pair (pa, pb), f <= pa < pb <= l.
 template <class T, class Visit>
 ZORDER_HD void overlap_within_run(const leaf_soa<T>& s, std::int64_t f, std::int64_t l, Visit& visit) {
+#if ZORDER_BROAD_AVX2
+  if constexpr (std::is_same_v<T, float>)
+    if (s.avx2) {
+      overlap_within_run_avx2(s, f, l, visit);
+      return;
+    }
+#endif
   for (std::int64_t pa = f; pa < l; ++pa) overlap_leaf_run(s, pa, pa + 1, l, visit);
 }
 
