@@ -481,45 +481,52 @@ namespace detail {
 
 // Per-thread pair lists of the broad phase, one per bucket of lower indices:
 // each a chain of fixed-size blocks carved from the thread's slabs (buffer<>,
-// so repeated calls reuse pages). Pushing touches only the bucket's tail.
+// so repeated calls reuse pages). Pushing touches only the bucket's entry in
+// a compact array of tails (16 bytes a bucket: the walk's pushes stay in L1)
+// and the block it points into; the blocks' addresses are kept apart.
 template <class K>
 struct bucket_lists {
-  static constexpr std::size_t block = 256;     // keys per block
+  using key_type = K;
   static constexpr std::size_t slab = 1 << 16;  // keys per slab
-  struct list {
-    K* tail = nullptr;
-    std::size_t used = block;
-    std::vector<K*> blocks;
+  struct tail {
+    K* next = nullptr;  // where the bucket's next key goes
+    K* end = nullptr;   // its block's end
   };
-  std::vector<list> lists;
+  std::size_t block;  // keys per block
+  std::vector<tail> tails;
+  std::vector<std::vector<K*>> blocks;
   std::vector<buffer<K>> slabs;
   std::size_t slab_used = slab;
-  explicit bucket_lists(std::int64_t nb) : lists(static_cast<std::size_t>(nb)) {}
+  // block: keys per block, at most slab (the caller sizes it by the
+  // expected keys per bucket: bigger blocks, fewer jumps when read back).
+  bucket_lists(std::int64_t nb, std::size_t block_keys)
+      : block(block_keys), tails(static_cast<std::size_t>(nb)), blocks(static_cast<std::size_t>(nb)) {}
   void push(std::int64_t b, K key) {
-    list& l = lists[static_cast<std::size_t>(b)];
-    if (l.used == block) {
-      if (slab_used == slab) {
-        slabs.emplace_back(slab);
-        slab_used = 0;
-      }
-      l.tail = slabs.back().data() + slab_used;
-      slab_used += block;
-      l.blocks.push_back(l.tail);
-      l.used = 0;
+    tail& t = tails[static_cast<std::size_t>(b)];
+    if (t.next == t.end) grow(b);
+    *t.next++ = key;
+  }
+  void grow(std::int64_t b) {
+    if (slab_used + block > slab) {
+      slabs.emplace_back(slab);
+      slab_used = 0;
     }
-    l.tail[l.used++] = key;
+    K* x = slabs.back().data() + slab_used;
+    slab_used += block;
+    blocks[static_cast<std::size_t>(b)].push_back(x);
+    tails[static_cast<std::size_t>(b)] = {x, x + block};
   }
   std::int64_t size(std::int64_t b) const {
-    const list& l = lists[static_cast<std::size_t>(b)];
-    return l.blocks.empty() ? 0 : std::int64_t((l.blocks.size() - 1) * block + l.used);
+    const std::vector<K*>& l = blocks[static_cast<std::size_t>(b)];
+    return l.empty() ? 0 : std::int64_t((l.size() - 1) * block) + (tails[static_cast<std::size_t>(b)].next - l.back());
   }
   template <class F>
   void each(std::int64_t b, F f) const {
-    const list& l = lists[static_cast<std::size_t>(b)];
-    for (std::size_t k = 0; k < l.blocks.size(); ++k) {
-      const std::size_t m = k + 1 == l.blocks.size() ? l.used : block;
-      const K* x = l.blocks[k];
-      for (std::size_t e = 0; e < m; ++e) f(x[e]);
+    const std::vector<K*>& l = blocks[static_cast<std::size_t>(b)];
+    for (std::size_t k = 0; k < l.size(); ++k) {
+      const K* x = l[k];
+      const K* e = k + 1 == l.size() ? tails[static_cast<std::size_t>(b)].next : x + block;
+      for (; x < e; ++x) f(*x);
     }
   }
 };
@@ -543,8 +550,9 @@ struct big_node {
 // into its own lists[tid] by bucket of the lower input index, as the key
 // (lower's row in the bucket) << hb | higher. The tree is walked over leaf buckets
 // (self_overlap_bucketed) from a sorted-position SoA copy of the leaf boxes.
-template <class T, class K>
-void overlap_collect(const cpu& exec, const bvh<T>& tree, bucket_lists<K>* lists, int shift, int hb, bool avx2) {
+template <class T, class Lists>
+void overlap_collect(const cpu& exec, const bvh<T>& tree, Lists* lists, int shift, int hb, bool avx2) {
+  using K = typename Lists::key_type;
   const std::int64_t n = tree.n;
   const tree_view<T> t = view_of(tree);
   const index_t* order = tree.order.data();
@@ -560,7 +568,7 @@ void overlap_collect(const cpu& exec, const bvh<T>& tree, bucket_lists<K>* lists
 #endif
   struct sink {
     const index_t* order;
-    bucket_lists<K>* out;
+    Lists* out;
     int shift, hb;
     void operator()(std::int64_t pa, std::int64_t pb) const {
       const std::uint32_t x = std::uint32_t(order[pa]), y = std::uint32_t(order[pb]);
@@ -726,9 +734,10 @@ __attribute__((target("avx2,popcnt"))) inline void write_rows_avx2(const std::in
 #endif
 
 // The second step: the pairs in order, (P, 2), from the p threads' lists.
-template <class K>
-buffer<index_t> overlap_write(const cpu& exec, const bucket_lists<K>* lists, int p, std::int64_t n, int shift, int hb,
+template <class Lists>
+buffer<index_t> overlap_write(const cpu& exec, const Lists* lists, int p, std::int64_t n, int shift, int hb,
                               bool avx2 = true) {
+  using K = typename Lists::key_type;
   const std::int64_t nb = ((n - 1) >> shift) + 1;
   // Bucket b's pairs are output range [st[b], st[b + 1]).
   buffer<std::int64_t> starts(static_cast<std::size_t>(nb + 1));
@@ -884,7 +893,10 @@ buffer<index_t> overlap_pairs_keyed(const cpu& exec, const bvh<T>& tree, bool wi
     using K = decltype(key);
     std::vector<bucket_lists<K>> found;
     found.reserve(static_cast<std::size_t>(p));
-    for (int l = 0; l < p; ++l) found.emplace_back(((n - 1) >> shift) + 1);
+    // Blocks of about 16 keys per row of a bucket (~7 pairs per primitive on
+    // meshes), 64 to 1024 keys.
+    const std::size_t block = std::size_t(std::min<std::int64_t>(1024, std::max<std::int64_t>(64, std::int64_t(16) << shift)));
+    for (int l = 0; l < p; ++l) found.emplace_back(((n - 1) >> shift) + 1, block);
     overlap_collect(exec, tree, found.data(), shift, hb, avx2);
     return overlap_write(exec, found.data(), p, n, shift, hb, avx2);
   };
