@@ -561,13 +561,19 @@ int main(int argc, char** argv) {
   if (want("broad")) {
     std::printf("\n### 2. broad phase: all pairs of overlapping triangle boxes\n");
     std::vector<variant> vs;
-    std::vector<zorder::buffer<zorder::index_t>> zpairs(threads_list.size());
-    std::vector<stat> zb(threads_list.size()), zp(threads_list.size());
-    for (std::size_t k = 0; k < threads_list.size(); ++k) {
-      const int T = threads_list[k];
-      vs.push_back({"zorder build+pairs T=" + std::to_string(T), [&, k, T] {
+    // Per thread count: the default build (63-bit codes), then the same with
+    // 30-bit codes (bvh_options::morton_bits = 30: a shorter sort; the pairs
+    // are the same bytes, checked below). Rows k and nt + k.
+    const std::size_t nt = threads_list.size();
+    std::vector<zorder::buffer<zorder::index_t>> zpairs(2 * nt);
+    std::vector<stat> zb(2 * nt), zp(2 * nt);
+    for (std::size_t k = 0; k < 2 * nt; ++k) {
+      const int T = threads_list[k % nt];
+      zorder::bvh_options opt;
+      if (k >= nt) opt.morton_bits = 30;
+      vs.push_back({"zorder build+pairs T=" + std::to_string(T) + (k >= nt ? " 30-bit" : ""), [&, k, T, opt] {
                       auto c = clock_type::now();
-                      const auto tree = zorder::build_bvh(zorder::cpu{T}, src);
+                      const auto tree = zorder::build_bvh(zorder::cpu{T}, src, opt);
                       const double b = ms_since(c);
                       auto c2 = clock_type::now();
                       zpairs[k] = zorder::overlap_pairs(zorder::cpu{T}, tree);
@@ -633,9 +639,16 @@ int main(int argc, char** argv) {
     std::printf("\n== broad phase (other load %.2f cores)\n", lm.foreign());
     print_table(vs, 0, "");
     const std::int64_t np = std::int64_t(zpairs[0].size() / 2);
-    for (std::size_t k = 0; k < threads_list.size(); ++k)
-      std::printf("  zorder T=%d: build best %.1f / median %.1f ms, overlap_pairs best %.1f / median %.1f ms; %lld pairs\n",
-                  threads_list[k], zb[k].best(), zb[k].median(), zp[k].best(), zp[k].median(), (long long)np);
+    for (std::size_t k = 0; k < 2 * nt; ++k)
+      std::printf("  zorder T=%d%s: build best %.1f / median %.1f ms, overlap_pairs best %.1f / median %.1f ms; %lld pairs\n",
+                  threads_list[k % nt], k >= nt ? " 30-bit" : "", zb[k].best(), zb[k].median(), zp[k].best(),
+                  zp[k].median(), (long long)np);
+    bool same = true;
+    for (std::size_t k = 1; k < 2 * nt; ++k)
+      same = same && zpairs[k].size() == zpairs[0].size() &&
+             std::equal(zpairs[k].begin(), zpairs[k].end(), zpairs[0].begin());
+    std::printf("  zorder pair arrays of every thread count and code width %s\n", same ? "IDENTICAL" : "DIFFER");
+    if (!same) ok = false;
 #ifdef ZORDER_BENCH_FCL
     std::printf("  fcl: object creation (fcl::Box + CollisionObject per triangle, once, untimed in the rows) %.1f ms; "
                 "registerObjects+setup best %.1f / median %.1f ms, collide best %.1f / median %.1f ms; %zu pairs\n",
@@ -664,18 +677,19 @@ int main(int argc, char** argv) {
     }
     if (!equal) ok = false;
     const double f = vs.back().s.best();
-    for (std::size_t k = 0; k < threads_list.size(); ++k) {
+    for (std::size_t k = 0; k < 2 * nt; ++k) {
       const double z = vs[k].s.best();
-      std::printf("  FCL (setup+collide) / zorder (build+pairs) T=%d: %.2fx (best/best), %.2fx (median/median)\n",
-                  threads_list[k], f / z, vs.back().s.median() / vs[k].s.median());
-      note("broad phase T=%d: zorder build+pairs %.1f ms, FCL setup+collide %.1f ms (1 thread; +%.0f ms object "
+      const char* w = k >= nt ? " 30-bit" : "";
+      std::printf("  FCL (setup+collide) / zorder (build+pairs) T=%d%s: %.2fx (best/best), %.2fx (median/median)\n",
+                  threads_list[k % nt], w, f / z, vs.back().s.median() / vs[k].s.median());
+      note("broad phase T=%d%s: zorder build+pairs %.1f ms, FCL setup+collide %.1f ms (1 thread; +%.0f ms object "
            "creation): %.2fx faster  [target >= 10x: %s]",
-           threads_list[k], z, f, fcl_objects, f / z, f / z >= 10 ? "met" : "NOT met");
+           threads_list[k % nt], w, z, f, fcl_objects, f / z, f / z >= 10 ? "met" : "NOT met");
     }
 #else
-    for (std::size_t k = 0; k < threads_list.size(); ++k)
-      note("broad phase T=%d: zorder build+pairs %.1f ms, %lld pairs (no FCL)", threads_list[k], vs[k].s.best(),
-           (long long)np);
+    for (std::size_t k = 0; k < 2 * nt; ++k)
+      note("broad phase T=%d%s: zorder build+pairs %.1f ms, %lld pairs (no FCL)", threads_list[k % nt],
+           k >= nt ? " 30-bit" : "", vs[k].s.best(), (long long)np);
 #endif
     std::fflush(stdout);
   }
