@@ -88,3 +88,7 @@ if(NANOFLANN_INCLUDE)
   target_include_directories(bench_knn_ab PRIVATE ${NANOFLANN_INCLUDE})
   target_link_libraries(bench_knn_ab PRIVATE zorder::zorder)
 endif()
+
+# --- bench_broad_ab: overlap_pairs beside its body before the AVX2 kernels (owner: bench_broad_ab.cpp)
+add_executable(bench_broad_ab bench_broad_ab.cpp)
+target_link_libraries(bench_broad_ab PRIVATE zorder::zorder)
