@@ -1,7 +1,7 @@
 // The broad phase side by side in one process: zorder::overlap_pairs against
-// its body before the AVX2 kernels and the longer list blocks (main at
-// 2fdb91b: SSE2 walk, 256-key list blocks, SSE2 row ranks; copied here as
-// "before"), one tree per thread count, variants interleaved per round after a
+// its body before the AVX2 kernels, the 32-leaf run pairs and the longer list
+// blocks (main at 2fdb91b: its walk with the SSE2 kernels, 256-key list
+// blocks, SSE2 row ranks; copied here as "before"), one tree per thread count, variants interleaved per round after a
 // warm-up, the pair arrays checked byte-identical. Prints best / median wall
 // ms, the calling thread's CPU ms (= the whole call at 1 thread), and the
 // other tenants' load. Dev tool for docs/benchmarks.md ("Broad phase: AVX2
@@ -177,6 +177,123 @@ buffer<index_t> old_overlap_write(const cpu& exec, const old_bucket_lists<K>* li
 
 }}
 
+namespace zorder { namespace detail {
+// main 2fdb91b: self_overlap_big (pairs split down to 16-leaf buckets) and overlap_collect
+template <class T, class Visit>
+void old_self_overlap_big(const tree_view<T>& t, const leaf_soa<T>& s, std::int64_t i, std::int64_t f,
+                                std::int64_t l, Visit& visit) {
+  constexpr std::int64_t B = overlap_bucket;
+  const std::int64_t g = detail::split_of(t, i);
+  if (g - f + 1 <= B) detail::overlap_within_run(s, f, g, visit);
+  if (l - g <= B) detail::overlap_within_run(s, g + 1, l, visit);
+  // Pending pairs (a, b) with their ranges; same bound as self_overlap_node.
+  // (Testing both children at a split and pushing only the overlapping ones,
+  // branch-free, measured no faster: docs/benchmarks.md.)
+  struct pending {
+    index_t a, b, fa, la, fb, lb;
+  };
+  pending st[pair_stack_size];
+  int sp = 0;
+  st[sp++] = {t.children[2 * i], t.children[2 * i + 1], index_t(f), index_t(g), index_t(g + 1), index_t(l)};
+  auto extent = [&](std::int64_t v) {
+    const T* lo = t.lower + 3 * v;
+    const T* hi = t.upper + 3 * v;
+    return (hi[0] - lo[0]) + (hi[1] - lo[1]) + (hi[2] - lo[2]);
+  };
+  while (sp > 0) {
+    const pending p = st[--sp];
+    if (!detail::box_overlaps(t, p.b, t.lower + 3 * std::int64_t(p.a), t.upper + 3 * std::int64_t(p.a))) continue;
+    const bool big_a = p.la - p.fa >= B, big_b = p.lb - p.fb >= B;
+    if (!big_a && !big_b) {
+      detail::overlap_runs(t, s, p.a, p.fa, p.la, p.b, p.fb, p.lb, visit);
+      continue;
+    }
+    // Split the big side; of two big sides, the larger box.
+    if (big_a && (!big_b || extent(p.a) >= extent(p.b))) {
+      const index_t ga = index_t(detail::split_of(t, p.a));
+      st[sp++] = {t.children[2 * p.a + 1], p.b, index_t(ga + 1), p.la, p.fb, p.lb};
+      st[sp++] = {t.children[2 * p.a], p.b, p.fa, ga, p.fb, p.lb};
+    } else {
+      const index_t gb = index_t(detail::split_of(t, p.b));
+      st[sp++] = {p.a, t.children[2 * p.b + 1], p.fa, p.la, index_t(gb + 1), p.lb};
+      st[sp++] = {p.a, t.children[2 * p.b], p.fa, p.la, p.fb, gb};
+    }
+  }
+}
+
+template <class T, class K>
+void old_overlap_collect(const cpu& exec, const bvh<T>& tree, old_bucket_lists<K>* lists, int shift, int hb) {
+  const std::int64_t n = tree.n;
+  const tree_view<T> t = view_of(tree);
+  const index_t* order = tree.order.data();
+  const std::int64_t stride = leaf_soa_stride(n);
+  buffer<T> soa(static_cast<std::size_t>(6 * stride));
+  T* d = soa.data();
+  exec::for_each(exec, stride, [=](std::int64_t p) { fill_leaf_soa(t, p, d, stride); });
+  const leaf_soa<T> s{d, stride};  // avx2 = false: the SSE2 kernels, as in main
+  struct sink {
+    const index_t* order;
+    old_bucket_lists<K>* out;
+    int shift, hb;
+    void operator()(std::int64_t pa, std::int64_t pb) const {
+      const std::uint32_t x = std::uint32_t(order[pa]), y = std::uint32_t(order[pb]);
+      const std::uint32_t lo = x < y ? x : y, hi = x < y ? y : x;
+      out->push(std::int64_t(lo >> shift), K(lo & ((1u << shift) - 1u)) << hb | K(hi));
+    }
+  };
+  if (n <= overlap_bucket) {  // one bucket (or a single leaf)
+    sink v{order, lists, shift, hb};
+    detail::overlap_within_run(s, 0, n - 1, v);
+    return;
+  }
+  // The big nodes and their ranges, top-down (children's ranges from the
+  // layout: detail::split_of; a few per cent of all nodes, and no task for
+  // the others). The walk itself is a chain of cache misses (~100 ns a node),
+  // so only its top is walked here: a big node of more than `cut` leaves is
+  // a task of its own, one of at most `cut` is a task walking its subtree's
+  // big nodes itself. A few thousand tasks, in parallel.
+  const std::int64_t cut = std::max<std::int64_t>(4 * overlap_bucket, n / 1024);
+  std::vector<big_node> single, subtree;
+  {
+    big_node stack[traverse_stack_size];  // one pending sibling per level
+    int sp = 0;
+    stack[sp++] = {0, 0, index_t(n - 1)};
+    while (sp > 0) {
+      const big_node v = stack[--sp];
+      if (v.last - v.first + 1 <= cut) {
+        subtree.push_back(v);
+        continue;
+      }
+      single.push_back(v);
+      const std::int64_t g = split_of(t, v.node);
+      if (g - v.first + 1 > overlap_bucket) stack[sp++] = {t.children[2 * v.node], v.first, index_t(g)};
+      if (v.last - g > overlap_bucket) stack[sp++] = {t.children[2 * v.node + 1], index_t(g + 1), v.last};
+    }
+  }
+  const std::int64_t n1 = std::int64_t(single.size()), n2 = std::int64_t(subtree.size());
+  const big_node* sg = single.data();
+  const big_node* sb = subtree.data();
+  exec::for_each_task(exec, n1 + n2, [=](std::int64_t k) {
+    sink v{order, lists + exec::thread_id(), shift, hb};
+    if (k < n1) {
+      old_self_overlap_big(t, s, sg[k].node, sg[k].first, sg[k].last, v);
+      return;
+    }
+    big_node stack[traverse_stack_size];
+    int sp = 0;
+    stack[sp++] = sb[k - n1];
+    while (sp > 0) {
+      const big_node w = stack[--sp];
+      old_self_overlap_big(t, s, w.node, w.first, w.last, v);
+      const std::int64_t g = split_of(t, w.node);
+      if (g - w.first + 1 > overlap_bucket) stack[sp++] = {t.children[2 * w.node], w.first, index_t(g)};
+      if (w.last - g > overlap_bucket) stack[sp++] = {t.children[2 * w.node + 1], index_t(g + 1), w.last};
+    }
+  });
+}
+
+}}
+
 namespace {
 
 double thread_cpu_ms() {
@@ -201,7 +318,7 @@ zorder::buffer<zorder::index_t> before(const zorder::cpu& ex, const zorder::bvh<
   std::vector<old_bucket_lists<K>> found;
   found.reserve(std::size_t(p));
   for (int l = 0; l < p; ++l) found.emplace_back(((n - 1) >> shift) + 1);
-  overlap_collect(ex, tree, found.data(), shift, bits, false);  // the SSE2 kernels
+  old_overlap_collect(ex, tree, found.data(), shift, bits);  // main's walk, the SSE2 kernels
   return old_overlap_write(ex, found.data(), p, n, shift, bits);
 }
 

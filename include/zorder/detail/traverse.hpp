@@ -882,8 +882,9 @@ ZORDER_HD void self_overlap_node(const tree_view<T>& t, std::int64_t i, Visit& v
 // - both leaves in one bucket: by the bucket's parent's task, all pairs
 //   within the bucket's run (the root's task, if the whole tree is a bucket);
 // - else at their lowest common ancestor, a big node, whose task descends its
-//   two subtrees against each other, splitting only big nodes, and tests two
-//   runs all-against-all once both sides are buckets or inside one.
+//   two subtrees against each other, splitting nodes of more than
+//   overlap_run_max leaves, and tests two runs all-against-all once both
+//   sides have at most overlap_run_max leaves.
 // Node ranges come from the layout contract (docs/layout.md): an internal
 // node's number is the first or the last of its sorted range, and a node
 // covering [f, l] split at gamma has its left child covering [f, gamma],
@@ -895,7 +896,12 @@ ZORDER_HD void self_overlap_node(const tree_view<T>& t, std::int64_t i, Visit& v
 // 179 ms, 8 128, 16 107, 32 104; 32 was within the noise of 16 with the real
 // output, and a smaller bucket keeps the scalar (double, GPU) path cheaper.
 inline constexpr std::int64_t overlap_bucket = 16;
-static_assert(overlap_bucket <= 32, "run filters are 32-bit masks");
+// A pair of nodes is no longer split once both sides have at most this many
+// leaves: their runs are tested all-against-all (after the filters) straight
+// away, instead of splitting a side of 17-32 leaves into two node pairs
+// first. Dragon, 1 thread CPU, A/B in one process: 181.5 vs 168 ms.
+inline constexpr std::int64_t overlap_run_max = 32;
+static_assert(overlap_bucket <= overlap_run_max && overlap_run_max <= 32, "run filters are 32-bit masks");
 
 // Sorted-position SoA copy of the leaf boxes: lower x, y, z then upper x, y,
 // z, each `stride` values (stride >= n + 7: a run's last quad or octet may
@@ -1218,7 +1224,7 @@ ZORDER_HD void self_overlap_big(const tree_view<T>& t, const leaf_soa<T>& s, std
   while (sp > 0) {
     const pending p = st[--sp];
     if (!detail::box_overlaps(t, p.b, t.lower + 3 * std::int64_t(p.a), t.upper + 3 * std::int64_t(p.a))) continue;
-    const bool big_a = p.la - p.fa >= B, big_b = p.lb - p.fb >= B;
+    const bool big_a = p.la - p.fa >= overlap_run_max, big_b = p.lb - p.fb >= overlap_run_max;
     if (!big_a && !big_b) {
       detail::overlap_runs(t, s, p.a, p.fa, p.la, p.b, p.fb, p.lb, visit);
       continue;
