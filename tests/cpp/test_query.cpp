@@ -546,10 +546,11 @@ TEST(QueryOverlap, CountedPairsEqualTheOnePassPairs) {
 }
 
 // The bucketed broad phase (self_overlap_bucketed, leaf runs of at most
-// overlap_bucket leaves tested all-against-all): every size around the bucket
-// size, so trees that are one bucket, a root with one or two bucket children,
-// and deeper ones; float (the SSE path on x86) and double (scalar), thread
-// counts 1 and 2 byte-identical, against brute force.
+// overlap_bucket leaves tested all-against-all, run pairs of up to
+// overlap_run_max leaves a side): sizes around both, so trees that are one
+// bucket, a root with one or two bucket children, and deeper ones; float
+// (the AVX2 and SSE2 paths on x86) and double (scalar), thread counts 1 and 2
+// byte-identical, against brute force.
 template <class T>
 void check_pairs_brute(const std::vector<T>& lo, const std::vector<T>& hi, std::int64_t n, const char* what) {
   std::vector<index_t> expect;
@@ -611,7 +612,15 @@ TEST(QueryOverlap, BucketedPairsClustered) {
 }
 
 TEST(QueryOverlap, BucketedPairsEverySizeFloatAndDouble) {
-  for (std::int64_t n = 1; n <= 4 * overlap_bucket + 3; ++n)
+  // Every n up to 4 buckets + 3, then around 1.5 and 2 times overlap_run_max
+  // (run pairs of up to overlap_run_max leaves a side).
+  std::vector<std::int64_t> sizes;
+  for (std::int64_t n = 1; n <= 4 * overlap_bucket + 3; ++n) sizes.push_back(n);
+  for (std::int64_t d = -1; d <= 3; ++d) {
+    sizes.push_back(3 * overlap_run_max / 2 + d);
+    sizes.push_back(2 * overlap_run_max + d);
+  }
+  for (std::int64_t n : sizes)
     for (double size : {0.0, 2.0, 16.0}) {
       std::vector<float> hf;
       const auto lf = random_boxes<float>(n, unsigned(7 * n + 1), hf, size);

@@ -891,17 +891,19 @@ ZORDER_HD void self_overlap_node(const tree_view<T>& t, std::int64_t i, Visit& v
 // gamma = the left child's number if it is internal (a left child is numbered
 // by its last leaf), so the descent carries ranges without reading any.
 
-// Leaves per bucket: 16, four SSE float quads per run (at most 32: the runs'
-// filters are 32-bit masks). Dragon, count-only walk, 1 thread: 4 leaves
+// Leaves per bucket: 16, four SSE float quads per run (at most 64: the runs'
+// filters are 64-bit masks). Dragon, count-only walk, 1 thread: 4 leaves
 // 179 ms, 8 128, 16 107, 32 104; 32 was within the noise of 16 with the real
 // output, and a smaller bucket keeps the scalar (double, GPU) path cheaper.
 inline constexpr std::int64_t overlap_bucket = 16;
 // A pair of nodes is no longer split once both sides have at most this many
 // leaves: their runs are tested all-against-all (after the filters) straight
-// away, instead of splitting a side of 17-32 leaves into two node pairs
-// first. Dragon, 1 thread CPU, A/B in one process: 181.5 vs 168 ms.
-inline constexpr std::int64_t overlap_run_max = 32;
-static_assert(overlap_bucket <= overlap_run_max && overlap_run_max <= 32, "run filters are 32-bit masks");
+// away, instead of splitting a side of 17-64 leaves into node pairs first
+// (node-box tests, cache misses). Dragon, 1 thread CPU, A/B in one process:
+// splitting down to 16 181.5 ms, runs up to 32 168, up to 64 (64-bit masks)
+// 162-165 vs 170-171 at 32.
+inline constexpr std::int64_t overlap_run_max = 64;
+static_assert(overlap_bucket <= overlap_run_max && overlap_run_max <= 64, "run filters are 64-bit masks");
 
 // Sorted-position SoA copy of the leaf boxes: lower x, y, z then upper x, y,
 // z, each `stride` values (stride >= n + 7: a run's last quad or octet may
@@ -974,20 +976,20 @@ ZORDER_HD void overlap_leaf_run(const leaf_soa<T>& s, std::int64_t pa, std::int6
 }
 
 #if ZORDER_RAY_SSE
-// Bit k set when leaf f + k (k < m <= 32) overlaps the box [lo, hi].
-ZORDER_HD unsigned run_mask(const leaf_soa<float>& s, std::int64_t f, std::int64_t m, const float* lo,
+// Bit k set when leaf f + k (k < m <= 64) overlaps the box [lo, hi].
+ZORDER_HD std::uint64_t run_mask(const leaf_soa<float>& s, std::int64_t f, std::int64_t m, const float* lo,
                             const float* hi) {
   const __m128 lx = _mm_set1_ps(lo[0]), ly = _mm_set1_ps(lo[1]), lz = _mm_set1_ps(lo[2]);
   const __m128 hx = _mm_set1_ps(hi[0]), hy = _mm_set1_ps(hi[1]), hz = _mm_set1_ps(hi[2]);
-  unsigned bits = 0;
+  std::uint64_t bits = 0;
   for (std::int64_t q = 0; q < m; q += 4) {
     const std::int64_t p = f + q;
     __m128 c = _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(0) + p), hx), _mm_cmple_ps(lx, _mm_loadu_ps(s.hi(0) + p)));
     c = _mm_and_ps(c, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(1) + p), hy), _mm_cmple_ps(ly, _mm_loadu_ps(s.hi(1) + p))));
     c = _mm_and_ps(c, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(2) + p), hz), _mm_cmple_ps(lz, _mm_loadu_ps(s.hi(2) + p))));
-    bits |= unsigned(_mm_movemask_ps(c)) << q;
+    bits |= std::uint64_t(unsigned(_mm_movemask_ps(c))) << q;
   }
-  return m >= 32 ? bits : bits & ((1u << m) - 1u);
+  return m >= 64 ? bits : bits & ((std::uint64_t(1) << m) - 1u);
 }
 #endif
 
@@ -1003,11 +1005,11 @@ inline bool cpu_has_avx2() {
 // the same <= on the same floats (_CMP_LE_OQ = cmpleps without the signal),
 // the same pairs in the same order. Called, not inlined, from the generic
 // walk (a target mismatch); one call per run pair.
-__attribute__((target("avx2"), always_inline)) inline unsigned run_mask_avx2(const leaf_soa<float>& s, std::int64_t f,
+__attribute__((target("avx2"), always_inline)) inline std::uint64_t run_mask_avx2(const leaf_soa<float>& s, std::int64_t f,
                                                               std::int64_t m, const float* lo, const float* hi) {
   const __m256 lx = _mm256_broadcast_ss(lo), ly = _mm256_broadcast_ss(lo + 1), lz = _mm256_broadcast_ss(lo + 2);
   const __m256 hx = _mm256_broadcast_ss(hi), hy = _mm256_broadcast_ss(hi + 1), hz = _mm256_broadcast_ss(hi + 2);
-  unsigned bits = 0;
+  std::uint64_t bits = 0;
   for (std::int64_t q = 0; q < m; q += 8) {
     const std::int64_t p = f + q;
     __m256 c = _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(0) + p), hx, _CMP_LE_OQ),
@@ -1016,9 +1018,9 @@ __attribute__((target("avx2"), always_inline)) inline unsigned run_mask_avx2(con
                                        _mm256_cmp_ps(ly, _mm256_loadu_ps(s.hi(1) + p), _CMP_LE_OQ)));
     c = _mm256_and_ps(c, _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(2) + p), hz, _CMP_LE_OQ),
                                        _mm256_cmp_ps(lz, _mm256_loadu_ps(s.hi(2) + p), _CMP_LE_OQ)));
-    bits |= unsigned(_mm256_movemask_ps(c)) << q;
+    bits |= std::uint64_t(unsigned(_mm256_movemask_ps(c))) << q;
   }
-  return m >= 32 ? bits : bits & ((1u << m) - 1u);
+  return m >= 64 ? bits : bits & ((std::uint64_t(1) << m) - 1u);
 }
 
 // Leaf pa's box against the 8 leaves from p on, lanes not in `want` off.
@@ -1047,16 +1049,16 @@ __attribute__((target("avx2"))) void overlap_runs_avx2(const leaf_soa<float>& s,
                                                        std::int64_t fa, std::int64_t la, const float* blo,
                                                        const float* bhi, std::int64_t fb, std::int64_t lb,
                                                        Visit& visit) {
-  unsigned ma = run_mask_avx2(s, fa, la - fa + 1, blo, bhi);
+  std::uint64_t ma = run_mask_avx2(s, fa, la - fa + 1, blo, bhi);
   if (!ma) return;
-  const unsigned mb = run_mask_avx2(s, fb, lb - fb + 1, alo, ahi);
+  const std::uint64_t mb = run_mask_avx2(s, fb, lb - fb + 1, alo, ahi);
   if (!mb) return;
   while (ma) {
-    const std::int64_t pa = fa + __builtin_ctz(ma);
+    const std::int64_t pa = fa + __builtin_ctzll(ma);
     ma &= ma - 1;
-    for (int q = 0; q < 32; q += 8) {
+    for (int q = 0; q < 64; q += 8) {
       if (q > 0 && (mb >> q) == 0) break;
-      const unsigned want = (mb >> q) & 255u;
+      const unsigned want = unsigned(mb >> q) & 255u;
       if (want) leaf_octet_avx2(s, pa, fb + q, want, visit);
     }
   }
@@ -1074,7 +1076,7 @@ __attribute__((target("avx2"))) void overlap_within_run_avx2(const leaf_soa<floa
 #endif
 
 // Every overlapping pair (pa, pb), pa in [fa, la] under node a, pb in
-// [fb, lb] under node b (both runs at most 32 leaves). On the CPU (float) a
+// [fb, lb] under node b (both runs at most 64 leaves). On the CPU (float) a
 // leaf of one run can only overlap the other run if it overlaps the other
 // node's box: both runs are first filtered by that (one SSE compare per four
 // leaves), and only the survivors are tested pairwise. Same pairs, same order
@@ -1090,17 +1092,17 @@ ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::in
       return;
     }
 #endif
-    unsigned ma = run_mask(s, fa, la - fa + 1, t.lower + 3 * b, t.upper + 3 * b);
+    std::uint64_t ma = run_mask(s, fa, la - fa + 1, t.lower + 3 * b, t.upper + 3 * b);
     if (!ma) return;
-    const unsigned mb = run_mask(s, fb, lb - fb + 1, t.lower + 3 * a, t.upper + 3 * a);
+    const std::uint64_t mb = run_mask(s, fb, lb - fb + 1, t.lower + 3 * a, t.upper + 3 * a);
     if (!mb) return;
     while (ma) {
-      const std::int64_t pa = fa + __builtin_ctz(ma);
+      const std::int64_t pa = fa + __builtin_ctzll(ma);
       ma &= ma - 1;
       const __m128 alx = _mm_set1_ps(s.lo(0)[pa]), aly = _mm_set1_ps(s.lo(1)[pa]), alz = _mm_set1_ps(s.lo(2)[pa]);
       const __m128 ahx = _mm_set1_ps(s.hi(0)[pa]), ahy = _mm_set1_ps(s.hi(1)[pa]), ahz = _mm_set1_ps(s.hi(2)[pa]);
-      for (int q = 0; q < 32; q += 4) {
-        const unsigned want = (mb >> q) & 15u;
+      for (int q = 0; q < 64; q += 4) {
+        const unsigned want = unsigned(mb >> q) & 15u;
         if (q > 0 && (mb >> q) == 0) break;
         if (!want) continue;
         const std::int64_t p = fb + q;
@@ -1121,20 +1123,20 @@ ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::in
   auto mask = [&](std::int64_t f, std::int64_t l, std::int64_t v) {
     const T* lo = t.lower + 3 * v;
     const T* hi = t.upper + 3 * v;
-    unsigned m = 0;
+    std::uint64_t m = 0;
     for (std::int64_t p = f; p <= l; ++p)
-      m |= unsigned(s.lo(0)[p] <= hi[0] && lo[0] <= s.hi(0)[p] && s.lo(1)[p] <= hi[1] && lo[1] <= s.hi(1)[p] &&
+      m |= std::uint64_t(s.lo(0)[p] <= hi[0] && lo[0] <= s.hi(0)[p] && s.lo(1)[p] <= hi[1] && lo[1] <= s.hi(1)[p] &&
                     s.lo(2)[p] <= hi[2] && lo[2] <= s.hi(2)[p])
            << (p - f);
     return m;
   };
-  unsigned ma = mask(fa, la, b);
+  std::uint64_t ma = mask(fa, la, b);
   if (!ma) return;
-  const unsigned mb = mask(fb, lb, a);
+  const std::uint64_t mb = mask(fb, lb, a);
   if (!mb) return;
   for (; ma; ma &= ma - 1) {
     const std::int64_t pa = fa + ctz(std::uint64_t(ma));
-    for (unsigned m = mb; m; m &= m - 1) {
+    for (std::uint64_t m = mb; m; m &= m - 1) {
       const std::int64_t pb = fb + ctz(std::uint64_t(m));
       if (leaf_pair_overlaps(s, pa, pb)) visit(pa, pb);
     }
