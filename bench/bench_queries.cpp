@@ -27,6 +27,9 @@
 // Usage:
 //   bench_queries <mesh-stem> [points.f64 ...] [--rounds R] [--rays N] [--threads 1,2]
 //                 [--sections rays,broad,refit,knn]     (default: all four)
+//                 [--broad-bits 63,30]  broad phase builds: code widths (default 63; 30 adds the
+//                                      30-bit build rows, same pairs; kept off by default so the
+//                                      63-bit rows run as before: the two builds share the block cache)
 //   bench_queries --synthetic N            tiny self-contained run (CTest)
 // <mesh-stem>: <stem>.vertices.f32 / .faces.i32 (bench/mesh_io.hpp); the mesh's
 // vertices (as float64) are always the first kNN cloud. Every section: one
@@ -292,6 +295,7 @@ int main(int argc, char** argv) {
   int rounds = 7;
   std::int64_t nrays = 1000000, synthetic = 0;
   std::vector<int> threads_list{1, 2};
+  std::vector<int> broad_bits{63};
   std::string sections = "rays,broad,refit,knn";
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -300,11 +304,12 @@ int main(int argc, char** argv) {
     else if (a == "--rays" && i + 1 < argc) nrays = std::atoll(argv[++i]);
     else if (a == "--threads" && i + 1 < argc) threads_list = parse_list(argv[++i]);
     else if (a == "--sections" && i + 1 < argc) sections = argv[++i];
+    else if (a == "--broad-bits" && i + 1 < argc) broad_bits = parse_list(argv[++i]);
     else if (a.size() > 4 && a.substr(a.size() - 4) == ".f64") clouds.push_back(a);
     else if (stem.empty() && a[0] != '-') stem = a;
     else {
       std::fprintf(stderr, "usage: %s <mesh-stem> [points.f64 ...] [--rounds R] [--rays N] [--threads 1,2]\n"
-                           "       [--sections rays,broad,refit,knn]\n"
+                           "       [--sections rays,broad,refit,knn] [--broad-bits 63,30]\n"
                            "       %s --synthetic N\n", argv[0], argv[0]);
       return 2;
     }
@@ -561,17 +566,20 @@ int main(int argc, char** argv) {
   if (want("broad")) {
     std::printf("\n### 2. broad phase: all pairs of overlapping triangle boxes\n");
     std::vector<variant> vs;
-    // Per thread count: the default build (63-bit codes), then the same with
-    // 30-bit codes (bvh_options::morton_bits = 30: a shorter sort; the pairs
-    // are the same bytes, checked below). Rows k and nt + k.
-    const std::size_t nt = threads_list.size();
-    std::vector<zorder::buffer<zorder::index_t>> zpairs(2 * nt);
-    std::vector<stat> zb(2 * nt), zp(2 * nt);
-    for (std::size_t k = 0; k < 2 * nt; ++k) {
+    // Per code width of --broad-bits (default 63, the build's default; 30:
+    // bvh_options::morton_bits = 30, a shorter sort, the same pair bytes,
+    // checked below) and thread count: row k = width k / nt, threads k % nt.
+    const std::size_t nt = threads_list.size(), nz = broad_bits.size() * nt;
+    auto suffix = [&](std::size_t k) {
+      return broad_bits[k / nt] == 63 ? std::string() : " " + std::to_string(broad_bits[k / nt]) + "-bit";
+    };
+    std::vector<zorder::buffer<zorder::index_t>> zpairs(nz);
+    std::vector<stat> zb(nz), zp(nz);
+    for (std::size_t k = 0; k < nz; ++k) {
       const int T = threads_list[k % nt];
       zorder::bvh_options opt;
-      if (k >= nt) opt.morton_bits = 30;
-      vs.push_back({"zorder build+pairs T=" + std::to_string(T) + (k >= nt ? " 30-bit" : ""), [&, k, T, opt] {
+      opt.morton_bits = broad_bits[k / nt];
+      vs.push_back({"zorder build+pairs T=" + std::to_string(T) + suffix(k), [&, k, T, opt] {
                       auto c = clock_type::now();
                       const auto tree = zorder::build_bvh(zorder::cpu{T}, src, opt);
                       const double b = ms_since(c);
@@ -639,12 +647,12 @@ int main(int argc, char** argv) {
     std::printf("\n== broad phase (other load %.2f cores)\n", lm.foreign());
     print_table(vs, 0, "");
     const std::int64_t np = std::int64_t(zpairs[0].size() / 2);
-    for (std::size_t k = 0; k < 2 * nt; ++k)
+    for (std::size_t k = 0; k < nz; ++k)
       std::printf("  zorder T=%d%s: build best %.1f / median %.1f ms, overlap_pairs best %.1f / median %.1f ms; %lld pairs\n",
-                  threads_list[k % nt], k >= nt ? " 30-bit" : "", zb[k].best(), zb[k].median(), zp[k].best(),
+                  threads_list[k % nt], suffix(k).c_str(), zb[k].best(), zb[k].median(), zp[k].best(),
                   zp[k].median(), (long long)np);
     bool same = true;
-    for (std::size_t k = 1; k < 2 * nt; ++k)
+    for (std::size_t k = 1; k < nz; ++k)
       same = same && zpairs[k].size() == zpairs[0].size() &&
              std::equal(zpairs[k].begin(), zpairs[k].end(), zpairs[0].begin());
     std::printf("  zorder pair arrays of every thread count and code width %s\n", same ? "IDENTICAL" : "DIFFER");
@@ -677,9 +685,10 @@ int main(int argc, char** argv) {
     }
     if (!equal) ok = false;
     const double f = vs.back().s.best();
-    for (std::size_t k = 0; k < 2 * nt; ++k) {
+    for (std::size_t k = 0; k < nz; ++k) {
       const double z = vs[k].s.best();
-      const char* w = k >= nt ? " 30-bit" : "";
+      const std::string ws = suffix(k);
+      const char* w = ws.c_str();
       std::printf("  FCL (setup+collide) / zorder (build+pairs) T=%d%s: %.2fx (best/best), %.2fx (median/median)\n",
                   threads_list[k % nt], w, f / z, vs.back().s.median() / vs[k].s.median());
       note("broad phase T=%d%s: zorder build+pairs %.1f ms, FCL setup+collide %.1f ms (1 thread; +%.0f ms object "
@@ -687,9 +696,9 @@ int main(int argc, char** argv) {
            threads_list[k % nt], w, z, f, fcl_objects, f / z, f / z >= 10 ? "met" : "NOT met");
     }
 #else
-    for (std::size_t k = 0; k < 2 * nt; ++k)
+    for (std::size_t k = 0; k < nz; ++k)
       note("broad phase T=%d%s: zorder build+pairs %.1f ms, %lld pairs (no FCL)", threads_list[k % nt],
-           k >= nt ? " 30-bit" : "", vs[k].s.best(), (long long)np);
+           suffix(k).c_str(), vs[k].s.best(), (long long)np);
 #endif
     std::fflush(stdout);
   }
