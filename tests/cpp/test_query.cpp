@@ -773,6 +773,81 @@ TEST(QueryKnn, PackedTreeMatchesUnpackedBitForBit) {
       }
 }
 
+// knn_search_packed keeps the candidates of k <= knn_small_max in an unsorted
+// buffer with the slot of the worst (knn_small_set), else in knn_heap (sorted
+// up to 32, a heap above): every k across both switches, odd and even
+// capacities (the SSE2 max pads odd ones), k >= n, distance bounds, point sets
+// full of exact ties at the k-th distance (duplicates, grids, a line), the
+// points themselves as queries (the benchmarks' case) and other queries,
+// against brute force, the unpacked tree, and 1 vs 2 threads bit for bit.
+TEST(QueryKnn, SmallCandidateSetEveryKMatchesBruteForceAndUnpacked) {
+  for (dist d : all_dists)
+    for (std::int64_t n : {3, 16, 17, 40, 2000}) {
+      SCOPED_TRACE(std::string(name(d)) + " n=" + std::to_string(n));
+      const auto p = make_points(d, n, 901u + unsigned(n));
+      auto q = make_queries(p, 150, 17u);
+      q.insert(q.end(), p.begin(), p.begin() + std::min<std::ptrdiff_t>(3 * 150, std::ptrdiff_t(p.size())));
+      const std::int64_t nq = std::int64_t(q.size() / 3);
+      const auto brute = brute_sorted(p, q);
+      const auto plain = build(p), packed = build(p, 2, 63, true);
+      std::vector<std::int64_t> ks;
+      for (std::int64_t k = 1; k <= 18; ++k) ks.push_back(k);
+      for (std::int64_t k : {31, 32, 33, 40}) ks.push_back(k);
+      ks.push_back(n), ks.push_back(n + 3);
+      for (std::int64_t k : ks)
+        for (double ub : {inf, 0.3, 0.02}) {
+          SCOPED_TRACE("k=" + std::to_string(k) + " ub=" + std::to_string(ub));
+          const auto r1 = knn(cpu{1}, packed, q.data(), nq, k, ub);
+          EXPECT_TRUE(knn_matches(r1, brute, n, k, ub));
+          EXPECT_TRUE(same(r1, knn(cpu{2}, packed, q.data(), nq, k, ub)));
+          EXPECT_TRUE(same(r1, knn(cpu{1}, plain, q.data(), nq, k, ub)));
+        }
+    }
+}
+
+// The candidate sets directly: offers with many equal distances in random
+// order (the worst is replaced only by a strictly better (d2, index)), every
+// capacity of the small set, the same rows as sorting everything.
+TEST(QueryKnn, CandidateSetsKeepTheBestByDistanceThenIndex) {
+  std::mt19937_64 rng(42u);
+  for (std::int64_t cap = 1; cap <= 40; ++cap)
+    for (int trial = 0; trial < 200; ++trial) {
+      const std::int64_t n = 1 + std::int64_t(rng() % 60);
+      std::vector<std::pair<double, index_t>> all;
+      std::vector<index_t> perm(static_cast<std::size_t>(n));
+      for (std::int64_t i = 0; i < n; ++i) perm[std::size_t(i)] = index_t(i);
+      std::shuffle(perm.begin(), perm.end(), rng);
+      const double bound2 = trial % 3 == 0 ? 4.0 : inf;
+      for (std::int64_t i = 0; i < n; ++i) all.push_back({double(rng() % (trial % 2 ? 3 : 7)), perm[std::size_t(i)]});
+      const std::int64_t c = std::min(cap, n);
+      std::vector<double> want_d, got_d(static_cast<std::size_t>(c)), heap_d(static_cast<std::size_t>(c));
+      std::vector<index_t> want_i, got_i(static_cast<std::size_t>(c)), heap_i(static_cast<std::size_t>(c));
+      auto sorted = all;
+      std::sort(sorted.begin(), sorted.end());
+      for (const auto& e : sorted)
+        if (e.first < bound2 && std::int64_t(want_d.size()) < c) want_d.push_back(e.first), want_i.push_back(e.second);
+      detail::knn_heap_set h(heap_d.data(), heap_i.data(), c, bound2);
+      for (const auto& e : all)
+        if (h.viable(e.first)) h.offer(e.first, e.second);
+      const std::int64_t mh = h.finish(heap_d.data(), heap_i.data());
+      ASSERT_EQ(mh, std::int64_t(want_d.size()));
+      for (std::int64_t j = 0; j < mh; ++j) {
+        EXPECT_EQ(heap_d[std::size_t(j)], want_d[std::size_t(j)]);
+        EXPECT_EQ(heap_i[std::size_t(j)], want_i[std::size_t(j)]) << "cap " << cap << " trial " << trial;
+      }
+      if (c > detail::knn_small_max) continue;
+      detail::knn_small_set s(c, bound2);
+      for (const auto& e : all)
+        if (s.viable(e.first)) s.offer(e.first, e.second);
+      const std::int64_t ms = s.finish(got_d.data(), got_i.data());
+      ASSERT_EQ(ms, std::int64_t(want_d.size()));
+      for (std::int64_t j = 0; j < ms; ++j) {
+        EXPECT_EQ(got_d[std::size_t(j)], want_d[std::size_t(j)]);
+        EXPECT_EQ(got_i[std::size_t(j)], want_i[std::size_t(j)]) << "cap " << cap << " trial " << trial;
+      }
+    }
+}
+
 // The packed records hold each expanded node's children (their boxes, and the
 // record or bucket of each), and knn_pack_dist2's SSE2 lanes compute exactly
 // box_dist2 of the children's boxes (queries at infinity included).

@@ -246,6 +246,115 @@ struct knn_heap {
   }
 };
 
+// The candidate sets of knn_search_packed. Both cache the pruning threshold
+// `lim` in the query's registers: viable(d) is knn_heap::viable — d < bound2
+// and, once full, d <= the worst candidate's d2 — without reading the
+// candidates back on every point and every popped node.
+//
+// For k > knn_small_max: knn_heap, in place in the caller's row.
+struct knn_heap_set {
+  knn_heap h;
+  double lim;  // +inf until full, then h.worst()
+  ZORDER_HD knn_heap_set(double* d2, index_t* idx, std::int64_t capacity, double bound2)
+      : h{d2, idx, capacity, 0, bound2}, lim(inf_double()) {}
+  ZORDER_HD bool viable(double d) const { return d < h.bound2 && d <= lim; }
+  // Precondition: viable(d).
+  ZORDER_HD void offer(double d, index_t j) {
+    h.offer(d, j);
+    if (h.full()) lim = h.worst();
+  }
+  ZORDER_HD std::int64_t finish(double*, index_t*) {
+    h.finish();
+    return h.m;
+  }
+};
+
+// For k <= knn_small_max (the common k): an UNSORTED buffer of the best
+// candidates so far plus the slot of the worst one, sorted once at the end.
+// Filling it is a plain append, and replacing the worst is a store plus one
+// max over at most 16 doubles (SSE2: a max tree and a compare mask) instead
+// of a sorted insertion, whose shifting loop ends at an unpredictable
+// position on every accepted point (~15 per query at k = 8 on LiDAR: 0.86-0.89
+// of the sorted array's query time, docs/benchmarks.md). The result is the
+// same set: the worst is the maximum in candidate order (largest d2, then
+// largest index), and a point replaces it exactly when candidate_less(point,
+// worst), which is what knn_heap::offer does on its sorted array.
+inline constexpr std::int64_t knn_small_max = 16;
+
+struct knn_small_set {
+  // One slot of padding when capacity is odd (-inf: never the maximum), so
+  // the SSE2 max reads whole pairs.
+  alignas(16) double d2[knn_small_max];
+  index_t idx[knn_small_max];
+  std::int64_t capacity;
+  double bound2;
+  std::int64_t m = 0;
+  std::int64_t worst = 0;  // slot of the worst candidate once full
+  double lim;              // +inf until full, then d2[worst]
+
+  ZORDER_HD knn_small_set(std::int64_t capacity_, double bound2_)
+      : capacity(capacity_), bound2(bound2_), lim(inf_double()) {
+    if (capacity & 1) d2[capacity] = -inf_double();
+  }
+  ZORDER_HD bool viable(double d) const { return d < bound2 && d <= lim; }
+  // The worst candidate of a full buffer: the largest d2, among equal d2 the
+  // largest index (candidate order).
+  ZORDER_HD void find_worst() {
+#if ZORDER_RAY_SSE
+    const std::int64_t c2 = (capacity + 1) & ~std::int64_t(1);
+    __m128d w = _mm_load_pd(d2);
+    for (std::int64_t i = 2; i < c2; i += 2) w = _mm_max_pd(w, _mm_load_pd(d2 + i));
+    w = _mm_max_pd(w, _mm_unpackhi_pd(w, w));
+    lim = _mm_cvtsd_f64(w);
+    const __m128d wv = _mm_set1_pd(lim);
+    std::uint64_t mask = 0;
+    for (std::int64_t i = 0; i < c2; i += 2)
+      mask |= std::uint64_t(_mm_movemask_pd(_mm_cmpeq_pd(_mm_load_pd(d2 + i), wv))) << i;
+    std::int64_t s = ctz(mask);
+    if (mask & (mask - 1)) {  // a tie at the worst distance (rare): the largest index
+      for (std::int64_t i = s + 1; i < capacity; ++i)
+        if (d2[i] == lim && idx[i] > idx[s]) s = i;
+    }
+    worst = s;
+#else
+    std::int64_t s = 0;
+    for (std::int64_t i = 1; i < capacity; ++i)
+      if (candidate_less(d2[s], idx[s], d2[i], idx[i])) s = i;
+    worst = s;
+    lim = d2[s];
+#endif
+  }
+  // Precondition: viable(d) (so d <= lim: only a tie at lim needs the index).
+  ZORDER_HD void offer(double d, index_t j) {
+    if (m < capacity) {
+      d2[m] = d;
+      idx[m] = j;
+      if (++m == capacity) find_worst();
+      return;
+    }
+    if (d == lim && j > idx[worst]) return;
+    d2[worst] = d;
+    idx[worst] = j;
+    find_worst();
+  }
+  // The candidates in ascending (d2, index) order into out_d2 / out_idx.
+  ZORDER_HD std::int64_t finish(double* out_d2, index_t* out_idx) const {
+    for (std::int64_t i = 0; i < m; ++i) {
+      const double d = d2[i];
+      const index_t j = idx[i];
+      std::int64_t pos = i;
+      while (pos > 0 && candidate_less(d, j, out_d2[pos - 1], out_idx[pos - 1])) {
+        out_d2[pos] = out_d2[pos - 1];
+        out_idx[pos] = out_idx[pos - 1];
+        --pos;
+      }
+      out_d2[pos] = d;
+      out_idx[pos] = j;
+    }
+    return m;
+  }
+};
+
 }  // namespace detail
 
 // Leaf distances for knn_search / ball_search: the squared distance from the
@@ -523,21 +632,17 @@ struct knn_stats {
   ZORDER_HD void bucket() { ++buckets; }
 };
 
-// Element function: knn_search over the packed tree; the same contract and
-// the same result. Depth-first, nearer child first (ties: child 0).
-template <class T, class LeafDist, class Stats = knn_no_stats>
-ZORDER_HD std::int64_t knn_search_packed(const knn_pack_view<T>& pk, const vec3<double>& q, std::int64_t k,
-                                         double bound2, double* d2, index_t* idx, const LeafDist& leaf,
-                                         Stats stats_in = {}, Stats* stats_out = nullptr) {
-  Stats stats = stats_in;
+namespace detail {
+
+// knn_search_packed's traversal with candidate set `h` (knn_small_set or
+// knn_heap_set), from the root, which the caller found viable.
+template <class Set, class T, class LeafDist, class Stats>
+ZORDER_HD void knn_packed_walk(const knn_pack_view<T>& pk, const vec3<double>& q, Set& h, const LeafDist& leaf,
+                               Stats& stats) {
   const tree_view<T>& t = pk.t;
-  const std::int64_t n = t.n;
-  detail::knn_heap h{d2, idx, k < n ? k : n, 0, bound2};
-  if (h.capacity <= 0) return 0;
-  if (!h.viable(n == 1 ? leaf(0) : detail::box_dist2(t, 0, q))) return 0;
   // Current item: a record (ref >= 0) or the bucket [~ref, last].
   index_t ref = pk.nodes ? 0 : ~index_t(0);
-  index_t last = index_t(n - 1);
+  index_t last = index_t(t.n - 1);
   // The packed tree is a subtree of the radix tree, so the depth bound of
   // traverse_stack_size holds (one entry per record on the path).
   index_t stack_ref[traverse_stack_size];
@@ -558,7 +663,11 @@ ZORDER_HD std::int64_t knn_search_packed(const knn_pack_view<T>& pk, const vec3<
   for (;;) {
     if (ref < 0) {
       stats.bucket();
-      for (std::int64_t p = ~ref; p <= last; ++p) h.offer(leaf(p), t.order[p]);
+      // The input index is read only for a point that may enter.
+      for (std::int64_t p = ~ref; p <= last; ++p) {
+        const double d = leaf(p);
+        if (h.viable(d)) h.offer(d, t.order[p]);
+      }
       if (!pop()) break;
       continue;
     }
@@ -587,9 +696,35 @@ ZORDER_HD std::int64_t knn_search_packed(const knn_pack_view<T>& pk, const vec3<
     }
     if (!pop()) break;
   }
+}
+
+}  // namespace detail
+
+// Element function: knn_search over the packed tree; the same contract and
+// the same result. Depth-first, nearer child first (ties: child 0); the
+// candidates in a knn_small_set for k <= knn_small_max, else a knn_heap.
+template <class T, class LeafDist, class Stats = knn_no_stats>
+ZORDER_HD std::int64_t knn_search_packed(const knn_pack_view<T>& pk, const vec3<double>& q, std::int64_t k,
+                                         double bound2, double* d2, index_t* idx, const LeafDist& leaf,
+                                         Stats stats_in = {}, Stats* stats_out = nullptr) {
+  Stats stats = stats_in;
+  const std::int64_t n = pk.t.n;
+  const std::int64_t cap = k < n ? k : n;
+  if (cap <= 0) return 0;
+  const double d_root = n == 1 ? leaf(0) : detail::box_dist2(pk.t, 0, q);
+  if (!(d_root < bound2)) return 0;
+  std::int64_t m;
+  if (cap <= detail::knn_small_max) {
+    detail::knn_small_set h(cap, bound2);
+    detail::knn_packed_walk(pk, q, h, leaf, stats);
+    m = h.finish(d2, idx);
+  } else {
+    detail::knn_heap_set h(d2, idx, cap, bound2);
+    detail::knn_packed_walk(pk, q, h, leaf, stats);
+    m = h.finish(d2, idx);
+  }
   if (stats_out) *stats_out = stats;
-  h.finish();
-  return h.m;
+  return m;
 }
 
 // Element function: knn_row over the packed tree.
