@@ -835,15 +835,23 @@ TEST(QueryKnn, CandidateSetsKeepTheBestByDistanceThenIndex) {
         EXPECT_EQ(heap_d[std::size_t(j)], want_d[std::size_t(j)]);
         EXPECT_EQ(heap_i[std::size_t(j)], want_i[std::size_t(j)]) << "cap " << cap << " trial " << trial;
       }
-      if (c > detail::knn_small_max) continue;
-      detail::knn_small_set s(c, bound2);
-      for (const auto& e : all)
-        if (s.viable(e.first)) s.offer(e.first, e.second);
-      const std::int64_t ms = s.finish(got_d.data(), got_i.data());
-      ASSERT_EQ(ms, std::int64_t(want_d.size()));
-      for (std::int64_t j = 0; j < ms; ++j) {
-        EXPECT_EQ(got_d[std::size_t(j)], want_d[std::size_t(j)]);
-        EXPECT_EQ(got_i[std::size_t(j)], want_i[std::size_t(j)]) << "cap " << cap << " trial " << trial;
+      auto check_small = [&](auto& s) {
+        for (const auto& e : all)
+          if (s.viable(e.first)) s.offer(e.first, e.second);
+        const std::int64_t ms = s.finish(got_d.data(), got_i.data());
+        ASSERT_EQ(ms, std::int64_t(want_d.size()));
+        for (std::int64_t j = 0; j < ms; ++j) {
+          EXPECT_EQ(got_d[std::size_t(j)], want_d[std::size_t(j)]);
+          EXPECT_EQ(got_i[std::size_t(j)], want_i[std::size_t(j)]) << "cap " << cap << " trial " << trial;
+        }
+      };
+      if (c <= 8) {
+        detail::knn_small_set<8> s8(c, bound2);
+        check_small(s8);
+      }
+      if (c <= 16) {
+        detail::knn_small_set<16> s16(c, bound2);
+        check_small(s16);
       }
     }
 }

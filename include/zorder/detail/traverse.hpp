@@ -281,11 +281,14 @@ struct knn_heap_set {
 // worst), which is what knn_heap::offer does on its sorted array.
 inline constexpr std::int64_t knn_small_max = 16;
 
+// N slots (8 or 16: a capacity of up to 8 takes the 8-slot form, so that
+// finding the worst is a fixed, unrolled pass over N / 2 SSE2 pairs).
+template <int N>
 struct knn_small_set {
-  // One slot of padding when capacity is odd (-inf: never the maximum), so
-  // the SSE2 max reads whole pairs.
-  alignas(16) double d2[knn_small_max];
-  index_t idx[knn_small_max];
+  static_assert(N % 2 == 0 && N <= knn_small_max, "pairs of slots");
+  // Slots [capacity, N) hold -inf: never the maximum.
+  alignas(16) double d2[N];
+  index_t idx[N];
   std::int64_t capacity;
   double bound2;
   std::int64_t m = 0;
@@ -294,21 +297,20 @@ struct knn_small_set {
 
   ZORDER_HD knn_small_set(std::int64_t capacity_, double bound2_)
       : capacity(capacity_), bound2(bound2_), lim(inf_double()) {
-    if (capacity & 1) d2[capacity] = -inf_double();
+    for (std::int64_t i = capacity; i < N; ++i) d2[i] = -inf_double();
   }
   ZORDER_HD bool viable(double d) const { return d < bound2 && d <= lim; }
   // The worst candidate of a full buffer: the largest d2, among equal d2 the
   // largest index (candidate order).
   ZORDER_HD void find_worst() {
 #if ZORDER_RAY_SSE
-    const std::int64_t c2 = (capacity + 1) & ~std::int64_t(1);
     __m128d w = _mm_load_pd(d2);
-    for (std::int64_t i = 2; i < c2; i += 2) w = _mm_max_pd(w, _mm_load_pd(d2 + i));
+    for (int i = 2; i < N; i += 2) w = _mm_max_pd(w, _mm_load_pd(d2 + i));
     w = _mm_max_pd(w, _mm_unpackhi_pd(w, w));
     lim = _mm_cvtsd_f64(w);
     const __m128d wv = _mm_set1_pd(lim);
     std::uint64_t mask = 0;
-    for (std::int64_t i = 0; i < c2; i += 2)
+    for (int i = 0; i < N; i += 2)
       mask |= std::uint64_t(_mm_movemask_pd(_mm_cmpeq_pd(_mm_load_pd(d2 + i), wv))) << i;
     std::int64_t s = ctz(mask);
     if (mask & (mask - 1)) {  // a tie at the worst distance (rare): the largest index
@@ -714,8 +716,12 @@ ZORDER_HD std::int64_t knn_search_packed(const knn_pack_view<T>& pk, const vec3<
   const double d_root = n == 1 ? leaf(0) : detail::box_dist2(pk.t, 0, q);
   if (!(d_root < bound2)) return 0;
   std::int64_t m;
-  if (cap <= detail::knn_small_max) {
-    detail::knn_small_set h(cap, bound2);
+  if (cap <= 8) {
+    detail::knn_small_set<8> h(cap, bound2);
+    detail::knn_packed_walk(pk, q, h, leaf, stats);
+    m = h.finish(d2, idx);
+  } else if (cap <= detail::knn_small_max) {
+    detail::knn_small_set<16> h(cap, bound2);
     detail::knn_packed_walk(pk, q, h, leaf, stats);
     m = h.finish(d2, idx);
   } else {
