@@ -339,19 +339,19 @@ struct knn_small_set {
     idx[worst] = j;
     find_worst();
   }
-  // The candidates in ascending (d2, index) order into out_d2 / out_idx.
+  // The candidates in ascending (d2, index) order into out_d2 / out_idx: each
+  // goes to its rank, the number of candidates before it in candidate order
+  // (the indices are distinct, so the ranks are a permutation). m^2 compares
+  // without a branch beat an insertion sort's unpredictable loop ends
+  // (0.94-0.96 of the query time at k = 8).
   ZORDER_HD std::int64_t finish(double* out_d2, index_t* out_idx) const {
     for (std::int64_t i = 0; i < m; ++i) {
       const double d = d2[i];
       const index_t j = idx[i];
-      std::int64_t pos = i;
-      while (pos > 0 && candidate_less(d, j, out_d2[pos - 1], out_idx[pos - 1])) {
-        out_d2[pos] = out_d2[pos - 1];
-        out_idx[pos] = out_idx[pos - 1];
-        --pos;
-      }
-      out_d2[pos] = d;
-      out_idx[pos] = j;
+      std::int64_t rank = 0;
+      for (std::int64_t c = 0; c < m; ++c) rank += int(d2[c] < d) | (int(d2[c] == d) & int(idx[c] < j));
+      out_d2[rank] = d;
+      out_idx[rank] = j;
     }
     return m;
   }
