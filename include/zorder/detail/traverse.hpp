@@ -274,7 +274,7 @@ struct knn_heap_set {
 // Filling it is a plain append, and replacing the worst is a store plus one
 // max over at most 16 doubles (SSE2: a max tree and a compare mask) instead
 // of a sorted insertion, whose shifting loop ends at an unpredictable
-// position on every accepted point (~15 per query at k = 8 on LiDAR: 0.86-0.89
+// position on every accepted point (~15 per query at k = 8 on LiDAR: 0.88-0.91
 // of the sorted array's query time, docs/benchmarks.md). The result is the
 // same set: the worst is the maximum in candidate order (largest d2, then
 // largest index), and a point replaces it exactly when candidate_less(point,
@@ -341,7 +341,8 @@ struct knn_small_set {
   }
   // The candidates in ascending (d2, index) order into out_d2 / out_idx: each
   // goes to its rank, the number of candidates before it in candidate order
-  // (the indices are distinct, so the ranks are a permutation). m^2 compares
+  // (each point is offered at most once, so the indices are distinct and the
+  // ranks a permutation). m^2 compares
   // without a branch beat an insertion sort's unpredictable loop ends
   // (0.94-0.96 of the query time at k = 8).
   ZORDER_HD std::int64_t finish(double* out_d2, index_t* out_idx) const {
