@@ -342,9 +342,8 @@ struct knn_small_set {
   // The candidates in ascending (d2, index) order into out_d2 / out_idx: each
   // goes to its rank, the number of candidates before it in candidate order
   // (each point is offered at most once, so the indices are distinct and the
-  // ranks a permutation). m^2 compares
-  // without a branch beat an insertion sort's unpredictable loop ends
-  // (0.94-0.96 of the query time at k = 8).
+  // ranks a permutation). m^2 compares without a branch beat an insertion
+  // sort's unpredictable loop ends (0.94-0.96 of the query time at k = 8).
   ZORDER_HD std::int64_t finish(double* out_d2, index_t* out_idx) const {
     for (std::int64_t i = 0; i < m; ++i) {
       const double d = d2[i];
