@@ -487,15 +487,22 @@ ZORDER_HD std::int64_t knn_search(const tree_view<T>& t, const vec3<double>& q, 
 // dist[0..k) Euclidean distances ascending, idx[0..k) input indices; missing
 // neighbours (fewer than k points with distance < distance_upper_bound, or
 // k > n) are distance inf, index n. `bound2` is distance_upper_bound squared.
+namespace detail {
+// The row's tail: the m found squared distances to distances, the k - m
+// missing neighbours as (inf, n).
+ZORDER_HD void finish_knn_row(std::int64_t m, std::int64_t k, std::int64_t n, double* dist, index_t* idx) {
+  for (std::int64_t j = 0; j < m; ++j) dist[j] = std::sqrt(dist[j]);
+  for (std::int64_t j = m; j < k; ++j) {
+    dist[j] = inf_double();
+    idx[j] = index_t(n);
+  }
+}
+}  // namespace detail
+
 template <class T, class LeafDist>
 ZORDER_HD void knn_row(const tree_view<T>& t, const vec3<double>& q, std::int64_t k, double bound2,
                        double* dist, index_t* idx, const LeafDist& leaf) {
-  const std::int64_t m = knn_search(t, q, k, bound2, dist, idx, leaf);
-  for (std::int64_t j = 0; j < m; ++j) dist[j] = std::sqrt(dist[j]);
-  for (std::int64_t j = m; j < k; ++j) {
-    dist[j] = detail::inf_double();
-    idx[j] = index_t(t.n);
-  }
+  detail::finish_knn_row(knn_search(t, q, k, bound2, dist, idx, leaf), k, t.n, dist, idx);
 }
 
 // ---------------------------------------------------------------------------
@@ -749,12 +756,7 @@ ZORDER_HD std::int64_t knn_search_packed(const knn_pack_view<T>& pk, const vec3<
 template <class T, class LeafDist>
 ZORDER_HD void knn_row_packed(const knn_pack_view<T>& pk, const vec3<double>& q, std::int64_t k, double bound2,
                               double* dist, index_t* idx, const LeafDist& leaf) {
-  const std::int64_t m = knn_search_packed(pk, q, k, bound2, dist, idx, leaf);
-  for (std::int64_t j = 0; j < m; ++j) dist[j] = std::sqrt(dist[j]);
-  for (std::int64_t j = m; j < k; ++j) {
-    dist[j] = detail::inf_double();
-    idx[j] = index_t(pk.t.n);
-  }
+  detail::finish_knn_row(knn_search_packed(pk, q, k, bound2, dist, idx, leaf), k, pk.t.n, dist, idx);
 }
 
 // Element function: every point with d2 <= r2 (scipy's query_ball_point:
