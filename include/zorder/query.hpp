@@ -703,6 +703,7 @@ __attribute__((target("avx2,popcnt"))) inline void write_rows_avx2(const std::in
   for (std::int64_t r = 0; r < rows; ++r) {
     const std::int64_t e = end[r], k = e - begin;
     const index_t i = index_t(i0 + r);
+    if (k == 0) continue;  // an empty row: nothing to write, and its octet may start past js's m + 7 entries
     const index_t* x = js + begin;
     index_t* row = out + 2 * begin;
     if (k <= 8) {
