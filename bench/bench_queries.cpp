@@ -36,6 +36,7 @@
 // warm-up, then R rounds (default 7) in each of which every variant runs once,
 // in turn; best and median reported. A peer that was not found at configure
 // time (Embree 3, FCL, nanoflann) drops its columns. Ends with a SUMMARY.
+#include <array>
 #include <algorithm>
 #include <atomic>
 #include <cmath>
@@ -575,6 +576,9 @@ int main(int argc, char** argv) {
     };
     std::vector<zorder::buffer<zorder::index_t>> zpairs(nz);
     std::vector<stat> zb(nz), zp(nz);
+    // The build's own stages per round (bounds, morton, sort, build), to tell
+    // which stage moves when the build's time does.
+    std::vector<std::array<stat, 4>> zs(nz);
     for (std::size_t k = 0; k < nz; ++k) {
       const int T = threads_list[k % nt];
       zorder::bvh_options opt;
@@ -588,6 +592,9 @@ int main(int argc, char** argv) {
                       const double p = ms_since(c2);
                       zb[k].v.push_back(b);
                       zp[k].v.push_back(p);
+                      const auto& tt = tree.timings;
+                      const double st[4] = {tt.bounds, tt.morton, tt.sort, tt.build};
+                      for (int e = 0; e < 4; ++e) zs[k][e].v.push_back(st[e]);
                       return b + p;
                     }, {}});
     }
@@ -651,6 +658,11 @@ int main(int argc, char** argv) {
       std::printf("  zorder T=%d%s: build best %.1f / median %.1f ms, overlap_pairs best %.1f / median %.1f ms; %lld pairs\n",
                   threads_list[k % nt], suffix(k).c_str(), zb[k].best(), zb[k].median(), zp[k].best(),
                   zp[k].median(), (long long)np);
+    for (std::size_t k = 0; k < nz; ++k)
+      std::printf("  zorder T=%d%s build stages, best / median ms: bounds %.1f / %.1f  morton %.1f / %.1f  sort %.1f / "
+                  "%.1f  build %.1f / %.1f\n",
+                  threads_list[k % nt], suffix(k).c_str(), zs[k][0].best(), zs[k][0].median(), zs[k][1].best(),
+                  zs[k][1].median(), zs[k][2].best(), zs[k][2].median(), zs[k][3].best(), zs[k][3].median());
     bool same = true;
     for (std::size_t k = 1; k < nz; ++k)
       same = same && zpairs[k].size() == zpairs[0].size() &&
