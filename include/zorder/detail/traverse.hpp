@@ -1148,21 +1148,25 @@ inline bool cpu_has_avx2() {
 // the same <= on the same floats (_CMP_LE_OQ = cmpleps without the signal),
 // the same pairs in the same order. Called, not inlined, from the generic
 // walk (a target mismatch); one call per run pair.
+// One box (its six bounds broadcast) against the 8 SoA leaf boxes from p on:
+// the lanes whose boxes it touches.
+__attribute__((target("avx2"), always_inline)) inline unsigned box_octet_avx2(const leaf_soa<float>& s, std::int64_t p,
+                                                                              const __m256 (&lo)[3],
+                                                                              const __m256 (&hi)[3]) {
+  __m256 c = _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(0) + p), hi[0], _CMP_LE_OQ),
+                           _mm256_cmp_ps(lo[0], _mm256_loadu_ps(s.hi(0) + p), _CMP_LE_OQ));
+  for (int a = 1; a < 3; ++a)
+    c = _mm256_and_ps(c, _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(a) + p), hi[a], _CMP_LE_OQ),
+                                       _mm256_cmp_ps(lo[a], _mm256_loadu_ps(s.hi(a) + p), _CMP_LE_OQ)));
+  return unsigned(_mm256_movemask_ps(c));
+}
+
 __attribute__((target("avx2"), always_inline)) inline std::uint64_t run_mask_avx2(const leaf_soa<float>& s, std::int64_t f,
                                                               std::int64_t m, const float* lo, const float* hi) {
-  const __m256 lx = _mm256_broadcast_ss(lo), ly = _mm256_broadcast_ss(lo + 1), lz = _mm256_broadcast_ss(lo + 2);
-  const __m256 hx = _mm256_broadcast_ss(hi), hy = _mm256_broadcast_ss(hi + 1), hz = _mm256_broadcast_ss(hi + 2);
+  const __m256 l[3] = {_mm256_broadcast_ss(lo), _mm256_broadcast_ss(lo + 1), _mm256_broadcast_ss(lo + 2)};
+  const __m256 h[3] = {_mm256_broadcast_ss(hi), _mm256_broadcast_ss(hi + 1), _mm256_broadcast_ss(hi + 2)};
   std::uint64_t bits = 0;
-  for (std::int64_t q = 0; q < m; q += 8) {
-    const std::int64_t p = f + q;
-    __m256 c = _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(0) + p), hx, _CMP_LE_OQ),
-                             _mm256_cmp_ps(lx, _mm256_loadu_ps(s.hi(0) + p), _CMP_LE_OQ));
-    c = _mm256_and_ps(c, _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(1) + p), hy, _CMP_LE_OQ),
-                                       _mm256_cmp_ps(ly, _mm256_loadu_ps(s.hi(1) + p), _CMP_LE_OQ)));
-    c = _mm256_and_ps(c, _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(2) + p), hz, _CMP_LE_OQ),
-                                       _mm256_cmp_ps(lz, _mm256_loadu_ps(s.hi(2) + p), _CMP_LE_OQ)));
-    bits |= std::uint64_t(unsigned(_mm256_movemask_ps(c))) << q;
-  }
+  for (std::int64_t q = 0; q < m; q += 8) bits |= std::uint64_t(box_octet_avx2(s, f + q, l, h)) << q;
   return m >= 64 ? bits : bits & ((std::uint64_t(1) << m) - 1u);
 }
 
@@ -1170,17 +1174,11 @@ __attribute__((target("avx2"), always_inline)) inline std::uint64_t run_mask_avx
 template <class Visit>
 __attribute__((target("avx2"), always_inline)) inline void leaf_octet_avx2(const leaf_soa<float>& s, std::int64_t pa,
                                                             std::int64_t p, unsigned want, Visit& visit) {
-  const __m256 alx = _mm256_broadcast_ss(s.lo(0) + pa), aly = _mm256_broadcast_ss(s.lo(1) + pa),
-               alz = _mm256_broadcast_ss(s.lo(2) + pa);
-  const __m256 ahx = _mm256_broadcast_ss(s.hi(0) + pa), ahy = _mm256_broadcast_ss(s.hi(1) + pa),
-               ahz = _mm256_broadcast_ss(s.hi(2) + pa);
-  __m256 c = _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(0) + p), ahx, _CMP_LE_OQ),
-                           _mm256_cmp_ps(alx, _mm256_loadu_ps(s.hi(0) + p), _CMP_LE_OQ));
-  c = _mm256_and_ps(c, _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(1) + p), ahy, _CMP_LE_OQ),
-                                     _mm256_cmp_ps(aly, _mm256_loadu_ps(s.hi(1) + p), _CMP_LE_OQ)));
-  c = _mm256_and_ps(c, _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(2) + p), ahz, _CMP_LE_OQ),
-                                     _mm256_cmp_ps(alz, _mm256_loadu_ps(s.hi(2) + p), _CMP_LE_OQ)));
-  unsigned bits = unsigned(_mm256_movemask_ps(c)) & want;
+  const __m256 l[3] = {_mm256_broadcast_ss(s.lo(0) + pa), _mm256_broadcast_ss(s.lo(1) + pa),
+                       _mm256_broadcast_ss(s.lo(2) + pa)};
+  const __m256 h[3] = {_mm256_broadcast_ss(s.hi(0) + pa), _mm256_broadcast_ss(s.hi(1) + pa),
+                       _mm256_broadcast_ss(s.hi(2) + pa)};
+  unsigned bits = box_octet_avx2(s, p, l, h) & want;
   while (bits) {
     visit(pa, p + __builtin_ctz(bits));
     bits &= bits - 1;
