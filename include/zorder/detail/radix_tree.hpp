@@ -216,9 +216,11 @@ ZORDER_HD int argmin_scalar(const std::uint8_t* p, int len) {
   return at;
 }
 
+// scan_up, scan_down, argmin_bytes: the SSE2 forms on x86 CPUs (16 bytes per
+// compare), the scalar forms elsewhere (nvcc, other CPUs).
 #if ZORDER_RADIX_SSE2
 // Bytes hold 0..96 (delta + 1 <= 63 + 32 + 1), so signed compares are exact.
-inline int scan_up_sse2(const std::uint8_t* p, int t) {
+inline int scan_up(const std::uint8_t* p, int t) {
   const __m128i tt = _mm_set1_epi8(char(t));
   for (int c = 0; c < scan_window; c += 16) {
     const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p + c));
@@ -227,7 +229,7 @@ inline int scan_up_sse2(const std::uint8_t* p, int t) {
   }
   return -1;
 }
-inline int scan_down_sse2(const std::uint8_t* p, int t) {
+inline int scan_down(const std::uint8_t* p, int t) {
   const __m128i tt = _mm_set1_epi8(char(t));
   for (int c = 16; c <= scan_window; c += 16) {
     const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p - c));
@@ -237,7 +239,7 @@ inline int scan_down_sse2(const std::uint8_t* p, int t) {
   return -1;
 }
 // Reads p[0..round_up(len, 16)); bytes at len and beyond count as 0xff.
-inline int argmin_sse2(const std::uint8_t* p, int len) {
+inline int argmin_bytes(const std::uint8_t* p, int len) {
   const __m128i lane = _mm_setr_epi8(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
   const __m128i ones = _mm_set1_epi8(char(0xff));
   const __m128i ll = _mm_set1_epi8(char(len));
@@ -258,29 +260,11 @@ inline int argmin_sse2(const std::uint8_t* p, int len) {
     if (e) return c + __builtin_ctz(e);
   }
 }
-#endif
-
-ZORDER_HD int scan_up(const std::uint8_t* p, int t) {
-#if ZORDER_RADIX_SSE2
-  return scan_up_sse2(p, t);
 #else
-  return scan_up_scalar(p, t);
+ZORDER_HD int scan_up(const std::uint8_t* p, int t) { return scan_up_scalar(p, t); }
+ZORDER_HD int scan_down(const std::uint8_t* p, int t) { return scan_down_scalar(p, t); }
+ZORDER_HD int argmin_bytes(const std::uint8_t* p, int len) { return argmin_scalar(p, len); }
 #endif
-}
-ZORDER_HD int scan_down(const std::uint8_t* p, int t) {
-#if ZORDER_RADIX_SSE2
-  return scan_down_sse2(p, t);
-#else
-  return scan_down_scalar(p, t);
-#endif
-}
-ZORDER_HD int argmin_bytes(const std::uint8_t* p, int len) {
-#if ZORDER_RADIX_SSE2
-  return argmin_sse2(p, len);
-#else
-  return argmin_scalar(p, len);
-#endif
-}
 
 }  // namespace detail
 
