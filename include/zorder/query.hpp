@@ -506,7 +506,9 @@ struct bucket_lists {
     if (t.next == t.end) grow(b);
     *t.next++ = key;
   }
-  void grow(std::int64_t b) {
+  // The rare path, kept out of line: the broad phase's AVX2 kernels are
+  // flattened (every call inlined), and this would only crowd their loops.
+  __attribute__((noinline, cold)) void grow(std::int64_t b) {
     if (slab_used + block > slab) {
       slabs.emplace_back(slab);
       slab_used = 0;
@@ -678,59 +680,71 @@ inline void rank_row(const index_t* js, std::int64_t k, index_t i, index_t* out)
 // pairs to out, row after row. The js of a row are distinct (each pair once).
 // Short rows, almost all of them, are put in order by rank (how many of the
 // row are smaller), straight to their output slots: branch-free, unlike a
-// sort's compares.
-inline void write_rows(const std::int64_t* end, std::int64_t rows, index_t* js, index_t i0, index_t* out) {
+// sort's compares. rank(x, k, i, row) is that step for one row of
+// 1 <= k <= pair_rank_row: rank_row, or the AVX2 form below.
+// A long row (more than pair_rank_row, rare): sorted. Out of line, so that
+// the flattened AVX2 row loop keeps only the rank path.
+__attribute__((noinline)) inline void sort_row(index_t* x, std::int64_t k, index_t i, index_t* row) {
+  std::sort(x, x + k);
+  for (std::int64_t q = 0; q < k; ++q) store_pair(row + 2 * q, i, x[q]);
+}
+
+template <class Rank>
+inline void write_rows_with(const std::int64_t* end, std::int64_t rows, index_t* js, index_t i0, index_t* out,
+                            Rank rank) {
   std::int64_t begin = 0;
   for (std::int64_t r = 0; r < rows; ++r) {
     const std::int64_t e = end[r], k = e - begin;
+    if (k == 0) continue;  // an empty row: nothing to write (and its octet may start past js's m + 7 entries)
     const index_t i = index_t(i0 + r);
-    if (k <= pair_rank_row) {
-      rank_row(js + begin, k, i, out + 2 * begin);
-    } else {
-      std::sort(js + begin, js + e);
-      for (std::int64_t q = 0; q < k; ++q) store_pair(out + 2 * (begin + q), i, js[begin + q]);
-    }
+    if (k <= pair_rank_row)
+      rank(js + begin, k, i, out + 2 * begin);
+    else
+      sort_row(js + begin, k, i, out + 2 * begin);
     begin = e;
   }
 }
 
+inline void write_rows(const std::int64_t* end, std::int64_t rows, index_t* js, index_t i0, index_t* out) {
+  write_rows_with(end, rows, js, i0, out,
+                  [](const index_t* x, std::int64_t k, index_t i, index_t* row) { rank_row(x, k, i, row); });
+}
+
 #if ZORDER_BROAD_AVX2
-// write_rows with 8-lane ranks: a row of up to 8 is one vector, each entry's
-// rank one compare and a popcount of the mask (up to 16: two).
-__attribute__((target("avx2,popcnt"))) inline void write_rows_avx2(const std::int64_t* end, std::int64_t rows,
-                                                                  index_t* js, index_t i0, index_t* out) {
-  std::int64_t begin = 0;
-  for (std::int64_t r = 0; r < rows; ++r) {
-    const std::int64_t e = end[r], k = e - begin;
-    const index_t i = index_t(i0 + r);
-    if (k == 0) continue;  // an empty row: nothing to write, and its octet may start past js's m + 7 entries
-    const index_t* x = js + begin;
-    index_t* row = out + 2 * begin;
+// rank_row with 8-lane ranks: a row of up to 8 is one vector, each entry's
+// rank one compare and a popcount of the mask (up to 16: two). Reads up to
+// seven entries past k, as rank_row.
+static_assert(pair_rank_row <= 16, "rank_row_avx2 ranks rows of up to two octets");
+struct rank_row_avx2 {
+  __attribute__((target("avx2,popcnt"))) void operator()(const index_t* x, std::int64_t k, index_t i,
+                                                         index_t* row) const {
+    const __m256i v0 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(x));
+    const unsigned valid = (1u << k) - 1u;
     if (k <= 8) {
-      const __m256i v = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(x));
-      const unsigned valid = (1u << k) - 1u;
       for (std::int64_t q = 0; q < k; ++q) {
-        const __m256i c = _mm256_cmpgt_epi32(_mm256_set1_epi32(x[q]), v);
+        const __m256i c = _mm256_cmpgt_epi32(_mm256_set1_epi32(x[q]), v0);
         const int rank = __builtin_popcount(unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(c))) & valid);
         store_pair(row + 2 * rank, i, x[q]);
       }
-    } else if (k <= 16) {
-      const __m256i v0 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(x));
-      const __m256i v1 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(x + 8));
-      const unsigned valid = (1u << k) - 1u;
-      for (std::int64_t q = 0; q < k; ++q) {
-        const __m256i y = _mm256_set1_epi32(x[q]);
-        const unsigned m0 = unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(y, v0))));
-        const unsigned m1 = unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(y, v1))));
-        const int rank = __builtin_popcount((m0 | m1 << 8) & valid);
-        store_pair(row + 2 * rank, i, x[q]);
-      }
-    } else {
-      std::sort(js + begin, js + e);
-      for (std::int64_t q = 0; q < k; ++q) store_pair(row + 2 * q, i, js[begin + q]);
+      return;
     }
-    begin = e;
+    const __m256i v1 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(x + 8));
+    for (std::int64_t q = 0; q < k; ++q) {
+      const __m256i y = _mm256_set1_epi32(x[q]);
+      const unsigned m0 = unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(y, v0))));
+      const unsigned m1 = unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(y, v1))));
+      const int rank = __builtin_popcount((m0 | m1 << 8) & valid);
+      store_pair(row + 2 * rank, i, x[q]);
+    }
   }
+};
+
+// The row loop compiled for AVX2; flatten inlines rank_row_avx2 into it (a
+// generic function cannot inline an AVX2 one, so write_rows_with alone would
+// call it once per row).
+__attribute__((target("avx2,popcnt"), flatten)) inline void write_rows_avx2(const std::int64_t* end, std::int64_t rows,
+                                                                  index_t* js, index_t i0, index_t* out) {
+  write_rows_with(end, rows, js, i0, out, rank_row_avx2{});
 }
 #endif
 

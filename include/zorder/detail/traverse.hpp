@@ -1088,54 +1088,6 @@ ZORDER_HD bool leaf_pair_overlaps(const leaf_soa<T>& s, std::int64_t pa, std::in
          d[w + pb] <= d[4 * w + pa] && d[2 * w + pa] <= d[5 * w + pb] && d[2 * w + pb] <= d[5 * w + pa];
 }
 
-// visit(pa, pb) for every pb in [fb, lb] whose box overlaps leaf pa's, in
-// ascending pb. CPU float trees: four compares per SSE instruction (exact:
-// the same <= on the same floats), then the set lanes in order.
-template <class T, class Visit>
-ZORDER_HD void overlap_leaf_run(const leaf_soa<T>& s, std::int64_t pa, std::int64_t fb, std::int64_t lb,
-                                Visit& visit) {
-#if ZORDER_RAY_SSE
-  if constexpr (std::is_same_v<T, float>) {
-    const __m128 alx = _mm_set1_ps(s.lo(0)[pa]), aly = _mm_set1_ps(s.lo(1)[pa]), alz = _mm_set1_ps(s.lo(2)[pa]);
-    const __m128 ahx = _mm_set1_ps(s.hi(0)[pa]), ahy = _mm_set1_ps(s.hi(1)[pa]), ahz = _mm_set1_ps(s.hi(2)[pa]);
-    for (std::int64_t pb = fb; pb <= lb; pb += 4) {
-      __m128 m = _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(0) + pb), ahx), _mm_cmple_ps(alx, _mm_loadu_ps(s.hi(0) + pb)));
-      m = _mm_and_ps(m, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(1) + pb), ahy),
-                                   _mm_cmple_ps(aly, _mm_loadu_ps(s.hi(1) + pb))));
-      m = _mm_and_ps(m, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(2) + pb), ahz),
-                                   _mm_cmple_ps(alz, _mm_loadu_ps(s.hi(2) + pb))));
-      const std::int64_t left = lb - pb + 1;  // lanes inside the run
-      unsigned bits = unsigned(_mm_movemask_ps(m)) & (left >= 4 ? 15u : (1u << left) - 1u);
-      while (bits) {
-        visit(pa, pb + __builtin_ctz(bits));
-        bits &= bits - 1;
-      }
-    }
-    return;
-  }
-#endif
-  for (std::int64_t pb = fb; pb <= lb; ++pb)
-    if (leaf_pair_overlaps(s, pa, pb)) visit(pa, pb);
-}
-
-#if ZORDER_RAY_SSE
-// Bit k set when leaf f + k (k < m <= 64) overlaps the box [lo, hi].
-ZORDER_HD std::uint64_t run_mask(const leaf_soa<float>& s, std::int64_t f, std::int64_t m, const float* lo,
-                            const float* hi) {
-  const __m128 lx = _mm_set1_ps(lo[0]), ly = _mm_set1_ps(lo[1]), lz = _mm_set1_ps(lo[2]);
-  const __m128 hx = _mm_set1_ps(hi[0]), hy = _mm_set1_ps(hi[1]), hz = _mm_set1_ps(hi[2]);
-  std::uint64_t bits = 0;
-  for (std::int64_t q = 0; q < m; q += 4) {
-    const std::int64_t p = f + q;
-    __m128 c = _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(0) + p), hx), _mm_cmple_ps(lx, _mm_loadu_ps(s.hi(0) + p)));
-    c = _mm_and_ps(c, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(1) + p), hy), _mm_cmple_ps(ly, _mm_loadu_ps(s.hi(1) + p))));
-    c = _mm_and_ps(c, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(2) + p), hz), _mm_cmple_ps(lz, _mm_loadu_ps(s.hi(2) + p))));
-    bits |= std::uint64_t(unsigned(_mm_movemask_ps(c))) << q;
-  }
-  return m >= 64 ? bits : bits & ((std::uint64_t(1) << m) - 1u);
-}
-#endif
-
 #if ZORDER_BROAD_AVX2
 // Does this CPU have AVX2 (and the OS its registers) and POPCNT? Asked once
 // (__builtin_cpu_init: safe even from a static initialiser).
@@ -1143,127 +1095,152 @@ inline bool cpu_has_avx2() {
   static const bool has = (__builtin_cpu_init(), __builtin_cpu_supports("avx2") && __builtin_cpu_supports("popcnt"));
   return has;
 }
+#endif
 
-// The 8-lane forms of run_mask / overlap_runs / overlap_within_run below:
-// the same <= on the same floats (_CMP_LE_OQ = cmpleps without the signal),
-// the same pairs in the same order. Called, not inlined, from the generic
-// walk (a target mismatch); one call per run pair.
-// One box (its six bounds broadcast) against the 8 SoA leaf boxes from p on:
-// the lanes whose boxes it touches.
-__attribute__((target("avx2"), always_inline)) inline unsigned box_octet_avx2(const leaf_soa<float>& s, std::int64_t p,
-                                                                              const __m256 (&lo)[3],
-                                                                              const __m256 (&hi)[3]) {
-  __m256 c = _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(0) + p), hi[0], _CMP_LE_OQ),
-                           _mm256_cmp_ps(lo[0], _mm256_loadu_ps(s.hi(0) + p), _CMP_LE_OQ));
-  for (int a = 1; a < 3; ++a)
-    c = _mm256_and_ps(c, _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(a) + p), hi[a], _CMP_LE_OQ),
-                                       _mm256_cmp_ps(lo[a], _mm256_loadu_ps(s.hi(a) + p), _CMP_LE_OQ)));
-  return unsigned(_mm256_movemask_ps(c));
-}
+#if ZORDER_RAY_SSE
+// The CPU's float kernels of the broad phase, written once over a lane
+// width: `touching` tests one box (its six bounds broadcast) against the
+// `width` SoA leaf boxes from p on and returns the lanes it touches, 4 per
+// SSE2 compare or 8 per AVX2 compare (where the CPU has it: cpu_has_avx2).
+// Both make the same <= compares on the same floats as leaf_pair_overlaps
+// (_CMP_LE_OQ is cmpleps without the signal), and the kernels below visit the
+// same pairs in the same order as the scalar loops.
+struct sse2_lanes {
+  static constexpr int width = 4;
+  using reg = __m128;
+  // r[a] = the float at x[a] in every lane (out through a reference: a
+  // generic caller may not take AVX registers by value).
+  static void splat(reg (&r)[3], const float* x, const float* y, const float* z) {
+    r[0] = _mm_set1_ps(*x), r[1] = _mm_set1_ps(*y), r[2] = _mm_set1_ps(*z);
+  }
+  static unsigned touching(const leaf_soa<float>& s, std::int64_t p, const reg (&lo)[3], const reg (&hi)[3]) {
+    __m128 c = _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(0) + p), hi[0]), _mm_cmple_ps(lo[0], _mm_loadu_ps(s.hi(0) + p)));
+    for (int a = 1; a < 3; ++a)
+      c = _mm_and_ps(c, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(a) + p), hi[a]),
+                                   _mm_cmple_ps(lo[a], _mm_loadu_ps(s.hi(a) + p))));
+    return unsigned(_mm_movemask_ps(c));
+  }
+};
 
-__attribute__((target("avx2"), always_inline)) inline std::uint64_t run_mask_avx2(const leaf_soa<float>& s, std::int64_t f,
-                                                              std::int64_t m, const float* lo, const float* hi) {
-  const __m256 l[3] = {_mm256_broadcast_ss(lo), _mm256_broadcast_ss(lo + 1), _mm256_broadcast_ss(lo + 2)};
-  const __m256 h[3] = {_mm256_broadcast_ss(hi), _mm256_broadcast_ss(hi + 1), _mm256_broadcast_ss(hi + 2)};
+#if ZORDER_BROAD_AVX2
+// The library is built without -march: these carry their own target, and
+// the kernels reach them through the flatten wrappers further down (a
+// generic function cannot inline an AVX2 one).
+struct avx2_lanes {
+  static constexpr int width = 8;
+  using reg = __m256;
+  __attribute__((target("avx2"))) static void splat(reg (&r)[3], const float* x, const float* y, const float* z) {
+    r[0] = _mm256_broadcast_ss(x), r[1] = _mm256_broadcast_ss(y), r[2] = _mm256_broadcast_ss(z);
+  }
+  __attribute__((target("avx2"))) static unsigned touching(const leaf_soa<float>& s, std::int64_t p,
+                                                           const reg (&lo)[3], const reg (&hi)[3]) {
+    __m256 c = _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(0) + p), hi[0], _CMP_LE_OQ),
+                             _mm256_cmp_ps(lo[0], _mm256_loadu_ps(s.hi(0) + p), _CMP_LE_OQ));
+    for (int a = 1; a < 3; ++a)
+      c = _mm256_and_ps(c, _mm256_and_ps(_mm256_cmp_ps(_mm256_loadu_ps(s.lo(a) + p), hi[a], _CMP_LE_OQ),
+                                         _mm256_cmp_ps(lo[a], _mm256_loadu_ps(s.hi(a) + p), _CMP_LE_OQ)));
+    return unsigned(_mm256_movemask_ps(c));
+  }
+};
+#endif
+
+// The lanes of a full group of L's width.
+template <class L>
+inline constexpr unsigned all_lanes = (1u << L::width) - 1u;
+
+// Bit k set when leaf f + k (k < m <= 64) overlaps the box [lo, hi].
+template <class L>
+inline std::uint64_t run_mask(const leaf_soa<float>& s, std::int64_t f, std::int64_t m, const float* lo,
+                              const float* hi) {
+  typename L::reg l[3], h[3];
+  L::splat(l, lo, lo + 1, lo + 2);
+  L::splat(h, hi, hi + 1, hi + 2);
   std::uint64_t bits = 0;
-  for (std::int64_t q = 0; q < m; q += 8) bits |= std::uint64_t(box_octet_avx2(s, f + q, l, h)) << q;
+  for (std::int64_t q = 0; q < m; q += L::width) bits |= std::uint64_t(L::touching(s, f + q, l, h)) << q;
   return m >= 64 ? bits : bits & ((std::uint64_t(1) << m) - 1u);
 }
 
-// Leaf pa's box against the 8 leaves from p on, lanes not in `want` off.
-template <class Visit>
-__attribute__((target("avx2"), always_inline)) inline void leaf_octet_avx2(const leaf_soa<float>& s, std::int64_t pa,
-                                                            std::int64_t p, unsigned want, Visit& visit) {
-  const __m256 l[3] = {_mm256_broadcast_ss(s.lo(0) + pa), _mm256_broadcast_ss(s.lo(1) + pa),
-                       _mm256_broadcast_ss(s.lo(2) + pa)};
-  const __m256 h[3] = {_mm256_broadcast_ss(s.hi(0) + pa), _mm256_broadcast_ss(s.hi(1) + pa),
-                       _mm256_broadcast_ss(s.hi(2) + pa)};
-  unsigned bits = box_octet_avx2(s, p, l, h) & want;
-  while (bits) {
-    visit(pa, p + __builtin_ctz(bits));
-    bits &= bits - 1;
-  }
+// visit(pa, p + k), ascending k, for each lane k of `want` whose leaf
+// overlaps leaf pa.
+template <class L, class Visit>
+inline void leaf_lanes(const leaf_soa<float>& s, std::int64_t pa, std::int64_t p, unsigned want, Visit& visit) {
+  typename L::reg l[3], h[3];
+  L::splat(l, s.lo(0) + pa, s.lo(1) + pa, s.lo(2) + pa);
+  L::splat(h, s.hi(0) + pa, s.hi(1) + pa, s.hi(2) + pa);
+  for (unsigned bits = L::touching(s, p, l, h) & want; bits; bits &= bits - 1) visit(pa, p + __builtin_ctz(bits));
 }
 
-template <class Visit>
-__attribute__((target("avx2"))) void overlap_runs_avx2(const leaf_soa<float>& s, const float* alo, const float* ahi,
-                                                       std::int64_t fa, std::int64_t la, const float* blo,
-                                                       const float* bhi, std::int64_t fb, std::int64_t lb,
-                                                       Visit& visit) {
-  std::uint64_t ma = run_mask_avx2(s, fa, la - fa + 1, blo, bhi);
+// overlap_runs below for float trees: a leaf of one run can only overlap the
+// other run if it overlaps the other node's box [lo, hi], so both runs are
+// filtered by that first (one compare per `width` leaves), and only the
+// survivors are tested pairwise.
+template <class L, class Visit>
+inline void overlap_runs_lanes(const leaf_soa<float>& s, const float* alo, const float* ahi, std::int64_t fa,
+                               std::int64_t la, const float* blo, const float* bhi, std::int64_t fb, std::int64_t lb,
+                               Visit& visit) {
+  std::uint64_t ma = run_mask<L>(s, fa, la - fa + 1, blo, bhi);
   if (!ma) return;
-  const std::uint64_t mb = run_mask_avx2(s, fb, lb - fb + 1, alo, ahi);
+  const std::uint64_t mb = run_mask<L>(s, fb, lb - fb + 1, alo, ahi);
   if (!mb) return;
-  while (ma) {
+  for (; ma; ma &= ma - 1) {
     const std::int64_t pa = fa + __builtin_ctzll(ma);
-    ma &= ma - 1;
-    for (int q = 0; q < 64; q += 8) {
+    for (int q = 0; q < 64; q += L::width) {
       if (q > 0 && (mb >> q) == 0) break;
-      const unsigned want = unsigned(mb >> q) & 255u;
-      if (want) leaf_octet_avx2(s, pa, fb + q, want, visit);
+      const unsigned want = unsigned(mb >> q) & all_lanes<L>;
+      if (want) leaf_lanes<L>(s, pa, fb + q, want, visit);
     }
   }
 }
 
-template <class Visit>
-__attribute__((target("avx2"))) void overlap_within_run_avx2(const leaf_soa<float>& s, std::int64_t f,
-                                                             std::int64_t l, Visit& visit) {
+// overlap_within_run below for float trees.
+template <class L, class Visit>
+inline void overlap_within_run_lanes(const leaf_soa<float>& s, std::int64_t f, std::int64_t l, Visit& visit) {
   for (std::int64_t pa = f; pa < l; ++pa)
-    for (std::int64_t pb = pa + 1; pb <= l; pb += 8) {
+    for (std::int64_t pb = pa + 1; pb <= l; pb += L::width) {
       const std::int64_t left = l - pb + 1;  // lanes inside the run
-      leaf_octet_avx2(s, pa, pb, left >= 8 ? 255u : (1u << left) - 1u, visit);
+      leaf_lanes<L>(s, pa, pb, left >= L::width ? all_lanes<L> : (1u << left) - 1u, visit);
     }
+}
+
+#if ZORDER_BROAD_AVX2
+// The AVX2 instances, compiled for AVX2 with everything inlined (flatten);
+// called, not inlined, from the generic walk: one call per run pair.
+template <class Visit>
+__attribute__((target("avx2"), flatten)) void overlap_runs_avx2(const leaf_soa<float>& s, const float* alo,
+                                                                const float* ahi, std::int64_t fa, std::int64_t la,
+                                                                const float* blo, const float* bhi, std::int64_t fb,
+                                                                std::int64_t lb, Visit& visit) {
+  overlap_runs_lanes<avx2_lanes>(s, alo, ahi, fa, la, blo, bhi, fb, lb, visit);
+}
+template <class Visit>
+__attribute__((target("avx2"), flatten)) void overlap_within_run_avx2(const leaf_soa<float>& s, std::int64_t f,
+                                                                      std::int64_t l, Visit& visit) {
+  overlap_within_run_lanes<avx2_lanes>(s, f, l, visit);
 }
 #endif
+#endif  // ZORDER_RAY_SSE
 
 // Every overlapping pair (pa, pb), pa in [fa, la] under node a, pb in
-// [fb, lb] under node b (both runs at most 64 leaves). On the CPU (float) a
-// leaf of one run can only overlap the other run if it overlaps the other
-// node's box: both runs are first filtered by that (one SSE compare per four
-// leaves), and only the survivors are tested pairwise. Same pairs, same order
-// (ascending pa, then pb) as the scalar loop.
+// [fb, lb] under node b (both runs at most 64 leaves), in ascending pa, then
+// pb. Float trees on the CPU: the lane kernels above; elsewhere the same
+// filter, one leaf at a time.
 template <class T, class Visit>
 ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::int64_t a, std::int64_t fa,
                             std::int64_t la, std::int64_t b, std::int64_t fb, std::int64_t lb, Visit& visit) {
+  const T *alo = t.lower + 3 * a, *ahi = t.upper + 3 * a, *blo = t.lower + 3 * b, *bhi = t.upper + 3 * b;
 #if ZORDER_RAY_SSE
   if constexpr (std::is_same_v<T, float>) {
 #if ZORDER_BROAD_AVX2
     if (s.avx2) {
-      overlap_runs_avx2(s, t.lower + 3 * a, t.upper + 3 * a, fa, la, t.lower + 3 * b, t.upper + 3 * b, fb, lb, visit);
+      overlap_runs_avx2(s, alo, ahi, fa, la, blo, bhi, fb, lb, visit);
       return;
     }
 #endif
-    std::uint64_t ma = run_mask(s, fa, la - fa + 1, t.lower + 3 * b, t.upper + 3 * b);
-    if (!ma) return;
-    const std::uint64_t mb = run_mask(s, fb, lb - fb + 1, t.lower + 3 * a, t.upper + 3 * a);
-    if (!mb) return;
-    while (ma) {
-      const std::int64_t pa = fa + __builtin_ctzll(ma);
-      ma &= ma - 1;
-      const __m128 alx = _mm_set1_ps(s.lo(0)[pa]), aly = _mm_set1_ps(s.lo(1)[pa]), alz = _mm_set1_ps(s.lo(2)[pa]);
-      const __m128 ahx = _mm_set1_ps(s.hi(0)[pa]), ahy = _mm_set1_ps(s.hi(1)[pa]), ahz = _mm_set1_ps(s.hi(2)[pa]);
-      for (int q = 0; q < 64; q += 4) {
-        const unsigned want = unsigned(mb >> q) & 15u;
-        if (q > 0 && (mb >> q) == 0) break;
-        if (!want) continue;
-        const std::int64_t p = fb + q;
-        __m128 c = _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(0) + p), ahx), _mm_cmple_ps(alx, _mm_loadu_ps(s.hi(0) + p)));
-        c = _mm_and_ps(c, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(1) + p), ahy), _mm_cmple_ps(aly, _mm_loadu_ps(s.hi(1) + p))));
-        c = _mm_and_ps(c, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(s.lo(2) + p), ahz), _mm_cmple_ps(alz, _mm_loadu_ps(s.hi(2) + p))));
-        unsigned bits = unsigned(_mm_movemask_ps(c)) & want;
-        while (bits) {
-          visit(pa, p + __builtin_ctz(bits));
-          bits &= bits - 1;
-        }
-      }
-    }
+    overlap_runs_lanes<sse2_lanes>(s, alo, ahi, fa, la, blo, bhi, fb, lb, visit);
     return;
   }
 #endif
-  // Scalar: the same filter, one leaf at a time.
-  auto mask = [&](std::int64_t f, std::int64_t l, std::int64_t v) {
-    const T* lo = t.lower + 3 * v;
-    const T* hi = t.upper + 3 * v;
+  auto mask = [&](std::int64_t f, std::int64_t l, const T* lo, const T* hi) {
     std::uint64_t m = 0;
     for (std::int64_t p = f; p <= l; ++p)
       m |= std::uint64_t(s.lo(0)[p] <= hi[0] && lo[0] <= s.hi(0)[p] && s.lo(1)[p] <= hi[1] && lo[1] <= s.hi(1)[p] &&
@@ -1271,9 +1248,9 @@ ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::in
            << (p - f);
     return m;
   };
-  std::uint64_t ma = mask(fa, la, b);
+  std::uint64_t ma = mask(fa, la, blo, bhi);
   if (!ma) return;
-  const std::uint64_t mb = mask(fb, lb, a);
+  const std::uint64_t mb = mask(fb, lb, alo, ahi);
   if (!mb) return;
   for (; ma; ma &= ma - 1) {
     const std::int64_t pa = fa + ctz(std::uint64_t(ma));
@@ -1287,14 +1264,21 @@ ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::in
 // Every overlapping pair (pa, pb), f <= pa < pb <= l.
 template <class T, class Visit>
 ZORDER_HD void overlap_within_run(const leaf_soa<T>& s, std::int64_t f, std::int64_t l, Visit& visit) {
+#if ZORDER_RAY_SSE
+  if constexpr (std::is_same_v<T, float>) {
 #if ZORDER_BROAD_AVX2
-  if constexpr (std::is_same_v<T, float>)
     if (s.avx2) {
       overlap_within_run_avx2(s, f, l, visit);
       return;
     }
 #endif
-  for (std::int64_t pa = f; pa < l; ++pa) overlap_leaf_run(s, pa, pa + 1, l, visit);
+    overlap_within_run_lanes<sse2_lanes>(s, f, l, visit);
+    return;
+  }
+#endif
+  for (std::int64_t pa = f; pa < l; ++pa)
+    for (std::int64_t pb = pa + 1; pb <= l; ++pb)
+      if (leaf_pair_overlaps(s, pa, pb)) visit(pa, pb);
 }
 
 // The sorted range [f, l] of internal node i (layout contract, see above):
