@@ -82,13 +82,7 @@ if(TARGET zorder::cuda)
   endif()
 endif()
 
-# --- bench_knn_ab: kNN side by side, packed vs unpacked tree vs nanoflann (owner: bench_knn_ab.cpp)
-if(NANOFLANN_INCLUDE)
-  add_executable(bench_knn_ab bench_knn_ab.cpp)
-  target_include_directories(bench_knn_ab PRIVATE ${NANOFLANN_INCLUDE})
-  target_link_libraries(bench_knn_ab PRIVATE zorder::zorder)
-endif()
-
-# --- bench_broad_ab: overlap_pairs beside its body before the AVX2 kernels (owner: bench_broad_ab.cpp)
-add_executable(bench_broad_ab bench_broad_ab.cpp)
-target_link_libraries(bench_broad_ab PRIVATE zorder::zorder)
+# The one-off A/B drivers bench_knn_ab and bench_broad_ab (each held a copy
+# of the body it replaced, as the "before" side) were removed once their
+# measurements were recorded in docs/benchmarks.md; they build from commit
+# f37dcca (git show f37dcca:bench/bench_broad_ab.cpp).
