@@ -871,20 +871,20 @@ array_on<Exec, index_t> overlap_pairs_counted(const Exec& exec, const basic_bvh<
   auto offsets = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(n + 1));
   std::int64_t* off = offsets.data();
   exec::fill(exec, off, n + 1, std::int64_t(0));
+  // Row i's count goes to off[i + 1]; the scan of off[1..n] turns it into the
+  // row's start, which the writers then advance, one slot per pair, to the
+  // row's end = the next row's start: off ends as the rows' CSR offsets, with
+  // no cursor array and no copy.
+  std::int64_t* row_at = off + 1;
   exec::for_each_uneven(exec, n - 1, ZORDER_LAMBDA(std::int64_t i) {
-    pair_counter v{order, off};
+    pair_counter v{order, row_at};
     self_overlap_node(t, i, v);
   });
-  const std::int64_t total = exec::exclusive_scan(exec, off, off, n);
-  exec::fill(exec, off + n, 1, total);
-  // cursor[i]: the next free slot of row i, from off[i].
-  auto cursors = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(n));
-  std::int64_t* cur = cursors.data();
-  exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) { cur[i] = off[i]; });
+  const std::int64_t total = exec::exclusive_scan(exec, row_at, row_at, n);
   auto js = exec::make_array<index_t>(exec, static_cast<std::size_t>(total));
   index_t* j = js.data();
   exec::for_each_uneven(exec, n - 1, ZORDER_LAMBDA(std::int64_t i) {
-    pair_writer v{order, cur, j};
+    pair_writer v{order, row_at, j};
     self_overlap_node(t, i, v);
   });
   exec::for_each_uneven(exec, n, ZORDER_LAMBDA(std::int64_t i) { sort_indices(j + off[i], off[i + 1] - off[i]); });

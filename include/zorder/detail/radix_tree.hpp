@@ -84,6 +84,24 @@ struct prefix_length_from {
 // Node number of the leaf holding sorted key i.
 ZORDER_HD index_t leaf_node(std::int64_t n, std::int64_t i) { return index_t(n - 1 + i); }
 
+// Lines 23-25 of Figure 4, shared by both builders: internal node i covers
+// sorted keys [lo, hi] and splits after gamma; a child whose range is one key
+// is that key's leaf. Writes the node's children, their parent links, and
+// (where not nullptr) the range and prefix length.
+ZORDER_HD void write_radix_node(std::int64_t i, std::int64_t n, std::int64_t lo, std::int64_t hi,
+                                std::int64_t gamma, int delta_node, index_t* children, index_t* parent,
+                                index_t* range_first, index_t* range_last, std::int32_t* node_delta) {
+  const index_t left = lo == gamma ? leaf_node(n, gamma) : index_t(gamma);
+  const index_t right = hi == gamma + 1 ? leaf_node(n, gamma + 1) : index_t(gamma + 1);
+  children[2 * i] = left;
+  children[2 * i + 1] = right;
+  parent[left] = index_t(i);
+  parent[right] = index_t(i);
+  if (range_first) range_first[i] = index_t(lo);
+  if (range_last) range_last[i] = index_t(hi);
+  if (node_delta) node_delta[i] = delta_node;
+}
+
 }  // namespace detail
 
 // Element function: build internal node i (0 <= i < n-1), Figure 4 line by
@@ -125,16 +143,8 @@ ZORDER_HD void build_radix_node(std::int64_t i, const morton_code_t<Bits>* codes
   const std::int64_t gamma = i + s * d + (d < 0 ? -1 : 0);
 
   // Lines 23-25: children, leaf where the child's range has one key.
-  const std::int64_t lo = d > 0 ? i : j, hi = d > 0 ? j : i;
-  const index_t left = lo == gamma ? detail::leaf_node(n, gamma) : index_t(gamma);
-  const index_t right = hi == gamma + 1 ? detail::leaf_node(n, gamma + 1) : index_t(gamma + 1);
-  children[2 * i] = left;
-  children[2 * i + 1] = right;
-  parent[left] = index_t(i);
-  parent[right] = index_t(i);
-  if (range_first) range_first[i] = index_t(lo);
-  if (range_last) range_last[i] = index_t(hi);
-  if (node_delta) node_delta[i] = delta_node;
+  detail::write_radix_node(i, n, d > 0 ? i : j, d > 0 ? j : i, gamma, delta_node, children, parent, range_first,
+                           range_last, node_delta);
 }
 
 // ---------------------------------------------------------------------------
@@ -317,16 +327,8 @@ ZORDER_HD void build_radix_node_scan(std::int64_t i, const std::uint8_t* adj, co
     lo = up ? i : i - l;
     gamma = lo + detail::argmin_bytes(adj + lo, l);
   }
-  const std::int64_t hi = lo + l;
-  const index_t left = lo == gamma ? detail::leaf_node(n, gamma) : index_t(gamma);
-  const index_t right = hi == gamma + 1 ? detail::leaf_node(n, gamma + 1) : index_t(gamma + 1);
-  children[2 * i] = left;
-  children[2 * i + 1] = right;
-  parent[left] = index_t(i);
-  parent[right] = index_t(i);
-  if (range_first) range_first[i] = index_t(lo);
-  if (range_last) range_last[i] = index_t(hi);
-  if (node_delta) node_delta[i] = int(adj[gamma]) - 1;
+  detail::write_radix_node(i, n, lo, lo + l, gamma, int(adj[gamma]) - 1, children, parent, range_first, range_last,
+                           node_delta);
 }
 
 }  // namespace zorder
