@@ -1056,51 +1056,84 @@ namespace detail {
 // Rays each CPU thread walks at once (cast_rays).
 inline constexpr int ray_interleave = 16;
 
-// The shared body of raycast and occluded, on rays already checked: out(i, h)
-// stores ray i's result.
+// Rays [first, e) of one group (cast_rays below), out(i, h) storing ray i's
+// result. Rays are latency-bound: the thread steps ray_interleave rays in
+// turn, one node each (ray_walk), so that while one waits for the node it
+// has just prefetched the others work; a finished ray hands its slot to the
+// next ray of the group. Each ray's answer is independent of the others and
+// of the order of the steps.
 template <class T, class Out>
-void cast_rays(const cpu& exec, const ray_scene<T>& scene, const T* origins, const T* directions, std::int64_t nr,
-               T tmin, T tmax, bool any_hit, Out out) {
-  if (scene.n <= 0) throw std::invalid_argument("scene: is empty");
-  const ray_view<T> s = scene.view();
-  // Rays are latency-bound: each thread steps ray_interleave rays in turn,
-  // one node each (ray_walk), so that while one waits for the node it has
-  // just prefetched the others work; a finished ray hands its slot to the
-  // next ray of its group. Each ray's answer is independent of the others
-  // and of the order of the steps.
+inline void cast_ray_group(const ray_view<T>& s, const T* origins, const T* directions, std::int64_t first,
+                           std::int64_t e, T tmin, T tmax, bool any_hit, const Out& out) {
   constexpr int K = ray_interleave;
-  constexpr std::int64_t group = 256;
-  exec::for_each_uneven(exec, (nr + group - 1) / group, [=](std::int64_t g) {
-    const std::int64_t e = std::min(nr, (g + 1) * group);
-    std::int64_t next = g * group;
-    ray_walk<T> w[K];
-    ray_data<T> r[K];
-    std::int64_t id[K];
-    ray_no_stats none;
-    int live = 0;
+  std::int64_t next = first;
+  ray_walk<T> w[K];
+  ray_data<T> r[K];
+  std::int64_t id[K];
+  ray_no_stats none;
+  int live = 0;
+  for (int k = 0; k < K; ++k) {
+    id[k] = -1;
+    if (next < e) {
+      r[k] = make_ray(origins + 3 * next, directions + 3 * next, tmin);
+      w[k].start(s, tmax);
+      id[k] = next++;
+      ++live;
+    }
+  }
+  while (live > 0) {
     for (int k = 0; k < K; ++k) {
+      if (id[k] < 0 || w[k].step(s, r[k], any_hit, none)) continue;
+      out(id[k], w[k].best);
       id[k] = -1;
       if (next < e) {
         r[k] = make_ray(origins + 3 * next, directions + 3 * next, tmin);
         w[k].start(s, tmax);
         id[k] = next++;
-        ++live;
+      } else {
+        --live;
       }
     }
-    while (live > 0) {
-      for (int k = 0; k < K; ++k) {
-        if (id[k] < 0 || w[k].step(s, r[k], any_hit, none)) continue;
-        out(id[k], w[k].best);
-        id[k] = -1;
-        if (next < e) {
-          r[k] = make_ray(origins + 3 * next, directions + 3 * next, tmin);
-          w[k].start(s, tmax);
-          id[k] = next++;
-        } else {
-          --live;
-        }
-      }
+  }
+}
+
+#if ZORDER_BROAD_AVX2
+// The same compiled for AVX2 (VEX encoding: three-operand forms, fewer
+// moves), everything inlined. No FMA: "avx2" does not enable it, so every
+// operation and its rounding are those of the SSE2 build, and so are the hits.
+template <class T, class Out>
+__attribute__((target("avx2"), flatten)) void cast_ray_group_avx2(const ray_view<T>& s, const T* origins,
+                                                                  const T* directions, std::int64_t first,
+                                                                  std::int64_t e, T tmin, T tmax, bool any_hit,
+                                                                  const Out& out) {
+  cast_ray_group(s, origins, directions, first, e, tmin, tmax, any_hit, out);
+}
+#endif
+
+// The shared body of raycast and occluded, on rays already checked: out(i, h)
+// stores ray i's result; groups of 256 rays are the parallel tasks. avx2 =
+// false keeps the SSE2 build even where the CPU has AVX2 (tests compare the
+// two).
+template <class T, class Out>
+void cast_rays(const cpu& exec, const ray_scene<T>& scene, const T* origins, const T* directions, std::int64_t nr,
+               T tmin, T tmax, bool any_hit, Out out, bool avx2 = true) {
+  if (scene.n <= 0) throw std::invalid_argument("scene: is empty");
+  const ray_view<T> s = scene.view();
+  constexpr std::int64_t group = 256;
+#if ZORDER_BROAD_AVX2
+  const bool wide = avx2 && cpu_has_avx2();
+#else
+  (void)avx2;
+#endif
+  exec::for_each_uneven(exec, (nr + group - 1) / group, [=](std::int64_t g) {
+    const std::int64_t first = g * group, e = std::min(nr, first + group);
+#if ZORDER_BROAD_AVX2
+    if (wide) {
+      cast_ray_group_avx2(s, origins, directions, first, e, tmin, tmax, any_hit, out);
+      return;
     }
+#endif
+    cast_ray_group(s, origins, directions, first, e, tmin, tmax, any_hit, out);
   });
 }
 
@@ -1108,7 +1141,7 @@ void cast_rays(const cpu& exec, const ray_scene<T>& scene, const T* origins, con
 // hides latency across warps instead of across a thread's rays).
 template <class T, class Memory, class Out>
 void cast_rays(const cuda& exec, const basic_ray_scene<T, Memory>& scene, const T* origins, const T* directions,
-               std::int64_t nr, T tmin, T tmax, bool any_hit, Out out) {
+               std::int64_t nr, T tmin, T tmax, bool any_hit, Out out, bool = true) {
   if (scene.n <= 0) throw std::invalid_argument("scene: is empty");
   const ray_view<T> s = scene.view();
   exec::for_each(exec, nr, ZORDER_LAMBDA(std::int64_t i) {
@@ -1118,7 +1151,7 @@ void cast_rays(const cuda& exec, const basic_ray_scene<T, Memory>& scene, const 
 
 template <class T, class Exec, class Memory>
 basic_ray_hits<T, Memory> closest_hits(const Exec& exec, const basic_ray_scene<T, Memory>& scene, const T* origins, const T* directions,
-                         std::int64_t nr, T tmin, T tmax) {
+                         std::int64_t nr, T tmin, T tmax, bool avx2 = true) {
   basic_ray_hits<T, Memory> res;
   res.nr = nr;
   res.t = exec::make_array<T>(exec, static_cast<std::size_t>(nr));
@@ -1134,18 +1167,18 @@ basic_ray_hits<T, Memory> closest_hits(const Exec& exec, const basic_ray_scene<T
     op[i] = h.prim;
     ou[i] = h.u;
     ov[i] = h.v;
-  });
+  }, avx2);
   return res;
 }
 
 template <class T, class Exec, class Memory>
 typename Memory::template array<std::uint8_t> any_hits(const Exec& exec, const basic_ray_scene<T, Memory>& scene,
                                                        const T* origins, const T* directions, std::int64_t nr, T tmin,
-                                                       T tmax) {
+                                                       T tmax, bool avx2 = true) {
   auto hit = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(nr));
   std::uint8_t* out = hit.data();
   cast_rays(exec, scene, origins, directions, nr, tmin, tmax, true,
-            ZORDER_LAMBDA(std::int64_t i, const ray_hit<T>& h) { out[i] = h.prim >= 0 ? 1 : 0; });
+            ZORDER_LAMBDA(std::int64_t i, const ray_hit<T>& h) { out[i] = h.prim >= 0 ? 1 : 0; }, avx2);
   return hit;
 }
 

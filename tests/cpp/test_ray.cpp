@@ -557,6 +557,44 @@ TEST(Rays, InterleavedCastEqualsOneRayAtATime) {
   }
 }
 
+// Where the CPU has AVX2 the ray groups run an AVX2 build of the same code
+// (VEX encoding, no FMA): every hit must be bit for bit the SSE2 build's,
+// float and double, with axis-parallel rays and rays starting inside.
+template <class T>
+void expect_ray_builds_agree() {
+  const auto m = random_soup<T>(3000, 21u);
+  const auto tree = build_bvh(cpu{}, m.source());
+  const auto scene = make_ray_scene(cpu{}, tree, m.source());
+  auto rays = random_rays<T>(3000, 22u);
+  for (int a = 0; a < 3; ++a) {
+    T d[3] = {0, 0, 0};
+    d[a] = T(1);
+    rays.add(T(0.3), T(0.4), T(0.5), d[0], d[1], d[2]);
+    rays.add(T(-2), T(0.5), T(0.5), d[2], d[0], d[1]);
+  }
+  const std::int64_t nr = rays.size();
+  for (int threads : {1, 2}) {
+    const cpu exec{threads};
+    const auto w = detail::closest_hits(exec, scene, rays.o.data(), rays.d.data(), nr, T(0), T(INFINITY), true);
+    const auto s = detail::closest_hits(exec, scene, rays.o.data(), rays.d.data(), nr, T(0), T(INFINITY), false);
+    ASSERT_EQ(0, std::memcmp(w.prim.data(), s.prim.data(), std::size_t(nr) * sizeof(index_t)));
+    ASSERT_EQ(0, std::memcmp(w.t.data(), s.t.data(), std::size_t(nr) * sizeof(T)));
+    ASSERT_EQ(0, std::memcmp(w.u.data(), s.u.data(), std::size_t(nr) * sizeof(T)));
+    ASSERT_EQ(0, std::memcmp(w.v.data(), s.v.data(), std::size_t(nr) * sizeof(T)));
+    const auto wo = detail::any_hits(exec, scene, rays.o.data(), rays.d.data(), nr, T(0), T(0.7), true);
+    const auto so = detail::any_hits(exec, scene, rays.o.data(), rays.d.data(), nr, T(0), T(0.7), false);
+    ASSERT_EQ(0, std::memcmp(wo.data(), so.data(), std::size_t(nr)));
+  }
+}
+
+TEST(Rays, Avx2BuildEqualsSse2Build) {
+#if ZORDER_BROAD_AVX2
+  std::printf("ray groups: %s\n", detail::cpu_has_avx2() ? "AVX2 build checked against SSE2" : "SSE2 only (no AVX2 on this CPU)");
+#endif
+  expect_ray_builds_agree<float>();
+  expect_ray_builds_agree<double>();
+}
+
 TEST(Rays, DegenerateTrianglesAreNeverHit) {
   mesh<double> m;
   m.v = {0, 0, 0, 1, 0, 0, 2, 0, 0, 0, 0, 0};  // collinear, and a repeated point
