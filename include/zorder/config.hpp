@@ -16,6 +16,18 @@
 #define ZORDER_DEVICE_CODE 0
 #endif
 
+// ZORDER_HD, and always inlined by a plain C++ compiler too: for the CPU's
+// prefetch hints (detail/primitives.hpp). GCC counts __builtin_prefetch as
+// free of side effects, so a function left out of line that holds only hints
+// is "pure", and its calls are deleted (seen: no prefetch instruction left).
+#if defined(__CUDACC__)
+#define ZORDER_HD_ALWAYS ZORDER_HD
+#elif defined(__GNUC__) || defined(__clang__)
+#define ZORDER_HD_ALWAYS inline __attribute__((always_inline))
+#else
+#define ZORDER_HD_ALWAYS inline
+#endif
+
 // The lambda that a builder written once over an execution context hands to
 // a primitive (exec::for_each and friends): under nvcc it must be callable on
 // the device (an extended lambda, --extended-lambda), elsewhere it is plain.

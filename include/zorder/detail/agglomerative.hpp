@@ -105,6 +105,7 @@ ZORDER_HD void build_agglomerative_leaf(std::int64_t i, const Source& prims, con
                                         std::int32_t* node_delta = nullptr, Visit visit = {}) {
   const detail::prefix_length<Bits> delta{codes, n};
   std::int64_t node = detail::leaf_node(n, i);
+  prefetch_sorted_leaf(prims, order, i, n);
   aabb<T> box = prims.box(order[i]);
   detail::store_box(lower, upper, node, box);
   std::int64_t l = i, r = i;

@@ -9,6 +9,7 @@
 
 #include "zorder/config.hpp"
 #include "zorder/detail/atomic.hpp"
+#include "zorder/detail/primitives.hpp"
 #include "zorder/types.hpp"
 
 namespace zorder {
@@ -47,6 +48,7 @@ ZORDER_HD void propagate_boxes(std::int64_t i, const Source& prims, std::int64_t
                                const index_t* parent, std::uint32_t* visits, T* lower, T* upper,
                                Visit visit = {}) {
   std::int64_t node = n - 1 + i;
+  prefetch_sorted_leaf(prims, order, i, n);
   aabb<T> box = prims.box(order[i]);
   detail::store_box(lower, upper, node, box);
   for (std::int64_t p = parent[node]; p >= 0; node = p, p = parent[p]) {
@@ -97,6 +99,7 @@ ZORDER_HD int refit_leaf_run(std::int64_t b, std::int64_t e, std::int64_t n, con
   aabb<T> stack[refit_stack_size];
   int sp = 0, nd = 0;
   for (std::int64_t i = b; i < e; ++i) {
+    leaf_box.prefetch(i, n);
     aabb<T> box = leaf_box(i);
     detail::store_box(lower, upper, n - 1 + i, box);
     bool known = true;
@@ -123,11 +126,20 @@ struct leaf_box_via_order {
   Source prims;
   const index_t* order;
   ZORDER_HD auto operator()(std::int64_t i) const { return prims.box(order[i]); }
+  ZORDER_HD_ALWAYS void prefetch(std::int64_t i, std::int64_t n) const { prefetch_sorted_leaf(prims, order, i, n); }
 };
 template <class Source>
 struct leaf_box_in_order {
   Source prims;
   ZORDER_HD auto operator()(std::int64_t i) const { return prims.box(i); }
+  // The rows stream in by themselves; a triangle's vertices do not.
+  ZORDER_HD_ALWAYS void prefetch(std::int64_t i, std::int64_t n) const {
+#ifndef __CUDA_ARCH__
+    if (i + leaf_prefetch_distance < n) prims.prefetch(i + leaf_prefetch_distance, 1);
+#else
+    (void)i, (void)n;
+#endif
+  }
 };
 
 // Element function of the plan: merges[i] for sorted leaf i, the number of

@@ -11,6 +11,18 @@
 
 namespace zorder {
 
+// Prefetch hints (CPU builds only; nothing on the device): prefetch(i, 0)
+// asks for what box(i) reads first, prefetch(i, 1) for what that leads to
+// (a triangle's vertices, whose indices it reads from the face row: call it
+// well after prefetch(i, 0)). Hints change no result.
+ZORDER_HD_ALWAYS void prefetch_line(const void* p) {
+#if defined(__GNUC__) && !defined(__CUDA_ARCH__)
+  __builtin_prefetch(p);
+#else
+  (void)p;
+#endif
+}
+
 // n boxes given by their lower and upper corners, each (n, 3) row-major.
 template <class T>
 struct box_source {
@@ -23,6 +35,9 @@ struct box_source {
     const T* l = lower + 3 * i;
     const T* u = upper + 3 * i;
     return {{l[0], l[1], l[2]}, {u[0], u[1], u[2]}};
+  }
+  ZORDER_HD_ALWAYS void prefetch(std::int64_t i, int stage) const {
+    if (stage == 0) prefetch_line(lower + 3 * i), prefetch_line(upper + 3 * i);
   }
 };
 
@@ -45,6 +60,16 @@ struct triangle_source {
     return {{min_(a.x, min_(b.x, c.x)), min_(a.y, min_(b.y, c.y)), min_(a.z, min_(b.z, c.z))},
             {max_(a.x, max_(b.x, c.x)), max_(a.y, max_(b.y, c.y)), max_(a.z, max_(b.z, c.z))}};
   }
+  ZORDER_HD_ALWAYS void prefetch(std::int64_t i, int stage) const {
+    const index_t* f = faces + 3 * i;
+    if (stage == 0) {
+      prefetch_line(f);
+      return;
+    }
+    prefetch_line(vertices + 3 * std::int64_t(f[0]));
+    prefetch_line(vertices + 3 * std::int64_t(f[1]));
+    prefetch_line(vertices + 3 * std::int64_t(f[2]));
+  }
 };
 
 // n points (n, 3) row-major: each is a zero-extent box.
@@ -58,6 +83,32 @@ struct point_source {
     const T* p = points + 3 * i;
     return {{p[0], p[1], p[2]}, {p[0], p[1], p[2]}};
   }
+  ZORDER_HD_ALWAYS void prefetch(std::int64_t i, int stage) const {
+    if (stage == 0) prefetch_line(points + 3 * i);
+  }
 };
+
+// Prefetch for the CPU's leaf loops (nothing on the device, where many
+// threads in flight hide the latency instead). A CPU thread runs its leaves
+// in order; ahead of leaf i it asks for what leaf i + D will read, in two
+// steps where the first read leads to the next: a triangle's face row at
+// i + 2D, its vertices at i + D (the face row has landed by then). Measured
+// on the dragon (AMD EPYC, 1 and 2 threads, D from 8 to 64 interleaved in one
+// process): the fused Apetrei pass 1.5x faster at D = 8..32, the whole build
+// 1.3x. (The loops in input order, bounds and morton, gained nothing
+// measurable from the same hint for a triangle's vertices.)
+inline constexpr std::int64_t leaf_prefetch_distance = 16;
+
+// Leaves in sorted order, primitive order[i]: scattered over the input.
+template <class Source>
+ZORDER_HD_ALWAYS void prefetch_sorted_leaf(const Source& prims, const index_t* order, std::int64_t i, std::int64_t n) {
+#ifndef __CUDA_ARCH__
+  constexpr std::int64_t D = leaf_prefetch_distance;
+  if (i + 2 * D < n) prims.prefetch(order[i + 2 * D], 0);
+  if (i + D < n) prims.prefetch(order[i + D], 1);
+#else
+  (void)prims, (void)order, (void)i, (void)n;
+#endif
+}
 
 }  // namespace zorder
