@@ -52,6 +52,9 @@
 #include <string>
 #include <type_traits>
 #include <unistd.h>
+#if defined(__GLIBC__)
+#include <malloc.h>
+#endif
 #include <utility>
 #include <vector>
 
@@ -100,11 +103,18 @@ struct variant {
   stat s;
 };
 
-// Warm-up, then `rounds` interleaved rounds of every variant.
-void run_rounds(std::vector<variant>& vs, int rounds) {
-  for (variant& v : vs) (void)v.run();
+// Warm-up, then `rounds` interleaved rounds of every variant; `between`
+// (untimed) after each variant's run.
+void run_rounds(std::vector<variant>& vs, int rounds, const std::function<void()>& between = {}) {
+  for (variant& v : vs) {
+    (void)v.run();
+    if (between) between();
+  }
   for (int r = 0; r < rounds; ++r)
-    for (variant& v : vs) v.s.v.push_back(v.run());
+    for (variant& v : vs) {
+      v.s.v.push_back(v.run());
+      if (between) between();
+    }
 }
 
 void print_table(const std::vector<variant>& vs, double per_item, const char* unit) {
@@ -650,8 +660,18 @@ int main(int argc, char** argv) {
                   }, {}});
 #endif
     load_meter lm;
-    run_rounds(vs, rounds);
-    std::printf("\n== broad phase (other load %.2f cores)\n", lm.foreign());
+    // FCL frees millions of small nodes after each round (its manager), and
+    // glibc tidies its free lists on later mallocs: up to ~200 ms that landed
+    // in the next variant — the 63-bit zorder build, in the few mallocs of its
+    // memory check (available_memory_bytes() alone took 145-204 ms there, and
+    // 0.3 ms after malloc_trim). So no variant pays another's frees, glibc
+    // tidies up untimed after every variant (docs/benchmarks.md).
+    run_rounds(vs, rounds, [] {
+#if defined(__GLIBC__)
+      malloc_trim(0);
+#endif
+    });
+    std::printf("\n== broad phase (other load %.2f cores; malloc_trim between variants)\n", lm.foreign());
     print_table(vs, 0, "");
     const std::int64_t np = std::int64_t(zpairs[0].size() / 2);
     for (std::size_t k = 0; k < nz; ++k)
