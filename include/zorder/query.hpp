@@ -562,7 +562,7 @@ void overlap_collect(const cpu& exec, const bvh<T>& tree, Lists* lists, int shif
   buffer<T> soa(static_cast<std::size_t>(6 * stride));
   T* d = soa.data();
   exec::for_each(exec, stride, [=](std::int64_t p) { fill_leaf_soa(t, p, d, stride); });
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
   const leaf_soa<T> s{d, stride, avx2 && cpu_has_avx2()};
 #else
   (void)avx2;
@@ -675,13 +675,6 @@ inline void rank_row(const index_t* js, std::int64_t k, index_t i, index_t* out)
 #endif
 }
 
-// Row r of a bucket (lower index i0 + r) holds js[end[r - 1] .. end[r])
-// (from 0 for r = 0); each row is written in ascending j as
-// pairs to out, row after row. The js of a row are distinct (each pair once).
-// Short rows, almost all of them, are put in order by rank (how many of the
-// row are smaller), straight to their output slots: branch-free, unlike a
-// sort's compares. rank(x, k, i, row) is that step for one row of
-// 1 <= k <= pair_rank_row: rank_row, or the AVX2 form below.
 // A long row (more than pair_rank_row, rare): sorted. Out of line, so that
 // the flattened AVX2 row loop keeps only the rank path.
 __attribute__((noinline)) inline void sort_row(index_t* x, std::int64_t k, index_t i, index_t* row) {
@@ -689,6 +682,14 @@ __attribute__((noinline)) inline void sort_row(index_t* x, std::int64_t k, index
   for (std::int64_t q = 0; q < k; ++q) store_pair(row + 2 * q, i, x[q]);
 }
 
+// Row r of a bucket (lower index i0 + r) holds js[end[r - 1] .. end[r])
+// (from 0 for r = 0); each row is written in ascending j as
+// pairs to out, row after row. The js of a row are distinct (each pair once).
+// Short rows, almost all of them, are put in order by rank (how many of the
+// row are smaller), straight to their output slots: branch-free, unlike a
+// sort's compares. rank(x, k, i, row) is that step for one row of
+// 1 <= k <= pair_rank_row: rank_row, or the AVX2 form below; longer rows
+// (rare) go to sort_row.
 template <class Rank>
 inline void write_rows_with(const std::int64_t* end, std::int64_t rows, index_t* js, index_t i0, index_t* out,
                             Rank rank) {
@@ -710,7 +711,7 @@ inline void write_rows(const std::int64_t* end, std::int64_t rows, index_t* js, 
                   [](const index_t* x, std::int64_t k, index_t i, index_t* row) { rank_row(x, k, i, row); });
 }
 
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
 // rank_row with 8-lane ranks: a row of up to 8 is one vector, each entry's
 // rank one compare and a popcount of the mask (up to 16: two). Reads up to
 // seven entries past k, as rank_row.
@@ -764,7 +765,7 @@ buffer<index_t> overlap_write(const cpu& exec, const Lists* lists, int p, std::i
   });
   const std::int64_t total = exec::exclusive_scan(exec, st, st, nb);
   st[nb] = total;
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
   const bool wide = avx2 && cpu_has_avx2();
 #else
   (void)avx2;
@@ -796,7 +797,7 @@ buffer<index_t> overlap_write(const cpu& exec, const Lists* lists, int p, std::i
       lists[l].each(b, [=](K key) { js[off[key >> hb]++] = index_t(key & jmask); });
     // off[r] is now the end of row r (the start of row r + 1).
     const index_t i0 = index_t(std::uint64_t(b) << shift);
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
     if (wide) {
       write_rows_avx2(off, rows, js, i0, out + 2 * b0);
       return;
@@ -1097,7 +1098,7 @@ inline void cast_ray_group(const ray_view<T>& s, const T* origins, const T* dire
   }
 }
 
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
 // The same compiled for AVX2 (VEX encoding: three-operand forms, fewer
 // moves), everything inlined. No FMA: "avx2" does not enable it, so every
 // operation and its rounding are those of the SSE2 build, and so are the hits.
@@ -1120,14 +1121,14 @@ void cast_rays(const cpu& exec, const ray_scene<T>& scene, const T* origins, con
   if (scene.n <= 0) throw std::invalid_argument("scene: is empty");
   const ray_view<T> s = scene.view();
   constexpr std::int64_t group = 256;
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
   const bool wide = avx2 && cpu_has_avx2();
 #else
   (void)avx2;
 #endif
   exec::for_each_uneven(exec, (nr + group - 1) / group, [=](std::int64_t g) {
     const std::int64_t first = g * group, e = std::min(nr, first + group);
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
     if (wide) {
       cast_ray_group_avx2(s, origins, directions, first, e, tmin, tmax, any_hit, out);
       return;

@@ -581,7 +581,7 @@ void check_pairs_brute(const std::vector<T>& lo, const std::vector<T>& hi, std::
 // Which kernels the broad phase's float walk takes on this CPU (the tests
 // above check the AVX2 and SSE2 ones against brute force where both exist).
 TEST(QueryOverlap, ReportsTheBroadPhaseKernels) {
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
   std::printf("broad phase float kernels: %s\n", detail::cpu_has_avx2() ? "AVX2 (and SSE2 checked)" : "SSE2 (no AVX2 on this CPU)");
 #elif ZORDER_RAY_SSE
   std::printf("broad phase float kernels: SSE2 (AVX2 not compiled)\n");
@@ -683,7 +683,7 @@ TEST(QueryOverlap, BucketedElementFunctionMatchesPlainSelfJoin) {
     std::vector<float> soa(std::size_t(6 * leaf_soa_stride(n)));
     for (std::int64_t p = 0; p < leaf_soa_stride(n); ++p) fill_leaf_soa(t, p, soa.data(), leaf_soa_stride(n));
     const leaf_soa<float> s{soa.data(), leaf_soa_stride(n)};
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
     const leaf_soa<float> s8{soa.data(), leaf_soa_stride(n), detail::cpu_has_avx2()};
 #else
     const leaf_soa<float> s8 = s;

@@ -588,7 +588,7 @@ void expect_ray_builds_agree() {
 }
 
 TEST(Rays, Avx2BuildEqualsSse2Build) {
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
   std::printf("ray groups: %s\n", detail::cpu_has_avx2() ? "AVX2 build checked against SSE2" : "SSE2 only (no AVX2 on this CPU)");
 #endif
   expect_ray_builds_agree<float>();

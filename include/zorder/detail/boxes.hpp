@@ -132,14 +132,7 @@ template <class Source>
 struct leaf_box_in_order {
   Source prims;
   ZORDER_HD auto operator()(std::int64_t i) const { return prims.box(i); }
-  // The rows stream in by themselves; a triangle's vertices do not.
-  ZORDER_HD_ALWAYS void prefetch(std::int64_t i, std::int64_t n) const {
-#ifndef __CUDA_ARCH__
-    if (i + leaf_prefetch_distance < n) prims.prefetch(i + leaf_prefetch_distance, 1);
-#else
-    (void)i, (void)n;
-#endif
-  }
+  ZORDER_HD_ALWAYS void prefetch(std::int64_t i, std::int64_t n) const { prefetch_input_leaf(prims, i, n); }
 };
 
 // Element function of the plan: merges[i] for sorted leaf i, the number of

@@ -96,7 +96,8 @@ struct point_source {
 // on the dragon (AMD EPYC, 1 and 2 threads, D from 8 to 64 interleaved in one
 // process): the fused Apetrei pass 1.5x faster at D = 8..32, the whole build
 // 1.3x. (The loops in input order, bounds and morton, gained nothing
-// measurable from the same hint for a triangle's vertices.)
+// measurable from the same hint for a triangle's vertices; a refit plan's
+// leaf loop, whose faces are in leaf order, uses it: prefetch_input_leaf.)
 inline constexpr std::int64_t leaf_prefetch_distance = 16;
 
 // Leaves in sorted order, primitive order[i]: scattered over the input.
@@ -108,6 +109,17 @@ ZORDER_HD_ALWAYS void prefetch_sorted_leaf(const Source& prims, const index_t* o
   if (i + D < n) prims.prefetch(order[i + D], 1);
 #else
   (void)prims, (void)order, (void)i, (void)n;
+#endif
+}
+
+// Leaves already in input order (a refit plan's faces): the rows stream in by
+// themselves, a triangle's vertices do not.
+template <class Source>
+ZORDER_HD_ALWAYS void prefetch_input_leaf(const Source& prims, std::int64_t i, std::int64_t n) {
+#ifndef __CUDA_ARCH__
+  if (i + leaf_prefetch_distance < n) prims.prefetch(i + leaf_prefetch_distance, 1);
+#else
+  (void)prims, (void)i, (void)n;
 #endif
 }
 

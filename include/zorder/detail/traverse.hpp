@@ -30,16 +30,17 @@
 #define ZORDER_RAY_SSE 0
 #endif
 
-// AVX2 kernels of the broad phase (8 floats per compare), for x86 CPUs that
-// have it, chosen at run time: the library is built without -march, so these
-// functions carry their own target attribute and the SSE2 / scalar paths stay.
-// Not under nvcc (its host pass keeps the SSE2 path).
+// AVX2 builds of CPU kernels (the broad phase's 8-float compares, the ray
+// groups), for x86 CPUs that have it, chosen at run time (cpu_has_avx2): the
+// library is built without -march, so these functions carry their own target
+// attribute and the SSE2 / scalar paths stay. Not under nvcc (its host pass
+// keeps the SSE2 path).
 #if ZORDER_RAY_SSE && !defined(__CUDACC__) && (defined(__x86_64__) || defined(__i386__)) && \
     (defined(__GNUC__) || defined(__clang__))
 #include <immintrin.h>
-#define ZORDER_BROAD_AVX2 1
+#define ZORDER_CPU_AVX2 1
 #else
-#define ZORDER_BROAD_AVX2 0
+#define ZORDER_CPU_AVX2 0
 #endif
 
 #include "zorder/config.hpp"
@@ -1088,7 +1089,7 @@ ZORDER_HD bool leaf_pair_overlaps(const leaf_soa<T>& s, std::int64_t pa, std::in
          d[w + pb] <= d[4 * w + pa] && d[2 * w + pa] <= d[5 * w + pb] && d[2 * w + pb] <= d[5 * w + pa];
 }
 
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
 // Does this CPU have AVX2 (and the OS its registers) and POPCNT? Asked once
 // (__builtin_cpu_init: safe even from a static initialiser).
 inline bool cpu_has_avx2() {
@@ -1122,7 +1123,7 @@ struct sse2_lanes {
   }
 };
 
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
 // The library is built without -march: these carry their own target, and
 // the kernels reach them through the flatten wrappers further down (a
 // generic function cannot inline an AVX2 one).
@@ -1202,7 +1203,7 @@ inline void overlap_within_run_lanes(const leaf_soa<float>& s, std::int64_t f, s
     }
 }
 
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
 // The AVX2 instances, compiled for AVX2 with everything inlined (flatten);
 // called, not inlined, from the generic walk: one call per run pair.
 template <class Visit>
@@ -1230,7 +1231,7 @@ ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::in
   const T *alo = t.lower + 3 * a, *ahi = t.upper + 3 * a, *blo = t.lower + 3 * b, *bhi = t.upper + 3 * b;
 #if ZORDER_RAY_SSE
   if constexpr (std::is_same_v<T, float>) {
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
     if (s.avx2) {
       overlap_runs_avx2(s, alo, ahi, fa, la, blo, bhi, fb, lb, visit);
       return;
@@ -1266,7 +1267,7 @@ template <class T, class Visit>
 ZORDER_HD void overlap_within_run(const leaf_soa<T>& s, std::int64_t f, std::int64_t l, Visit& visit) {
 #if ZORDER_RAY_SSE
   if constexpr (std::is_same_v<T, float>) {
-#if ZORDER_BROAD_AVX2
+#if ZORDER_CPU_AVX2
     if (s.avx2) {
       overlap_within_run_avx2(s, f, l, visit);
       return;
