@@ -18,6 +18,7 @@
 #include <stdexcept>
 #include <string>
 #include <type_traits>
+#include <vector>
 
 #include "zorder/buffer.hpp"
 #include "zorder/config.hpp"
@@ -138,6 +139,64 @@ ZORDER_HD aabb<T> checked_box(const triangle_source<T>& s, std::int64_t i, std::
           {max_(a.x, max_(b.x, c.x)), max_(a.y, max_(b.y, c.y)), max_(a.z, max_(b.z, c.z))}};
 }
 
+template <class T>
+struct bounds_acc {
+  aabb<T> keys;
+  std::uint32_t flags;
+};
+
+#if ZORDER_CPU_SSE2
+// The CPU's bounds pass over float32 triangles in SSE2, one triangle per step
+// with its vertices as 4-float vectors: for rows [b, e), boxes[i] =
+// checked_box(s, i) and the fold of reduce_domain's map and combine over them,
+// to the same bits. min_(x, y) is SSE's min(y, x) and max_(x, y) is max(y, x)
+// (the operand order decides which zero a tie between -0 and +0 keeps), and
+// the fold keeps reduce's order, so the domain is the scalar pass's too. A
+// face row is checked before its vertices are read; a bad row is flagged and
+// skipped, and the caller rescans for the message. The vertex loads read one
+// float past each vertex (masked out), except at the last vertex of the
+// array, which is loaded as three floats.
+inline bounds_acc<float> triangle_bounds_sse2(const triangle_source<float>& s, std::int64_t b, std::int64_t e,
+                                              aabb<float>* boxes) {
+  const float* v = s.vertices;
+  const std::uint32_t nv = std::uint32_t(s.num_vertices), last = nv - 1;
+  const __m128 half = _mm_set1_ps(0.5f), zero = _mm_setzero_ps();
+  const __m128 xyz = _mm_castsi128_ps(_mm_setr_epi32(-1, -1, -1, 0));
+  auto vertex = [&](std::uint32_t k) {
+    const float* p = v + 3 * std::size_t(k);
+    return k == last ? _mm_setr_ps(p[0], p[1], p[2], 0.0f) : _mm_loadu_ps(p);
+  };
+  __m128 klo = _mm_set1_ps(INFINITY), khi = _mm_set1_ps(-INFINITY), poison = zero;
+  std::uint32_t flags = 0;
+  for (std::int64_t i = b; i < e; ++i) {
+    const index_t* f = s.faces + 3 * i;
+    const std::uint32_t f0 = std::uint32_t(f[0]), f1 = std::uint32_t(f[1]), f2 = std::uint32_t(f[2]);
+    if (!((f0 < nv) & (f1 < nv) & (f2 < nv))) {  // a negative index wraps to >= nv
+      flags |= bad_index;
+      continue;
+    }
+    const __m128 a = vertex(f0), bv = vertex(f1), c = vertex(f2);
+    poison = _mm_add_ps(poison, _mm_add_ps(_mm_add_ps(_mm_mul_ps(a, zero), _mm_mul_ps(bv, zero)), _mm_mul_ps(c, zero)));
+    const __m128 lo = _mm_min_ps(_mm_min_ps(c, bv), a);  // min_(a, min_(b, c))
+    const __m128 hi = _mm_max_ps(_mm_max_ps(c, bv), a);
+    float* out = &boxes[i].lo.x;
+    _mm_storeu_ps(out, lo);  // lane 3 lands on hi.x, written next
+    _mm_storel_pi(reinterpret_cast<__m64*>(out + 3), hi);
+    _mm_store_ss(out + 5, _mm_shuffle_ps(hi, hi, _MM_SHUFFLE(2, 2, 2, 2)));
+    const __m128 k = _mm_add_ps(_mm_mul_ps(lo, half), _mm_mul_ps(hi, half));  // centre()
+    klo = _mm_min_ps(k, klo);  // merge(acc, {k, k}): min_(acc, k)
+    khi = _mm_max_ps(k, khi);
+  }
+  // A NaN or infinite coordinate makes its lane of `poison` NaN (x * 0).
+  const __m128 bad = _mm_and_ps(_mm_cmpneq_ps(poison, zero), xyz);
+  if (_mm_movemask_ps(bad)) flags |= bad_coordinate;
+  alignas(16) float l[4], h[4];
+  _mm_store_ps(l, klo);
+  _mm_store_ps(h, khi);
+  return {{{l[0], l[1], l[2]}, {h[0], h[1], h[2]}}, flags};
+}
+#endif
+
 // Messages for the (rare) error path, naming the argument.
 template <class T>
 std::string describe(const box_source<T>& s, std::int64_t i, std::uint32_t flag) {
@@ -174,12 +233,6 @@ template <class Source>
   }
   throw std::invalid_argument("primitives: invalid input");  // unreachable: a flag names a primitive
 }
-
-template <class T>
-struct bounds_acc {
-  aabb<T> keys;
-  std::uint32_t flags;
-};
 
 inline double ms_since(std::chrono::steady_clock::time_point& t0) {
   const auto t1 = std::chrono::steady_clock::now();
@@ -220,6 +273,8 @@ struct traits<cpu> {
   using visit = cpu_visit;
   // The radix tree scans a byte array of adjacent prefix lengths (radix_tree.hpp).
   static constexpr bool scan_radix_tree = true;
+  // Triangle builds keep the bounds pass's boxes (bvh.hpp, caches_boxes).
+  static constexpr bool cache_boxes = true;
   static void check_exec(const cpu& exec) { zorder::detail::check_threads(exec); }
   static void check_memory(const cpu&, std::uint64_t need, const char* what, const char* structure, std::int64_t n) {
     zorder::detail::check_memory(need, what, structure, n);
@@ -249,26 +304,61 @@ U load(const cpu&, const U* p) {
 namespace detail {
 
 // Stage "bounds": validate every primitive and reduce the key points (box
-// centres) to the Morton domain.
+// centres) to the Morton domain; where `boxes` is given (n slots), also store
+// every primitive's box there, for the later stages to read as a
+// box_array_source (caches_boxes below).
 template <class T, class Exec, class Source>
-morton_domain<T> reduce_domain(const Exec& exec, const Source& prims) {
+morton_domain<T> reduce_domain(const Exec& exec, const Source& prims, aabb<T>* boxes = nullptr) {
   const T inf = T(INFINITY);
   const bounds_acc<T> init{{{inf, inf, inf}, {-inf, -inf, -inf}}, 0u};
-  const bounds_acc<T> acc = exec::reduce(
-      exec, prims.size(), init,
-      ZORDER_LAMBDA(std::int64_t i) {
-        // On bad input the keys are garbage, but then we throw below.
-        bounds_acc<T> a;
-        const vec3<T> c = centre(checked_box(prims, i, a.flags));
-        a.keys = {c, c};
-        return a;
-      },
-      ZORDER_LAMBDA(const bounds_acc<T>& a, const bounds_acc<T>& b) {
-        return bounds_acc<T>{merge(a.keys, b.keys), a.flags | b.flags};
+  auto combine = ZORDER_LAMBDA(const bounds_acc<T>& a, const bounds_acc<T>& b) {
+    return bounds_acc<T>{merge(a.keys, b.keys), a.flags | b.flags};
+  };
+  bounds_acc<T> acc = init;
+  bool done = false;
+#if ZORDER_CPU_SSE2
+  if constexpr (std::is_same_v<Exec, cpu> && std::is_same_v<Source, triangle_source<float>>) {
+    if (boxes) {
+      // Blocks of rows through the SSE2 pass, then their partials folded in
+      // block order (so the same for any thread count).
+      constexpr std::int64_t block = 2048;
+      const std::int64_t n = prims.size();
+      std::vector<bounds_acc<T>> part(static_cast<std::size_t>((n + block - 1) / block));
+      bounds_acc<T>* pp = part.data();
+      exec::for_each_block(exec, n, block, [=](std::int64_t b, std::int64_t e) {
+        pp[b / block] = triangle_bounds_sse2(prims, b, e, boxes);
       });
+      for (const bounds_acc<T>& a : part) acc = combine(acc, a);
+      done = true;
+    }
+  }
+#endif
+  if (!done)
+    acc = exec::reduce(
+        exec, prims.size(), init,
+        ZORDER_LAMBDA(std::int64_t i) {
+          // On bad input the keys are garbage, but then we throw below.
+          bounds_acc<T> a;
+          const aabb<T> b = checked_box(prims, i, a.flags);
+          if (boxes) boxes[i] = b;
+          const vec3<T> c = centre(b);
+          a.keys = {c, c};
+          return a;
+        },
+        combine);
   if (acc.flags) exec::traits<Exec>::throw_first_bad(exec, prims);
   return make_domain(acc.keys);
 }
+
+// Whether the morton pass runs the CPU's vector loop (morton.hpp,
+// morton_encode_boxes): float32 boxes stored by the bounds pass, on the CPU,
+// where SSE2 is there. The codes are the element function's bits.
+template <class Exec, class Source, class T>
+struct vector_morton : std::false_type {};
+#if ZORDER_CPU_SSE2
+template <>
+struct vector_morton<cpu, box_array_source<float>, float> : std::true_type {};
+#endif
 
 // Stages "morton" and "sort", shared by every tree: one code per primitive
 // from the centre of its box, then (code, index) ascending, ties by index.
@@ -279,7 +369,16 @@ void encode_and_sort(const Exec& exec, const Source& prims, const morton_domain<
   const std::int64_t n = prims.size();
   auto codes = exec::make_array<code_t>(exec, static_cast<std::size_t>(n));
   code_t* c = codes.data();
-  exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) { c[i] = morton_encode<Bits>(centre(prims.box(i)), dom); });
+  if constexpr (vector_morton<Exec, Source, T>::value) {
+#if ZORDER_CPU_SSE2
+    const aabb<float>* boxes = prims.boxes;
+    exec::for_each_block(exec, n, 4096, [=](std::int64_t b, std::int64_t e) {
+      morton_encode_boxes<Bits>(boxes, n, b, e, dom, c);
+    });
+#endif
+  } else {
+    exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) { c[i] = morton_encode<Bits>(centre(prims.box(i)), dom); });
+  }
   morton_ms = ms_since(clock);
 
   sorted = exec::make_array<code_t>(exec, static_cast<std::size_t>(n));
@@ -295,6 +394,19 @@ struct scans_radix_tree : std::false_type {};
 template <class Exec>
 struct scans_radix_tree<Exec, std::void_t<decltype(exec::traits<Exec>::scan_radix_tree)>>
     : std::bool_constant<exec::traits<Exec>::scan_radix_tree> {};
+
+// Whether the builder keeps each primitive's box from the bounds pass
+// (box_array_source) instead of recomputing it in the morton pass and again,
+// through the sort's permutation, in the leaf pass: for triangles on backends
+// whose traits ask for it (cache_boxes). On the CPU that is one scattered
+// 24-byte read per leaf instead of a face row and three vertices, for 24n
+// bytes of scratch (float32) that live until the tree is built. Measured on the
+// dragon (AMD EPYC, docs/benchmarks.md): the whole 30-bit build ~1.2x faster.
+template <class Exec, class Source, class = void>
+struct caches_boxes : std::false_type {};
+template <class Exec, class T>
+struct caches_boxes<Exec, triangle_source<T>, std::void_t<decltype(exec::traits<Exec>::cache_boxes)>>
+    : std::bool_constant<exec::traits<Exec>::cache_boxes> {};
 
 inline void check_method(bvh_method m) {
   if (m != bvh_method::karras && m != bvh_method::apetrei)
@@ -419,12 +531,24 @@ basic_bvh<T, typename exec::traits<Exec>::memory> build_bvh_on(const Exec& exec,
   t.point_leaves = std::is_same_v<Source, point_source<T>>;
   t.morton_bits = opt.morton_bits;
   auto clock = exec::start_clock(exec);
-  t.domain = reduce_domain<T>(exec, prims);
-  t.timings.bounds = ms_since(clock);
-  if (opt.morton_bits == 30)
-    build_bvh_bits<30>(exec, prims, opt, t, clock);
-  else
-    build_bvh_bits<63>(exec, prims, opt, t, clock);
+  if constexpr (caches_boxes<Exec, Source>::value) {
+    // The bounds pass keeps each primitive's box; the later stages read those.
+    auto boxes = exec::make_array<aabb<T>>(exec, static_cast<std::size_t>(n));
+    t.domain = reduce_domain<T>(exec, prims, boxes.data());
+    t.timings.bounds = ms_since(clock);
+    const box_array_source<T> cached{boxes.data(), n};
+    if (opt.morton_bits == 30)
+      build_bvh_bits<30>(exec, cached, opt, t, clock);
+    else
+      build_bvh_bits<63>(exec, cached, opt, t, clock);
+  } else {
+    t.domain = reduce_domain<T>(exec, prims);
+    t.timings.bounds = ms_since(clock);
+    if (opt.morton_bits == 30)
+      build_bvh_bits<30>(exec, prims, opt, t, clock);
+    else
+      build_bvh_bits<63>(exec, prims, opt, t, clock);
+  }
   // The stages are timed back to back, so the total is their sum.
   t.timings.total = t.timings.bounds + t.timings.morton + t.timings.sort + t.timings.build + t.timings.boxes;
   return t;

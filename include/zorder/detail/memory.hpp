@@ -40,15 +40,19 @@ inline constexpr std::uint64_t memory_check_from = std::uint64_t(64) << 20;  // 
 // the two methods: with 30-bit codes bvh_method::apetrei peaks ~8 bytes
 // higher than karras (86 vs 78 in float32, 134 vs 126 in float64), with
 // 63-bit codes they are the same (95 / 143). For triangles
-// (triangle_vertices >= 0) add what the Python binding keeps beside the tree:
-// a copy of the faces (refit_triangles) and of the vertices (the triangle
-// queries); C++ callers get that much slack.
+// (triangle_vertices >= 0) add the boxes the bounds pass keeps for the later
+// stages (6 coordinates per face, bvh.hpp's caches_boxes; the CPU's build,
+// an over-estimate on the GPU's) and what the Python binding keeps beside the
+// tree: a copy of the faces (refit_triangles) and of the vertices (the
+// triangle queries); C++ callers get that much slack.
 inline std::uint64_t bvh_bytes(std::int64_t n, int morton_bits, std::size_t coord_bytes,
                                std::int64_t triangle_vertices = -1) {
   const bool f32 = coord_bytes <= 4;
   const std::uint64_t per = morton_bits == 30 ? (f32 ? 91 : 141) : (f32 ? 101 : 150);
   const std::uint64_t kept =
-      triangle_vertices < 0 ? 0 : std::uint64_t(n) * 13 + std::uint64_t(triangle_vertices) * (3 * coord_bytes + 1);
+      triangle_vertices < 0 ? 0
+                            : std::uint64_t(n) * (13 + 6 * coord_bytes) +
+                                  std::uint64_t(triangle_vertices) * (3 * coord_bytes + 1);
   return std::uint64_t(n) * per + kept + memory_slack;
 }
 template <class Source>

@@ -14,7 +14,19 @@
 // every coordinate then quantises to 0.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
+
+// SSE2 builds of the CPU's input passes (the morton pass here, the bounds pass
+// in bvh.hpp): every x86-64 CPU has SSE2, so no run-time choice is needed.
+// Not under nvcc at all (so its host and device passes see the same code),
+// where the scalar element functions serve both.
+#if defined(__SSE2__) && !defined(__CUDACC__)
+#include <emmintrin.h>
+#define ZORDER_CPU_SSE2 1
+#else
+#define ZORDER_CPU_SSE2 0
+#endif
 
 #include "zorder/config.hpp"
 #include "zorder/types.hpp"
@@ -73,15 +85,19 @@ ZORDER_HD Code interleave(Code qx, Code qy, Code qz) {
 
 // Quantise one coordinate: clamp(floor((c - lo) / side * 2^b), 0, 2^b - 1).
 // Multiplying by 2^b is exact, so this is the formula's value to the last bit.
-// `side == 0` gives 0/0 = NaN for c == lo; the comparison form below maps NaN
-// (and anything below 0) to 0, which is the zero-extent rule.
+// `side == 0` gives 0/0 = NaN for c == lo; the first select maps NaN (and
+// anything below 0) to 0, which is the zero-extent rule. The clamp is done in
+// T before the conversion (truncation == floor for t >= 0, and for t in
+// [2^b - 1, 2^b) both give 2^b - 1), as two selects that are exactly SSE's
+// max(t, 0) and min(t, 2^b - 1): the CPU's vector pass below computes the
+// same bits. 2^b - 1 < 2^31, so the conversion goes through int32.
 template <class Code, class T>
 ZORDER_HD Code quantize(T c, T lo, T side, int axis_bits) {
   const T cells = T(Code(1) << axis_bits);
-  const T t = (c - lo) / side * cells;
-  if (!(t > T(0))) return Code(0);  // also catches NaN from side == 0
-  if (t >= cells - T(1)) return (Code(1) << axis_bits) - 1;
-  return Code(t);  // truncation == floor for t > 0
+  T t = (c - lo) / side * cells;
+  t = t > T(0) ? t : T(0);  // also catches NaN from side == 0
+  t = t < cells - T(1) ? t : cells - T(1);
+  return Code(std::uint32_t(std::int32_t(t)));
 }
 
 }  // namespace detail
@@ -111,5 +127,79 @@ ZORDER_HD morton_code_t<Bits> morton_encode(const vec3<T>& c, const morton_domai
                                     detail::quantize<code_t>(c.y, d.lo.y, d.side, ab),
                                     detail::quantize<code_t>(c.z, d.lo.z, d.side, ab));
 }
+
+#if ZORDER_CPU_SSE2
+namespace detail {
+
+// The CPU's morton pass over stored float32 boxes (box_array_source), four
+// primitives per step in SSE2 (every x86-64 CPU has it): morton_encode's
+// operations in the same order and precision, lane by lane, so the codes are
+// the same bits (tests/cpp/test_morton.cpp compares them on edge values and
+// meshes). The scalar pass is throughput-bound on its three divisions and the
+// bit spreading, which the vector units do four at a time. Centres are
+// formed from two overlapping unaligned loads per box ([lo.x lo.y lo.z hi.x]
+// and [hi.x hi.y hi.z next]), so a box's centre costs three instructions, and
+// the last box of the array, whose second load would read past it, is left
+// to the scalar element function.
+ZORDER_HD_ALWAYS __m128i spread_bits_x4(__m128i v) {  // spread_bits (32-bit), per lane
+  v = _mm_and_si128(_mm_or_si128(v, _mm_slli_epi32(v, 16)), _mm_set1_epi32(0x030000ff));
+  v = _mm_and_si128(_mm_or_si128(v, _mm_slli_epi32(v, 8)), _mm_set1_epi32(0x0300f00f));
+  v = _mm_and_si128(_mm_or_si128(v, _mm_slli_epi32(v, 4)), _mm_set1_epi32(0x030c30c3));
+  return _mm_and_si128(_mm_or_si128(v, _mm_slli_epi32(v, 2)), _mm_set1_epi32(0x09249249));
+}
+ZORDER_HD_ALWAYS __m128i spread_bits_x2(__m128i v) {  // spread_bits (64-bit), per 64-bit lane
+  v = _mm_and_si128(_mm_or_si128(v, _mm_slli_epi64(v, 32)), _mm_set1_epi64x(0x001f00000000ffffll));
+  v = _mm_and_si128(_mm_or_si128(v, _mm_slli_epi64(v, 16)), _mm_set1_epi64x(0x001f0000ff0000ffll));
+  v = _mm_and_si128(_mm_or_si128(v, _mm_slli_epi64(v, 8)), _mm_set1_epi64x(0x100f00f00f00f00fll));
+  v = _mm_and_si128(_mm_or_si128(v, _mm_slli_epi64(v, 4)), _mm_set1_epi64x(0x10c30c30c30c30c3ll));
+  return _mm_and_si128(_mm_or_si128(v, _mm_slli_epi64(v, 2)), _mm_set1_epi64x(0x1249249249249249ll));
+}
+
+// codes[i] = morton_encode<Bits>(centre(boxes[i]), d) for i in [b, e).
+template <int Bits>
+inline void morton_encode_boxes(const aabb<float>* boxes, std::int64_t n, std::int64_t b, std::int64_t e,
+                                const morton_domain<float>& d, morton_code_t<Bits>* codes) {
+  constexpr int ab = morton_traits<Bits>::axis_bits;
+  const std::int64_t vec_end = b + ((std::min)(e, n - 1) - b) / 4 * 4;  // box n-1: scalar
+  const __m128 half = _mm_set1_ps(0.5f);
+  const __m128 lo = _mm_setr_ps(d.lo.x, d.lo.y, d.lo.z, 0.0f);
+  const __m128 side = _mm_set1_ps(d.side);
+  const __m128 cells = _mm_set1_ps(float(std::uint32_t(1) << ab));
+  const __m128 top = _mm_set1_ps(float(std::uint32_t(1) << ab) - 1.0f);
+  const __m128 zero = _mm_setzero_ps();
+  std::int64_t i = b;
+  for (; i < vec_end; i += 4) {
+    const float* p = &boxes[i].lo.x;
+    __m128 q[4];
+    for (int k = 0; k < 4; ++k) {  // lanes x, y, z of box i+k (lane 3 is junk)
+      const __m128 c = _mm_add_ps(_mm_mul_ps(_mm_loadu_ps(p + 6 * k), half),
+                                  _mm_mul_ps(_mm_loadu_ps(p + 6 * k + 3), half));
+      const __m128 t = _mm_mul_ps(_mm_div_ps(_mm_sub_ps(c, lo), side), cells);
+      q[k] = _mm_min_ps(_mm_max_ps(t, zero), top);  // quantize's two selects
+    }
+    _MM_TRANSPOSE4_PS(q[0], q[1], q[2], q[3]);  // q[0] = the x of boxes i..i+3, q[1] y, q[2] z
+    const __m128i x = _mm_cvttps_epi32(q[0]), y = _mm_cvttps_epi32(q[1]), z = _mm_cvttps_epi32(q[2]);
+    if constexpr (Bits == 30) {
+      const __m128i m = _mm_or_si128(_mm_or_si128(_mm_slli_epi32(spread_bits_x4(x), 2),
+                                                  _mm_slli_epi32(spread_bits_x4(y), 1)),
+                                     spread_bits_x4(z));
+      _mm_storeu_si128(reinterpret_cast<__m128i*>(codes + i), m);
+    } else {
+      const __m128i zr = _mm_setzero_si128();
+      auto interleave2 = [&](__m128i qx, __m128i qy, __m128i qz) {
+        return _mm_or_si128(_mm_or_si128(_mm_slli_epi64(spread_bits_x2(qx), 2), _mm_slli_epi64(spread_bits_x2(qy), 1)),
+                            spread_bits_x2(qz));
+      };
+      _mm_storeu_si128(reinterpret_cast<__m128i*>(codes + i),
+                       interleave2(_mm_unpacklo_epi32(x, zr), _mm_unpacklo_epi32(y, zr), _mm_unpacklo_epi32(z, zr)));
+      _mm_storeu_si128(reinterpret_cast<__m128i*>(codes + i + 2),
+                       interleave2(_mm_unpackhi_epi32(x, zr), _mm_unpackhi_epi32(y, zr), _mm_unpackhi_epi32(z, zr)));
+    }
+  }
+  for (; i < e; ++i) codes[i] = morton_encode<Bits>(centre(boxes[i]), d);
+}
+
+}  // namespace detail
+#endif
 
 }  // namespace zorder

@@ -88,6 +88,23 @@ struct point_source {
   }
 };
 
+// n boxes stored together, lower and upper corner side by side (24 bytes in
+// float32): the CPU builders' copy of a triangle source's boxes, computed once
+// by the bounds pass (bvh.hpp, caches_boxes). Reading a leaf's box through the
+// sort's permutation is then one scattered read instead of a face row and
+// three vertices; the later stages see an ordinary source.
+template <class T>
+struct box_array_source {
+  const aabb<T>* boxes;
+  std::int64_t n;
+
+  ZORDER_HD std::int64_t size() const { return n; }
+  ZORDER_HD aabb<T> box(std::int64_t i) const { return boxes[i]; }
+  ZORDER_HD_ALWAYS void prefetch(std::int64_t i, int stage) const {
+    if (stage == 0) prefetch_line(boxes + i);
+  }
+};
+
 // Prefetch for the CPU's leaf loops (nothing on the device, where many
 // threads in flight hide the latency instead). A CPU thread runs its leaves
 // in order; ahead of leaf i it asks for what leaf i + D will read, in two
