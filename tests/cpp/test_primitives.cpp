@@ -44,6 +44,43 @@ TEST(SortCodes, MatchesStableSort) {
   }
 }
 
+// 64-bit codes of more than 33 bits are sorted by their top 33 bits first and
+// the runs that tie there by their low bits (exec/cpu.hpp): runs of every
+// length (insertion sort up to 32, radix sort beyond, one run of everything),
+// runs already in order, low bits that vary in few or all positions, and key
+// widths whose low part is 1..30 bits.
+TEST(SortCodes, RunsOfEqualTopBitsMatchStableSort) {
+  struct gen {
+    int bits, tops, low_bits;
+    bool ascending_low;
+  };
+  for (const gen g : {gen{63, 1, 30, false}, gen{63, 3, 30, false}, gen{63, 40, 30, false}, gen{63, 5000, 30, false},
+                      gen{63, 2, 4, false}, gen{63, 7, 30, true}, gen{63, 100, 0, false}, gen{40, 50, 7, false},
+                      gen{34, 3, 1, false}, gen{48, 1000, 15, false}})
+    for (std::int64_t n : {2, 33, 1000, 70001, 200003}) {
+      std::mt19937_64 rng(std::uint64_t(n) * 31 + std::uint64_t(g.tops));
+      const int low = g.bits - 33;
+      std::vector<std::uint64_t> top(std::size_t(g.tops));
+      for (auto& t : top) t = (rng() >> 31) << low;  // 33 bits, shifted up
+      std::vector<std::uint64_t> codes(static_cast<std::size_t>(n));
+      for (std::int64_t i = 0; i < n; ++i) {
+        const std::uint64_t lowmask = (std::uint64_t(1) << std::min(low, g.low_bits)) - 1;
+        const std::uint64_t l = g.ascending_low ? std::uint64_t(i) & lowmask : rng() & lowmask;
+        codes[std::size_t(i)] = (top[rng() % top.size()] | l) & ((std::uint64_t(1) << g.bits) - 1);
+      }
+      std::vector<index_t> expect(static_cast<std::size_t>(n));
+      std::iota(expect.begin(), expect.end(), 0);
+      std::stable_sort(expect.begin(), expect.end(), [&](index_t a, index_t b) { return codes[a] < codes[b]; });
+      for (int threads : {1, 2, 3}) {
+        std::vector<std::uint64_t> sorted(static_cast<std::size_t>(n));
+        std::vector<index_t> order(static_cast<std::size_t>(n));
+        exec::sort_codes(cpu{threads}, codes.data(), n, g.bits, sorted.data(), order.data());
+        ASSERT_EQ(order, expect) << "n=" << n << " bits=" << g.bits << " tops=" << g.tops << " threads=" << threads;
+        for (std::int64_t i = 0; i < n; ++i) ASSERT_EQ(sorted[i], codes[order[i]]);
+      }
+    }
+}
+
 // bool partials: std::vector<bool> packs them into one word, which made the
 // threads' partials a data race (ThreadSanitizer); each partial now has its
 // own cache line. Under TSan this test is the regression check.

@@ -310,6 +310,68 @@ void run_threads(int p, Body body) {
   body(thread_id());
 }
 
+// Sort u[0..m) (m > 0) ascending by (u >> 30) with a serial LSD counting sort
+// of `key_bits` bits in 10-bit digits, scratch in tmp (m slots); stable.
+inline void serial_radix_by_high(std::uint64_t* u, std::uint64_t* tmp, std::int64_t m, int key_bits) {
+  constexpr int D = 10, R = 1 << D;
+  std::uint32_t h[R];
+  std::uint64_t *src = u, *dst = tmp;
+  for (int shift = 30; shift < 30 + key_bits; shift += D) {
+    std::memset(h, 0, sizeof h);
+    for (std::int64_t i = 0; i < m; ++i) ++h[(src[i] >> shift) & (R - 1)];
+    std::uint32_t run = 0;
+    for (int d = 0; d < R; ++d) {
+      const std::uint32_t c = h[d];
+      h[d] = run;
+      run += c;
+    }
+    for (std::int64_t i = 0; i < m; ++i) dst[h[(src[i] >> shift) & (R - 1)]++] = src[i];
+    std::swap(src, dst);
+  }
+  if (src != u) std::memcpy(u, src, sizeof(std::uint64_t) * std::size_t(m));
+}
+
+// Sort the sorted[s..f) run (codes equal above their low `low` bits, indices
+// ascending) by code, ties by index, with order[] alongside: insertion sort
+// when short, a serial radix sort of (low bits, index) words when long (so a
+// run of any length costs linear time). Runs already in order are left alone.
+template <class Code>
+void sort_run(Code* sorted, index_t* order, std::int64_t s, std::int64_t f, int low,
+              std::vector<std::uint64_t>& scratch) {
+  const std::int64_t m = f - s;
+  bool in_order = true;
+  for (std::int64_t k = s + 1; k < f && in_order; ++k) in_order = sorted[k - 1] <= sorted[k];
+  if (in_order) return;
+  if (m <= 32) {  // stable insertion sort by code: equal codes keep their index order
+    for (std::int64_t k = s + 1; k < f; ++k) {
+      const Code c = sorted[k];
+      const index_t o = order[k];
+      std::int64_t j = k;
+      for (; j > s && c < sorted[j - 1]; --j) {
+        sorted[j] = sorted[j - 1];
+        order[j] = order[j - 1];
+      }
+      sorted[j] = c;
+      order[j] = o;
+    }
+    return;
+  }
+  const Code high = sorted[s] & ~((Code(1) << low) - 1);
+  scratch.resize(std::size_t(2 * m));
+  std::uint64_t* u = scratch.data();
+  for (std::int64_t k = 0; k < m; ++k)
+    u[k] = (std::uint64_t(sorted[s + k] & ((Code(1) << low) - 1)) << 30) | std::uint32_t(order[s + k]);
+  std::uint64_t differ = 0;  // the low bits that vary within the run: only those need passes
+  for (std::int64_t k = 1; k < m; ++k) differ |= (u[k] ^ u[0]) >> 30;
+  int bits = 0;
+  while (differ >> bits) ++bits;
+  serial_radix_by_high(u, u + m, m, bits);
+  for (std::int64_t k = 0; k < m; ++k) {
+    sorted[s + k] = high | Code(u[k] >> 30);
+    order[s + k] = index_t(u[k] & ((std::uint64_t(1) << 30) - 1));
+  }
+}
+
 }  // namespace detail
 
 // Sort the codes ascending with their input index as payload, ties by index:
@@ -372,6 +434,50 @@ void sort_codes(const cpu& c, const Code* codes, std::int64_t n, int key_bits, C
         std::swap(src, dst);
       }
       detail::radix_pass<D>(p, t, n, (passes - 1) * D, unpack(src), final_store, hist);
+    });
+  } else if (key_bits > 3 * D && key_bits - 3 * D <= 30) {
+    // 64-bit codes, more than three digits: sort by the top 3D bits only,
+    // packed with the index (n <= 2^30) in one 64-bit word,
+    //   (code >> low) << 30 | index,   low = key_bits - 3D,
+    // three passes that move 8 bytes per element instead of six that move 12;
+    // the last scatters the index and gathers the code. Keys whose top bits
+    // tie now form runs in index order, which one more pass sorts by the low
+    // bits (detail::sort_run). On the dragon's 63-bit codes the runs are a
+    // few keys long; a run of any length costs linear time.
+    const int low = key_bits - 3 * D;
+    constexpr std::uint64_t imask = (std::uint64_t(1) << 30) - 1;
+    buffer<std::uint64_t> a_buf(un), b_buf(un);
+    std::uint64_t* const a = a_buf.data();
+    std::uint64_t* const b = b_buf.data();
+    using K = std::uint64_t;
+    auto pack_load = [=](std::int64_t i) { return kv<K>{(std::uint64_t(codes[i]) >> low) << 30 | std::uint64_t(i), 0}; };
+    auto load = [](const std::uint64_t* src) { return [src](std::int64_t i) { return kv<K>{src[i], 0}; }; };
+    auto keep = [](std::uint64_t* dst) { return [dst](std::uint32_t pos, K k, std::uint32_t) { dst[pos] = k; }; };
+    auto unpack = [=](std::uint32_t pos, K k, std::uint32_t) {
+      const std::uint64_t i = k & imask;
+      order[pos] = index_t(i);
+      sorted[pos] = codes[i];
+    };
+    detail::run_threads(p, [&](int t) {
+      detail::radix_pass<D>(p, t, n, 30, pack_load, keep(a), hist);
+      detail::radix_pass<D>(p, t, n, 30 + D, load(a), keep(b), hist);
+      detail::radix_pass<D>(p, t, n, 30 + 2 * D, load(b), unpack, hist);  // ends with a barrier
+      // The runs of equal top bits that start in this thread's chunk (one
+      // may reach into the next chunk), found before any thread sorts one.
+      std::int64_t k, e;
+      chunk(n, p, t, k, e);
+      auto top = [=](std::int64_t j) { return sorted[j] >> low; };
+      while (k < e && k > 0 && top(k) == top(k - 1)) ++k;
+      std::vector<std::int64_t> runs;  // (first, end) pairs
+      while (k < e) {
+        std::int64_t f = k + 1;
+        while (f < n && top(f) == top(k)) ++f;
+        if (f - k > 1) runs.insert(runs.end(), {k, f});
+        k = f;
+      }
+#pragma omp barrier
+      std::vector<std::uint64_t> scratch;
+      for (std::size_t r = 0; r < runs.size(); r += 2) detail::sort_run(sorted, order, runs[r], runs[r + 1], low, scratch);
     });
   } else {
     buffer<Code> ka_buf(un), kb_buf(un);
