@@ -18,6 +18,7 @@
 #include <stdexcept>
 #include <string>
 #include <type_traits>
+#include <utility>
 #include <vector>
 
 #include "zorder/buffer.hpp"
@@ -351,13 +352,33 @@ morton_domain<T> reduce_domain(const Exec& exec, const Source& prims, aabb<T>* b
 }
 
 // Whether the morton pass runs the CPU's vector loop (morton.hpp,
-// morton_encode_boxes): float32 boxes stored by the bounds pass, on the CPU,
-// where SSE2 is there. The codes are the element function's bits.
-template <class Exec, class Source, class T>
+// morton_encode_rows): on the CPU where SSE2 is there, for the sources that
+// store each primitive as rows of three coordinates (rows_of: the boxes the
+// bounds pass keeps, points, box arrays). The codes are the element
+// function's bits.
+template <class T>
+struct coordinate_rows {
+  const T* lo;  // primitive i's lower corner at lo + stride * i
+  const T* hi;  // its upper corner at hi + stride * i
+  std::int64_t stride;
+};
+template <class T>
+coordinate_rows<T> rows_of(const box_array_source<T>& s) {
+  return {&s.boxes[0].lo.x, &s.boxes[0].hi.x, 6};
+}
+template <class T>
+coordinate_rows<T> rows_of(const point_source<T>& s) {
+  return {s.points, s.points, 3};
+}
+template <class T>
+coordinate_rows<T> rows_of(const box_source<T>& s) {
+  return {s.lower, s.upper, 3};
+}
+template <class Exec, class Source, class = void>
 struct vector_morton : std::false_type {};
 #if ZORDER_CPU_SSE2
-template <>
-struct vector_morton<cpu, box_array_source<float>, float> : std::true_type {};
+template <class Source>
+struct vector_morton<cpu, Source, std::void_t<decltype(rows_of(std::declval<const Source&>()))>> : std::true_type {};
 #endif
 
 // Stages "morton" and "sort", shared by every tree: one code per primitive
@@ -369,11 +390,11 @@ void encode_and_sort(const Exec& exec, const Source& prims, const morton_domain<
   const std::int64_t n = prims.size();
   auto codes = exec::make_array<code_t>(exec, static_cast<std::size_t>(n));
   code_t* c = codes.data();
-  if constexpr (vector_morton<Exec, Source, T>::value) {
+  if constexpr (vector_morton<Exec, Source>::value) {
 #if ZORDER_CPU_SSE2
-    const aabb<float>* boxes = prims.boxes;
+    const coordinate_rows<T> rows = rows_of(prims);
     exec::for_each_block(exec, n, 4096, [=](std::int64_t b, std::int64_t e) {
-      morton_encode_boxes<Bits>(boxes, n, b, e, dom, c);
+      morton_encode_rows<Bits>(rows.lo, rows.hi, rows.stride, n, b, e, dom, c);
     });
 #endif
   } else {

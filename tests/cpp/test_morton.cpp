@@ -75,46 +75,64 @@ TEST(Morton, CentreCannotOverflow) {
 }
 
 #if ZORDER_CPU_SSE2
-// The CPU's vector morton pass (four boxes per SSE2 step) must give the
-// element function's bits: random boxes, boxes on and past the domain's faces,
-// just below a cell boundary, degenerate and huge boxes, a zero-extent domain,
-// and every start/end alignment of the scalar head and tail.
-template <int Bits>
-void expect_vector_morton_equals_scalar(const std::vector<aabb<float>>& boxes, const morton_domain<float>& d) {
+// The CPU's vector morton pass (four floats or two doubles per SSE2 step)
+// must give the element function's bits: random boxes, boxes on and past the
+// domain's faces, just below a cell boundary, degenerate and huge boxes, a
+// zero-extent domain, and every start/end alignment of the scalar head and
+// tail; stored boxes (stride 6, upper corner at +3) and points (stride 3).
+template <int Bits, class T>
+void expect_vector_morton_equals_scalar(const std::vector<aabb<T>>& boxes, const morton_domain<T>& d) {
   const std::int64_t n = std::int64_t(boxes.size());
-  for (std::int64_t b : {std::int64_t(0), std::int64_t(1), std::int64_t(3)})
-    for (std::int64_t e : {n, n - 1, n - 2, n - 5}) {
-      if (e < b) continue;
-      std::vector<morton_code_t<Bits>> got(std::size_t(n), 7), want(std::size_t(n), 7);
-      detail::morton_encode_boxes<Bits>(boxes.data(), n, b, e, d, got.data());
-      for (std::int64_t i = b; i < e; ++i) want[std::size_t(i)] = morton_encode<Bits>(centre(boxes[std::size_t(i)]), d);
-      for (std::int64_t i = 0; i < n; ++i) ASSERT_EQ(got[std::size_t(i)], want[std::size_t(i)]) << "box " << i << " of [" << b << ", " << e << ")";
-    }
+  std::vector<T> points;
+  for (const aabb<T>& b : boxes) points.insert(points.end(), {b.lo.x, b.lo.y, b.lo.z});
+  for (int as_points = 0; as_points < 2; ++as_points) {
+    const T* lo = as_points ? points.data() : &boxes[0].lo.x;
+    const T* hi = as_points ? points.data() : &boxes[0].hi.x;
+    const std::int64_t stride = as_points ? 3 : 6;
+    for (std::int64_t b : {std::int64_t(0), std::int64_t(1), std::int64_t(3)})
+      for (std::int64_t e : {n, n - 1, n - 2, n - 5}) {
+        if (e < b) continue;
+        std::vector<morton_code_t<Bits>> got(std::size_t(n), 7), want(std::size_t(n), 7);
+        detail::morton_encode_rows<Bits>(lo, hi, stride, n, b, e, d, got.data());
+        for (std::int64_t i = b; i < e; ++i) {
+          const T *l = lo + stride * i, *u = hi + stride * i;
+          want[std::size_t(i)] = morton_encode<Bits>(centre(aabb<T>{{l[0], l[1], l[2]}, {u[0], u[1], u[2]}}), d);
+        }
+        for (std::int64_t i = 0; i < n; ++i)
+          ASSERT_EQ(got[std::size_t(i)], want[std::size_t(i)])
+              << "primitive " << i << " of [" << b << ", " << e << ")" << (as_points ? " as points" : " as boxes");
+      }
+  }
 }
 
-TEST(Morton, VectorPassEqualsElementFunction) {
+template <class T>
+void vector_pass_equals_element_function() {
   std::mt19937 rng(7);
-  std::uniform_real_distribution<float> u(-1.0f, 3.0f), w(0.0f, 0.2f);
-  std::vector<aabb<float>> boxes;
+  std::uniform_real_distribution<T> u(T(-1), T(3)), w(T(0), T(0.2));
+  std::vector<aabb<T>> boxes;
   for (int i = 0; i < 4099; ++i) {
-    const float x = u(rng), y = u(rng), z = u(rng);
+    const T x = u(rng), y = u(rng), z = u(rng);
     boxes.push_back({{x, y, z}, {x + w(rng), y + w(rng), z + w(rng)}});
   }
-  const morton_domain<float> d{{-1.0f, -1.0f, -1.0f}, 4.0f};
+  const morton_domain<T> d{{T(-1), T(-1), T(-1)}, T(4)};
   // Faces, corners, outside the domain, and centres just below cell edges.
-  const float lo = -1.0f, hi = 3.0f, cell30 = 4.0f / 1024, cell63 = 4.0f / (1 << 21);
-  const float special[] = {lo, hi, lo - 1, hi + 1, std::nextafter(hi, 0.0f), lo + cell30, std::nextafter(lo + cell30, lo),
-                           lo + cell63, std::nextafter(lo + cell63, lo), 1e30f, -1e30f, 0.0f, -0.0f};
-  for (float a : special)
-    for (float b : special) boxes.push_back({{a, b, lo}, {a, b, hi}});
-  const float big = std::numeric_limits<float>::max();
+  const T lo = T(-1), hi = T(3), cell30 = T(4) / 1024, cell63 = T(4) / (1 << 21);
+  const T special[] = {lo, hi, lo - 1, hi + 1, std::nextafter(hi, T(0)), lo + cell30, std::nextafter(lo + cell30, lo),
+                       lo + cell63, std::nextafter(lo + cell63, lo), T(1e30), T(-1e30), T(0), -T(0),
+                       std::numeric_limits<T>::denorm_min()};
+  for (T a : special)
+    for (T b : special) boxes.push_back({{a, b, lo}, {a, b, hi}});
+  const T big = std::numeric_limits<T>::max();
   boxes.push_back({{-big, -big, -big}, {big, big, big}});
   expect_vector_morton_equals_scalar<30>(boxes, d);
   expect_vector_morton_equals_scalar<63>(boxes, d);
   // A zero-extent domain (every key point equal): every code is 0.
-  const std::vector<aabb<float>> same(11, aabb<float>{{2, 2, 2}, {2, 2, 2}});
-  const morton_domain<float> z = make_domain(aabb<float>{{2, 2, 2}, {2, 2, 2}});
+  const std::vector<aabb<T>> same(11, aabb<T>{{2, 2, 2}, {2, 2, 2}});
+  const morton_domain<T> z = make_domain(aabb<T>{{2, 2, 2}, {2, 2, 2}});
   expect_vector_morton_equals_scalar<30>(same, z);
   expect_vector_morton_equals_scalar<63>(same, z);
 }
+
+TEST(Morton, VectorPassEqualsElementFunctionFloat) { vector_pass_equals_element_function<float>(); }
+TEST(Morton, VectorPassEqualsElementFunctionDouble) { vector_pass_equals_element_function<double>(); }
 #endif

@@ -131,16 +131,17 @@ ZORDER_HD morton_code_t<Bits> morton_encode(const vec3<T>& c, const morton_domai
 #if ZORDER_CPU_SSE2
 namespace detail {
 
-// The CPU's morton pass over stored float32 boxes (box_array_source), four
-// primitives per step in SSE2 (every x86-64 CPU has it): morton_encode's
-// operations in the same order and precision, lane by lane, so the codes are
-// the same bits (tests/cpp/test_morton.cpp compares them on edge values and
-// meshes). The scalar pass is throughput-bound on its three divisions and the
-// bit spreading, which the vector units do four at a time. Centres are
-// formed from two overlapping unaligned loads per box ([lo.x lo.y lo.z hi.x]
-// and [hi.x hi.y hi.z next]), so a box's centre costs three instructions, and
-// the last box of the array, whose second load would read past it, is left
-// to the scalar element function.
+// The CPU's morton pass in SSE2 (every x86-64 CPU has it), for sources whose
+// primitive i is stored as rows lo + stride*i and hi + stride*i of three
+// coordinates (stored boxes, points, box arrays; rows_of in bvh.hpp):
+// morton_encode(centre(box)) with the same operations in the same order and
+// precision, lane by lane, so the codes are the same bits
+// (tests/cpp/test_morton.cpp compares them on edge values). The scalar pass
+// is throughput-bound on its three divisions and the bit spreading, which the
+// vector units do four floats (two doubles) at a time: float32 in 4-float
+// loads of each row (lane 3 junk; the last primitive, whose load would read
+// past the array, is left to the element function) and a 4x4 transpose,
+// float64 as x/y pairs and z singles.
 ZORDER_HD_ALWAYS __m128i spread_bits_x4(__m128i v) {  // spread_bits (32-bit), per lane
   v = _mm_and_si128(_mm_or_si128(v, _mm_slli_epi32(v, 16)), _mm_set1_epi32(0x030000ff));
   v = _mm_and_si128(_mm_or_si128(v, _mm_slli_epi32(v, 8)), _mm_set1_epi32(0x0300f00f));
@@ -155,48 +156,91 @@ ZORDER_HD_ALWAYS __m128i spread_bits_x2(__m128i v) {  // spread_bits (64-bit), p
   return _mm_and_si128(_mm_or_si128(v, _mm_slli_epi64(v, 2)), _mm_set1_epi64x(0x1249249249249249ll));
 }
 
-// codes[i] = morton_encode<Bits>(centre(boxes[i]), d) for i in [b, e).
+// Interleave quantised x, y, z (int32 lanes, all four valid) into codes[0..4).
 template <int Bits>
-inline void morton_encode_boxes(const aabb<float>* boxes, std::int64_t n, std::int64_t b, std::int64_t e,
-                                const morton_domain<float>& d, morton_code_t<Bits>* codes) {
+ZORDER_HD_ALWAYS void store_codes_x4(__m128i x, __m128i y, __m128i z, morton_code_t<Bits>* codes) {
+  if constexpr (Bits == 30) {
+    const __m128i m = _mm_or_si128(_mm_or_si128(_mm_slli_epi32(spread_bits_x4(x), 2), _mm_slli_epi32(spread_bits_x4(y), 1)),
+                                   spread_bits_x4(z));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(codes), m);
+  } else {
+    const __m128i zr = _mm_setzero_si128();
+    auto two = [](__m128i qx, __m128i qy, __m128i qz) {
+      return _mm_or_si128(_mm_or_si128(_mm_slli_epi64(spread_bits_x2(qx), 2), _mm_slli_epi64(spread_bits_x2(qy), 1)),
+                          spread_bits_x2(qz));
+    };
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(codes),
+                     two(_mm_unpacklo_epi32(x, zr), _mm_unpacklo_epi32(y, zr), _mm_unpacklo_epi32(z, zr)));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(codes + 2),
+                     two(_mm_unpackhi_epi32(x, zr), _mm_unpackhi_epi32(y, zr), _mm_unpackhi_epi32(z, zr)));
+  }
+}
+
+// codes[i] = morton_encode<Bits>(centre(box i), d) for i in [b, e), box i
+// being rows lo + stride*i (lower corner) and hi + stride*i (upper corner)
+// of the n primitives (lo == hi for points).
+template <int Bits>
+inline void morton_encode_rows(const float* lo, const float* hi, std::int64_t stride, std::int64_t n, std::int64_t b,
+                               std::int64_t e, const morton_domain<float>& d, morton_code_t<Bits>* codes) {
   constexpr int ab = morton_traits<Bits>::axis_bits;
-  const std::int64_t vec_end = b + ((std::min)(e, n - 1) - b) / 4 * 4;  // box n-1: scalar
-  const __m128 half = _mm_set1_ps(0.5f);
-  const __m128 lo = _mm_setr_ps(d.lo.x, d.lo.y, d.lo.z, 0.0f);
+  const std::int64_t vec_end = b + ((std::min)(e, n - 1) - b) / 4 * 4;  // primitive n-1: scalar
+  const __m128 half = _mm_set1_ps(0.5f), zero = _mm_setzero_ps();
+  const __m128 dlo = _mm_setr_ps(d.lo.x, d.lo.y, d.lo.z, 0.0f);
   const __m128 side = _mm_set1_ps(d.side);
   const __m128 cells = _mm_set1_ps(float(std::uint32_t(1) << ab));
   const __m128 top = _mm_set1_ps(float(std::uint32_t(1) << ab) - 1.0f);
-  const __m128 zero = _mm_setzero_ps();
   std::int64_t i = b;
   for (; i < vec_end; i += 4) {
-    const float* p = &boxes[i].lo.x;
     __m128 q[4];
-    for (int k = 0; k < 4; ++k) {  // lanes x, y, z of box i+k (lane 3 is junk)
-      const __m128 c = _mm_add_ps(_mm_mul_ps(_mm_loadu_ps(p + 6 * k), half),
-                                  _mm_mul_ps(_mm_loadu_ps(p + 6 * k + 3), half));
-      const __m128 t = _mm_mul_ps(_mm_div_ps(_mm_sub_ps(c, lo), side), cells);
+    for (int k = 0; k < 4; ++k) {  // lanes x, y, z of primitive i+k (lane 3 is junk)
+      const std::int64_t r = stride * (i + k);
+      const __m128 c = _mm_add_ps(_mm_mul_ps(_mm_loadu_ps(lo + r), half), _mm_mul_ps(_mm_loadu_ps(hi + r), half));
+      const __m128 t = _mm_mul_ps(_mm_div_ps(_mm_sub_ps(c, dlo), side), cells);
       q[k] = _mm_min_ps(_mm_max_ps(t, zero), top);  // quantize's two selects
     }
-    _MM_TRANSPOSE4_PS(q[0], q[1], q[2], q[3]);  // q[0] = the x of boxes i..i+3, q[1] y, q[2] z
-    const __m128i x = _mm_cvttps_epi32(q[0]), y = _mm_cvttps_epi32(q[1]), z = _mm_cvttps_epi32(q[2]);
-    if constexpr (Bits == 30) {
-      const __m128i m = _mm_or_si128(_mm_or_si128(_mm_slli_epi32(spread_bits_x4(x), 2),
-                                                  _mm_slli_epi32(spread_bits_x4(y), 1)),
-                                     spread_bits_x4(z));
-      _mm_storeu_si128(reinterpret_cast<__m128i*>(codes + i), m);
-    } else {
-      const __m128i zr = _mm_setzero_si128();
-      auto interleave2 = [&](__m128i qx, __m128i qy, __m128i qz) {
-        return _mm_or_si128(_mm_or_si128(_mm_slli_epi64(spread_bits_x2(qx), 2), _mm_slli_epi64(spread_bits_x2(qy), 1)),
-                            spread_bits_x2(qz));
-      };
-      _mm_storeu_si128(reinterpret_cast<__m128i*>(codes + i),
-                       interleave2(_mm_unpacklo_epi32(x, zr), _mm_unpacklo_epi32(y, zr), _mm_unpacklo_epi32(z, zr)));
-      _mm_storeu_si128(reinterpret_cast<__m128i*>(codes + i + 2),
-                       interleave2(_mm_unpackhi_epi32(x, zr), _mm_unpackhi_epi32(y, zr), _mm_unpackhi_epi32(z, zr)));
-    }
+    _MM_TRANSPOSE4_PS(q[0], q[1], q[2], q[3]);  // q[0] = the x of primitives i..i+3, q[1] y, q[2] z
+    store_codes_x4<Bits>(_mm_cvttps_epi32(q[0]), _mm_cvttps_epi32(q[1]), _mm_cvttps_epi32(q[2]), codes + i);
   }
-  for (; i < e; ++i) codes[i] = morton_encode<Bits>(centre(boxes[i]), d);
+  for (; i < e; ++i) {
+    const float *l = lo + stride * i, *u = hi + stride * i;
+    codes[i] = morton_encode<Bits>(centre(aabb<float>{{l[0], l[1], l[2]}, {u[0], u[1], u[2]}}), d);
+  }
+}
+
+template <int Bits>
+inline void morton_encode_rows(const double* lo, const double* hi, std::int64_t stride, std::int64_t, std::int64_t b,
+                               std::int64_t e, const morton_domain<double>& d, morton_code_t<Bits>* codes) {
+  constexpr int ab = morton_traits<Bits>::axis_bits;
+  const std::int64_t vec_end = b + (e - b) / 4 * 4;
+  const __m128d half = _mm_set1_pd(0.5), zero = _mm_setzero_pd();
+  const __m128d side = _mm_set1_pd(d.side);
+  const __m128d cells = _mm_set1_pd(double(std::uint32_t(1) << ab));
+  const __m128d top = _mm_set1_pd(double(std::uint32_t(1) << ab) - 1.0);
+  const __m128d dx = _mm_set1_pd(d.lo.x), dy = _mm_set1_pd(d.lo.y), dz = _mm_set1_pd(d.lo.z);
+  auto quantize2 = [&](__m128d c, __m128d dl) {  // two lanes of quantize, as int32 in lanes 0 and 1
+    const __m128d t = _mm_mul_pd(_mm_div_pd(_mm_sub_pd(c, dl), side), cells);
+    return _mm_cvttpd_epi32(_mm_min_pd(_mm_max_pd(t, zero), top));
+  };
+  std::int64_t i = b;
+  for (; i < vec_end; i += 4) {
+    __m128i qx[2], qy[2], qz[2];
+    for (int k = 0; k < 2; ++k) {  // primitives i+2k and i+2k+1
+      const std::int64_t r0 = stride * (i + 2 * k), r1 = r0 + stride;
+      const __m128d xy0 = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(lo + r0), half), _mm_mul_pd(_mm_loadu_pd(hi + r0), half));
+      const __m128d xy1 = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(lo + r1), half), _mm_mul_pd(_mm_loadu_pd(hi + r1), half));
+      const __m128d z0 = _mm_add_pd(_mm_mul_pd(_mm_load_sd(lo + r0 + 2), half), _mm_mul_pd(_mm_load_sd(hi + r0 + 2), half));
+      const __m128d z1 = _mm_add_pd(_mm_mul_pd(_mm_load_sd(lo + r1 + 2), half), _mm_mul_pd(_mm_load_sd(hi + r1 + 2), half));
+      qx[k] = quantize2(_mm_unpacklo_pd(xy0, xy1), dx);
+      qy[k] = quantize2(_mm_unpackhi_pd(xy0, xy1), dy);
+      qz[k] = quantize2(_mm_unpacklo_pd(z0, z1), dz);
+    }
+    store_codes_x4<Bits>(_mm_unpacklo_epi64(qx[0], qx[1]), _mm_unpacklo_epi64(qy[0], qy[1]),
+                         _mm_unpacklo_epi64(qz[0], qz[1]), codes + i);
+  }
+  for (; i < e; ++i) {
+    const double *l = lo + stride * i, *u = hi + stride * i;
+    codes[i] = morton_encode<Bits>(centre(aabb<double>{{l[0], l[1], l[2]}, {u[0], u[1], u[2]}}), d);
+  }
 }
 
 }  // namespace detail

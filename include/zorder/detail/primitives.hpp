@@ -101,7 +101,8 @@ struct box_array_source {
   ZORDER_HD std::int64_t size() const { return n; }
   ZORDER_HD aabb<T> box(std::int64_t i) const { return boxes[i]; }
   ZORDER_HD_ALWAYS void prefetch(std::int64_t i, int stage) const {
-    if (stage == 0) prefetch_line(boxes + i);
+    // Both ends: a 24-byte box straddles two cache lines three times in eight.
+    if (stage == 0) prefetch_line(boxes + i), prefetch_line(reinterpret_cast<const char*>(boxes + i + 1) - 1);
   }
 };
 
