@@ -382,7 +382,11 @@ void sort_run(Code* sorted, index_t* order, std::int64_t s, std::int64_t f, int 
 //  * 32-bit codes travel packed with their index in one 64-bit word
 //    (code << 32 | index), so a pass moves 8 bytes per element and 30-bit keys
 //    need 3 passes;
-//  * 64-bit codes travel as separate key and index arrays (12 bytes).
+//  * 64-bit codes of 34..63 bits (the 63-bit Morton codes) are sorted by
+//    their top 33 bits packed with the index, (code >> (bits - 33)) << 30 |
+//    index, in 3 passes, then the runs that tie there by their low bits
+//    (detail::sort_run);
+//  * other 64-bit codes travel as separate key and index arrays (12 bytes).
 // The first pass reads the codes with the implicit index, the last writes the
 // outputs, so there is no separate pack or unpack pass. All passes run in one
 // parallel region: on a virtual machine waking sleeping threads for a fresh
