@@ -422,7 +422,9 @@ struct scans_radix_tree<Exec, std::void_t<decltype(exec::traits<Exec>::scan_radi
 // whose traits ask for it (cache_boxes). On the CPU that is one scattered
 // 24-byte read per leaf instead of a face row and three vertices, for 24n
 // bytes of scratch (float32) that live until the tree is built. Measured on the
-// dragon (AMD EPYC, docs/benchmarks.md): the whole 30-bit build ~1.2x faster.
+// dragon (AMD EPYC, one process): the cache alone 0.91x the build's time, and
+// with the SSE2 passes it lets the morton pass use, 0.59-0.72x
+// (docs/benchmarks.md, "Evening run of 2026-12-17").
 template <class Exec, class Source, class = void>
 struct caches_boxes : std::false_type {};
 template <class Exec, class T>

@@ -439,7 +439,7 @@ void sort_codes(const cpu& c, const Code* codes, std::int64_t n, int key_bits, C
       }
       detail::radix_pass<D>(p, t, n, (passes - 1) * D, unpack(src), final_store, hist);
     });
-  } else if (key_bits > 3 * D && key_bits - 3 * D <= 30) {
+  } else if (key_bits > 3 * D && key_bits - 3 * D <= 30 && n <= (std::int64_t(1) << 30)) {
     // 64-bit codes, more than three digits: sort by the top 3D bits only,
     // packed with the index (n <= 2^30) in one 64-bit word,
     //   (code >> low) << 30 | index,   low = key_bits - 3D,
