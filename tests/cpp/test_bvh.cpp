@@ -233,3 +233,38 @@ TEST(BvhBadInput, Rejected) {
   v[7] = nan;
   expect_invalid([&] { build_bvh(cpu{}, triangle_source<float>{v.data(), f.data(), 1, 3}); }, "vertices");
 }
+
+// The CPU's bounds pass over float32 triangles (SSE2, bvh.hpp) must keep the
+// same boxes and the same domain, bit for bit, as the element functions
+// (checked_box, and reduce_domain's scalar fold without a box cache): signed
+// zeros tied against each other (SSE's min/max operand order), the last vertex
+// (loaded as three floats), several blocks, 1-3 threads; a NaN vertex that no
+// face uses is not an error.
+TEST(Bvh, TriangleBoundsPassEqualsElementFunctions) {
+  std::mt19937 rng(21);
+  const std::int64_t nv = 1500, nf = 9000;
+  std::vector<float> v(std::size_t(3 * nv));
+  const float zeros[] = {0.0f, -0.0f};
+  for (auto& x : v) x = rng() % 4 == 0 ? zeros[rng() % 2] : float(int(rng() % 2001) - 1000) / 256.0f;
+  v[std::size_t(3 * 7 + 1)] = std::numeric_limits<float>::quiet_NaN();  // vertex 7: used by no face
+  std::vector<index_t> f(std::size_t(3 * nf));
+  for (auto& x : f) {
+    x = index_t(rng() % std::uint32_t(nv));
+    if (x == 7) x = index_t(nv - 1);  // and the last vertex often
+  }
+  const triangle_source<float> src{v.data(), f.data(), nf, nv};
+  const morton_domain<float> want = detail::reduce_domain<float>(cpu{1}, src);  // the scalar fold
+  for (int threads : {1, 2, 3}) {
+    std::vector<aabb<float>> boxes(static_cast<std::size_t>(nf));
+    const morton_domain<float> got = detail::reduce_domain<float>(cpu{threads}, src, boxes.data());
+    ASSERT_EQ(std::memcmp(&got, &want, sizeof got), 0) << "domain, threads=" << threads;
+    for (std::int64_t i = 0; i < nf; ++i) {
+      std::uint32_t flags = 0;
+      const aabb<float> b = detail::checked_box(src, i, flags);
+      ASSERT_EQ(flags, 0u);
+      ASSERT_EQ(std::memcmp(&boxes[std::size_t(i)], &b, sizeof b), 0) << "box " << i << ", threads=" << threads;
+    }
+  }
+  const auto t = build_bvh(cpu{2}, src);  // builds: the NaN vertex is unreferenced
+  EXPECT_EQ(t.n, nf);
+}
