@@ -467,11 +467,22 @@ void build_bvh_agglomerative(const Exec& exec, const Source& prims, const bvh_op
   index_t* rf = opt.keep_ranges ? t.range_first.data() : nullptr;
   index_t* rl = opt.keep_ranges ? t.range_last.data() : nullptr;
   exec::fill(exec, par, 1, index_t(-1));  // the root: internal node 0, or the single leaf when n == 1
+  // Backends that scan the radix tree's adjacent prefix bytes (the CPU) take
+  // each step's direction from them too (agglomerative.hpp).
+  auto adj_buf = exec::make_array<std::uint8_t>(
+      exec, scans_radix_tree<Exec>::value ? static_cast<std::size_t>(n - 1 + 2 * adjacent_pad) : 0);
+  const std::uint8_t* adj = nullptr;
+  if constexpr (scans_radix_tree<Exec>::value) {
+    std::uint8_t* base = adj_buf.data();
+    exec::for_each(exec, n - 1 + 2 * adjacent_pad,
+                   ZORDER_LAMBDA(std::int64_t q) { adjacent_prefix_byte<Bits>(q, k, n, base); });
+    adj = base + adjacent_pad;
+  }
   exec::for_each_bottom_up_flagged(
       exec, n, vis,
       [=](std::int64_t b, std::uint32_t* v) { flag_shared_splits<Bits>(b, k, n, v, exec::shared_visit_bit); },
       ZORDER_LAMBDA(std::int64_t i, visit_t visit) {
-        build_agglomerative_leaf<Bits, T>(i, prims, k, n, ord, vis, end, ch, par, lo, hi, rf, rl, nd, visit);
+        build_agglomerative_leaf<Bits, T>(i, prims, k, n, ord, vis, end, ch, par, lo, hi, rf, rl, nd, visit, adj);
       });
   t.timings.build = ms_since(clock);
   t.timings.boxes = 0;

@@ -44,6 +44,12 @@ template <int Bits>
 ZORDER_HD bool is_left_child(const prefix_length<Bits>& delta, std::int64_t l, std::int64_t r) {
   return delta(r, r + 1) > delta(l, l - 1);
 }
+// The same from the adjacent prefix lengths (adjacent_prefix_byte, radix_tree.hpp:
+// adj[g] = delta(g, g+1) + 1, 0 outside, which keeps the order): two byte loads
+// from an n-byte array instead of four code loads and two clz.
+ZORDER_HD bool is_left_child(const std::uint8_t* adj, std::int64_t l, std::int64_t r) {
+  return adj[r] > adj[l - 1];
+}
 
 // The farthest key x = a + s*d (s >= 0, d = +-1) with delta(a, x) >= threshold:
 // the sorted keys sharing at least `threshold` leading bits with key a form an
@@ -97,19 +103,27 @@ ZORDER_HD void flag_shared_splits(std::int64_t b, const morton_code_t<Bits>* cod
 // parent[] of every node but the root (the caller sets parent[0] = -1), and
 // where non-null the range [range_first[p], range_last[p]] and prefix length
 // node_delta[p], exactly as build_radix_node and propagate_boxes would.
+// `adj`, where given (base + adjacent_pad of the padded adjacent_prefix_byte
+// array), answers each step's direction test in place of the codes: the CPU
+// builds it (one byte per key, cache-resident where the codes are not; the
+// test was a quarter of the pass's samples on the dragon), the GPU does not.
 template <int Bits, class T, class Source, class Visit = atomic_visit>
 ZORDER_HD void build_agglomerative_leaf(std::int64_t i, const Source& prims, const morton_code_t<Bits>* codes,
                                         std::int64_t n, const index_t* order, std::uint32_t* visits,
                                         index_t* ends, index_t* children, index_t* parent, T* lower, T* upper,
                                         index_t* range_first = nullptr, index_t* range_last = nullptr,
-                                        std::int32_t* node_delta = nullptr, Visit visit = {}) {
+                                        std::int32_t* node_delta = nullptr, Visit visit = {},
+                                        const std::uint8_t* adj = nullptr) {
   const detail::prefix_length<Bits> delta{codes, n};
+  auto left_child = [&](std::int64_t l, std::int64_t r) {
+    return adj ? detail::is_left_child(adj, l, r) : detail::is_left_child<Bits>(delta, l, r);
+  };
   std::int64_t node = detail::leaf_node(n, i);
   prefetch_sorted_leaf(prims, order, i, n);
   aabb<T> box = prims.box(order[i]);
   detail::store_box(lower, upper, node, box);
   std::int64_t l = i, r = i;
-  bool left = detail::is_left_child<Bits>(delta, l, r);
+  bool left = left_child(l, r);
   while (l > 0 || r < n - 1) {
     // The parent splits at g. Leave our far end of its range in our own slot
     // (the left child knows its first key, the right child its last), then
@@ -128,7 +142,7 @@ ZORDER_HD void build_agglomerative_leaf(std::int64_t i, const Source& prims, con
     // and its own index from its direction towards its parent.
     const index_t lc = l == g ? detail::leaf_node(n, g) : index_t(g);
     const index_t rc = r == g + 1 ? detail::leaf_node(n, g + 1) : index_t(g + 1);
-    left = detail::is_left_child<Bits>(delta, l, r);
+    left = left_child(l, r);
     const index_t p = index_t(left ? r : l);  // 0 for the root
     children[2 * p] = lc;
     children[2 * p + 1] = rc;
