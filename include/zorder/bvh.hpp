@@ -316,10 +316,14 @@ morton_domain<T> reduce_domain(const Exec& exec, const Source& prims, aabb<T>* b
     return bounds_acc<T>{merge(a.keys, b.keys), a.flags | b.flags};
   };
   bounds_acc<T> acc = init;
-  bool done = false;
 #if ZORDER_CPU_SSE2
-  if constexpr (std::is_same_v<Exec, cpu> && std::is_same_v<Source, triangle_source<float>>) {
-    if (boxes) {
+  constexpr bool sse2_triangles = std::is_same_v<Exec, cpu> && std::is_same_v<Source, triangle_source<float>>;
+#else
+  constexpr bool sse2_triangles = false;
+#endif
+  if (sse2_triangles && boxes) {
+#if ZORDER_CPU_SSE2
+    if constexpr (sse2_triangles) {
       // Blocks of rows through the SSE2 pass, then their partials folded in
       // block order (so the same for any thread count).
       constexpr std::int64_t block = 2048;
@@ -330,11 +334,9 @@ morton_domain<T> reduce_domain(const Exec& exec, const Source& prims, aabb<T>* b
         pp[b / block] = triangle_bounds_sse2(prims, b, e, boxes);
       });
       for (const bounds_acc<T>& a : part) acc = combine(acc, a);
-      done = true;
     }
-  }
 #endif
-  if (!done)
+  } else {
     acc = exec::reduce(
         exec, prims.size(), init,
         ZORDER_LAMBDA(std::int64_t i) {
@@ -347,6 +349,7 @@ morton_domain<T> reduce_domain(const Exec& exec, const Source& prims, aabb<T>* b
           return a;
         },
         combine);
+  }
   if (acc.flags) exec::traits<Exec>::throw_first_bad(exec, prims);
   return make_domain(acc.keys);
 }
@@ -416,6 +419,23 @@ template <class Exec>
 struct scans_radix_tree<Exec, std::void_t<decltype(exec::traits<Exec>::scan_radix_tree)>>
     : std::bool_constant<exec::traits<Exec>::scan_radix_tree> {};
 
+// The adjacent prefix lengths of the sorted codes, one byte each with zero
+// padding (adjacent_prefix_byte, radix_tree.hpp), for backends that scan
+// them: the scanning radix tree and Apetrei's direction tests. Elsewhere an
+// empty array. The bytes start at data() + adjacent_pad.
+template <int Bits, class Exec>
+typename exec::traits<Exec>::memory::template array<std::uint8_t> adjacent_prefix_bytes(const Exec& exec,
+                                                                                       const morton_code_t<Bits>* k,
+                                                                                       std::int64_t n) {
+  const std::int64_t na = scans_radix_tree<Exec>::value ? n - 1 + 2 * adjacent_pad : 0;
+  auto adj = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(na));
+  if constexpr (scans_radix_tree<Exec>::value) {
+    std::uint8_t* base = adj.data();
+    exec::for_each(exec, na, ZORDER_LAMBDA(std::int64_t q) { adjacent_prefix_byte<Bits>(q, k, n, base); });
+  }
+  return adj;
+}
+
 // Whether the builder keeps each primitive's box from the bounds pass
 // (box_array_source) instead of recomputing it in the morton pass and again,
 // through the sort's permutation, in the leaf pass: for triangles on backends
@@ -469,15 +489,8 @@ void build_bvh_agglomerative(const Exec& exec, const Source& prims, const bvh_op
   exec::fill(exec, par, 1, index_t(-1));  // the root: internal node 0, or the single leaf when n == 1
   // Backends that scan the radix tree's adjacent prefix bytes (the CPU) take
   // each step's direction from them too (agglomerative.hpp).
-  auto adj_buf = exec::make_array<std::uint8_t>(
-      exec, scans_radix_tree<Exec>::value ? static_cast<std::size_t>(n - 1 + 2 * adjacent_pad) : 0);
-  const std::uint8_t* adj = nullptr;
-  if constexpr (scans_radix_tree<Exec>::value) {
-    std::uint8_t* base = adj_buf.data();
-    exec::for_each(exec, n - 1 + 2 * adjacent_pad,
-                   ZORDER_LAMBDA(std::int64_t q) { adjacent_prefix_byte<Bits>(q, k, n, base); });
-    adj = base + adjacent_pad;
-  }
+  auto adj_buf = adjacent_prefix_bytes<Bits>(exec, k, n);
+  const std::uint8_t* adj = scans_radix_tree<Exec>::value ? adj_buf.data() + adjacent_pad : nullptr;
   exec::for_each_bottom_up_flagged(
       exec, n, vis,
       [=](std::int64_t b, std::uint32_t* v) { flag_shared_splits<Bits>(b, k, n, v, exec::shared_visit_bit); },
@@ -517,12 +530,8 @@ void build_bvh_bits(const Exec& exec, const Source& prims, const bvh_options& op
   index_t* rf = opt.keep_ranges ? t.range_first.data() : nullptr;
   index_t* rl = opt.keep_ranges ? t.range_last.data() : nullptr;
   if constexpr (scans_radix_tree<Exec>::value) {
-    // The adjacent prefix lengths, one byte each with zero padding (radix_tree.hpp).
-    const std::int64_t na = n - 1 + 2 * adjacent_pad;
-    auto adj_buf = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(na));
-    std::uint8_t* base = adj_buf.data();
-    exec::for_each(exec, na, ZORDER_LAMBDA(std::int64_t q) { adjacent_prefix_byte<Bits>(q, k, n, base); });
-    const std::uint8_t* adj = base + adjacent_pad;
+    auto adj_buf = adjacent_prefix_bytes<Bits>(exec, k, n);
+    const std::uint8_t* adj = adj_buf.data() + adjacent_pad;
     exec::for_each(exec, n - 1, ZORDER_LAMBDA(std::int64_t i) {
       build_radix_node_scan<Bits>(i, adj, k, n, ch, par, search, rf, rl, nd);
     });
@@ -565,23 +574,22 @@ basic_bvh<T, typename exec::traits<Exec>::memory> build_bvh_on(const Exec& exec,
   t.point_leaves = std::is_same_v<Source, point_source<T>>;
   t.morton_bits = opt.morton_bits;
   auto clock = exec::start_clock(exec);
+  auto build_from = [&](const auto& source) {
+    if (opt.morton_bits == 30)
+      build_bvh_bits<30>(exec, source, opt, t, clock);
+    else
+      build_bvh_bits<63>(exec, source, opt, t, clock);
+  };
   if constexpr (caches_boxes<Exec, Source>::value) {
     // The bounds pass keeps each primitive's box; the later stages read those.
     auto boxes = exec::make_array<aabb<T>>(exec, static_cast<std::size_t>(n));
     t.domain = reduce_domain<T>(exec, prims, boxes.data());
     t.timings.bounds = ms_since(clock);
-    const box_array_source<T> cached{boxes.data(), n};
-    if (opt.morton_bits == 30)
-      build_bvh_bits<30>(exec, cached, opt, t, clock);
-    else
-      build_bvh_bits<63>(exec, cached, opt, t, clock);
+    build_from(box_array_source<T>{boxes.data(), n});
   } else {
     t.domain = reduce_domain<T>(exec, prims);
     t.timings.bounds = ms_since(clock);
-    if (opt.morton_bits == 30)
-      build_bvh_bits<30>(exec, prims, opt, t, clock);
-    else
-      build_bvh_bits<63>(exec, prims, opt, t, clock);
+    build_from(prims);
   }
   // The stages are timed back to back, so the total is their sum.
   t.timings.total = t.timings.bounds + t.timings.morton + t.timings.sort + t.timings.build + t.timings.boxes;

@@ -176,6 +176,16 @@ ZORDER_HD_ALWAYS void store_codes_x4(__m128i x, __m128i y, __m128i z, morton_cod
   }
 }
 
+// The element function over rows [b, e): the vector passes' head and tail.
+template <int Bits, class T>
+inline void morton_encode_rows_scalar(const T* lo, const T* hi, std::int64_t stride, std::int64_t b, std::int64_t e,
+                                      const morton_domain<T>& d, morton_code_t<Bits>* codes) {
+  for (std::int64_t i = b; i < e; ++i) {
+    const T *l = lo + stride * i, *u = hi + stride * i;
+    codes[i] = morton_encode<Bits>(centre(aabb<T>{{l[0], l[1], l[2]}, {u[0], u[1], u[2]}}), d);
+  }
+}
+
 // codes[i] = morton_encode<Bits>(centre(box i), d) for i in [b, e), box i
 // being rows lo + stride*i (lower corner) and hi + stride*i (upper corner)
 // of the n primitives (lo == hi for points).
@@ -201,10 +211,7 @@ inline void morton_encode_rows(const float* lo, const float* hi, std::int64_t st
     _MM_TRANSPOSE4_PS(q[0], q[1], q[2], q[3]);  // q[0] = the x of primitives i..i+3, q[1] y, q[2] z
     store_codes_x4<Bits>(_mm_cvttps_epi32(q[0]), _mm_cvttps_epi32(q[1]), _mm_cvttps_epi32(q[2]), codes + i);
   }
-  for (; i < e; ++i) {
-    const float *l = lo + stride * i, *u = hi + stride * i;
-    codes[i] = morton_encode<Bits>(centre(aabb<float>{{l[0], l[1], l[2]}, {u[0], u[1], u[2]}}), d);
-  }
+  morton_encode_rows_scalar<Bits>(lo, hi, stride, i, e, d, codes);
 }
 
 template <int Bits>
@@ -237,10 +244,7 @@ inline void morton_encode_rows(const double* lo, const double* hi, std::int64_t 
     store_codes_x4<Bits>(_mm_unpacklo_epi64(qx[0], qx[1]), _mm_unpacklo_epi64(qy[0], qy[1]),
                          _mm_unpacklo_epi64(qz[0], qz[1]), codes + i);
   }
-  for (; i < e; ++i) {
-    const double *l = lo + stride * i, *u = hi + stride * i;
-    codes[i] = morton_encode<Bits>(centre(aabb<double>{{l[0], l[1], l[2]}, {u[0], u[1], u[2]}}), d);
-  }
+  morton_encode_rows_scalar<Bits>(lo, hi, stride, i, e, d, codes);
 }
 
 }  // namespace detail
