@@ -111,7 +111,9 @@ namespace exec {
 
 // The bottom-up pass's visit counter on the GPU: every counter is shared.
 struct device_visit {
-  ZORDER_HD std::uint32_t operator()(std::uint32_t* counter) const { return zorder::detail::visit_acq_rel(counter); }
+  ZORDER_HD std::uint32_t operator()(std::uint32_t* counter, bool /*from_left*/) const {
+    return zorder::detail::visit_acq_rel(counter);
+  }
 };
 
 

@@ -96,9 +96,10 @@ ZORDER_HD void flag_shared_splits(std::int64_t b, const morton_code_t<Bits>* cod
 // node n-1+i, then walk towards the root, building each node it is the second
 // to reach. `visits` holds n-1 counters, zero on entry (the top bit may carry a
 // backend's flag, see exec/cpu.hpp), `ends` 2(n-1) scratch slots (no
-// initialisation needed); both are indexed by split position. `visit(counter)`
-// increments a counter and returns its previous value (atomic_visit, or a
-// backend's cheaper equivalent where no other task touches that counter).
+// initialisation needed); both are indexed by split position.
+// `visit(counter, from_left)` increments a counter and returns its previous
+// value (atomic_visit, or a backend's cheaper equivalent where no other task
+// touches that counter; from_left: we are the node's left child).
 // Writes children[2p], children[2p+1] and the box of every internal node p,
 // parent[] of every node but the root (the caller sets parent[0] = -1), and
 // where non-null the range [range_first[p], range_last[p]] and prefix length
@@ -132,11 +133,10 @@ ZORDER_HD void build_agglomerative_leaf(std::int64_t i, const Source& prims, con
     // and, if we are second, makes the sibling's slot and box visible here.
     const std::int64_t g = left ? r : l - 1;
     ends[2 * g + (left ? 0 : 1)] = index_t(left ? l : r);
-    if (visit(&visits[g]) == 0) return;  // first: sibling unfinished
-    if (left)
-      r = ends[2 * g + 1];
-    else
-      l = ends[2 * g];
+    if (visit(&visits[g], left) == 0) return;  // first: sibling unfinished
+    const std::int64_t other = ends[2 * g + (left ? 1 : 0)];
+    r = left ? other : r;
+    l = left ? l : other;
 
     // The parent covers [l, r] split at g; its children in Karras's layout,
     // and its own index from its direction towards its parent.
@@ -149,7 +149,7 @@ ZORDER_HD void build_agglomerative_leaf(std::int64_t i, const Source& prims, con
     parent[lc] = p;
     parent[rc] = p;
     // Merge in child order (left, right), not arrival order (boxes.hpp).
-    box = lc == node ? merge(box, detail::load_box(lower, upper, rc)) : merge(detail::load_box(lower, upper, lc), box);
+    box = merge(detail::load_box(lower, upper, lc), detail::load_box(lower, upper, rc));
     detail::store_box(lower, upper, p, box);
     if (range_first) range_first[p] = index_t(l);
     if (range_last) range_last[p] = index_t(r);

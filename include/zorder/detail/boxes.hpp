@@ -34,14 +34,17 @@ ZORDER_HD aabb<T> load_box(const T* lower, const T* upper, std::int64_t node) {
 
 // The visit counter every backend can use: an acquire-release increment.
 struct atomic_visit {
-  ZORDER_HD std::uint32_t operator()(std::uint32_t* counter) const { return detail::visit_acq_rel(counter); }
+  ZORDER_HD std::uint32_t operator()(std::uint32_t* counter, bool /*from_left*/) const {
+    return detail::visit_acq_rel(counter);
+  }
 };
 
 // Element function for sorted leaf i: store its primitive's box at node n-1+i,
 // then walk towards the root. `visits` holds n-1 counters prepared by the
-// backend's bottom-up primitive; `visit(counter)` increments one and returns
-// its previous value (atomic_visit, or a backend's cheaper equivalent where it
-// can prove that no other task touches that counter — exec/cpu.hpp).
+// backend's bottom-up primitive; `visit(counter, from_left)` increments one and
+// returns its previous value (atomic_visit, or a backend's cheaper equivalent
+// where it can prove that no other task touches that counter, which may answer
+// from the side the task arrives from — exec/cpu.hpp).
 template <class T, class Source, class Visit = atomic_visit>
 ZORDER_HD void propagate_boxes(std::int64_t i, const Source& prims, std::int64_t n,
                                const index_t* order, const index_t* children,
@@ -56,8 +59,8 @@ ZORDER_HD void propagate_boxes(std::int64_t i, const Source& prims, std::int64_t
     // atomic.hpp). Our box for `node` is published by it; if we are second,
     // the sibling's box stored before the other task's increment is visible
     // to the load below.
-    if (visit(&visits[p]) == 0) return;  // first: sibling unfinished
     const index_t l = children[2 * p], r = children[2 * p + 1];
+    if (visit(&visits[p], l == node) == 0) return;  // first: sibling unfinished
     // Merge in child order (left, right), not arrival order, so the result is
     // bit-identical whichever task arrives second (min/max of -0.0 and +0.0
     // depend on argument order).

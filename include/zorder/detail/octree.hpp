@@ -105,31 +105,42 @@ ZORDER_HD void octree_cell_box(std::uint64_t prefix, int level, const morton_dom
 
 // Steps 5 and 6 bottom-up (Apetrei 2014, detail/agglomerative.hpp): task i of
 // m walks from leaf i towards the root and builds every internal node it is
-// the second to reach, writing the same range, split, prefix length and
-// counts as octree_radix_node. `visits` holds m-1 counters (zero, but for a
-// backend's flag bit), `ends` 2(m-1) scratch slots, both by split position.
+// the second to reach: its range, split and prefix length (Figure 4's, by
+// Karras index) and the octree node count of the edge above it, known once
+// the node's own direction is (a node's parent prefix length is the larger
+// of the two across its range's ends; a leaf's, of its two neighbours').
+// `visits` holds m-1 counters (zero, but for a backend's flag bit), `ends`
+// 2(m-1) scratch slots, both by split position.
+// `adj`, where given (base + adjacent_pad of the adjacent_prefix_byte array
+// over the cells), supplies the prefix lengths in place of the codes.
 template <int Bits, class Visit = atomic_visit>
 ZORDER_HD void octree_radix_leaf(std::int64_t i, const morton_code_t<Bits>* cell_code, std::int64_t m,
                                  int max_level, std::uint32_t* visits, index_t* ends, index_t* range_first,
                                  index_t* range_last, index_t* split, std::int32_t* node_delta, index_t* count,
-                                 Visit visit = {}) {
+                                 Visit visit = {}, const std::uint8_t* adj = nullptr) {
   const detail::prefix_length<Bits> delta{cell_code, m};
+  // The prefix lengths across a range's first and last key: from the adjacent
+  // prefix bytes where the backend builds them (as Apetrei's BVH pass), else
+  // from the codes.
+  auto across_first = [&](std::int64_t l) { return adj ? int(adj[l - 1]) - 1 : delta(l, l - 1); };
+  auto across_last = [&](std::int64_t r) { return adj ? int(adj[r]) - 1 : delta(r, r + 1); };
   std::int64_t l = i, r = i;
-  int dl = delta(l, l - 1), dr = delta(r, r + 1);  // the prefix lengths across the range's two ends
+  int dl = across_first(l), dr = across_last(r);
   count[m - 1 + i] = index_t(max_level - detail::floor_div3(m == 1 ? -3 : (dr > dl ? dr : dl)));
   while (l > 0 || r < m - 1) {
     const bool left = dr > dl;  // the parent splits at r (we are its left child), else at l-1
     const std::int64_t g = left ? r : l - 1;
     const int dg = left ? dr : dl;  // the parent's prefix length
     ends[2 * g + (left ? 0 : 1)] = index_t(left ? l : r);
-    if (visit(&visits[g]) == 0) return;
-    if (left) {
-      r = ends[2 * g + 1];
-      dr = delta(r, r + 1);
-    } else {
-      l = ends[2 * g];
-      dl = delta(l, l - 1);
-    }
+    if (visit(&visits[g], left) == 0) return;
+    // The sibling's far end, and the prefix length across it (selects, not a
+    // branch: the side is a coin toss per step).
+    const std::int64_t other = ends[2 * g + (left ? 1 : 0)];
+    const int d_other = left ? across_last(other) : across_first(other);
+    r = left ? other : r;
+    dr = left ? d_other : dr;
+    l = left ? l : other;
+    dl = left ? dl : d_other;
     const bool pleft = dr > dl;
     const std::int64_t p = pleft ? r : l;  // Karras's index; 0 for the root
     range_first[p] = index_t(l);

@@ -48,6 +48,13 @@ inline void chunk(std::int64_t n, int p, int t, std::int64_t& begin, std::int64_
 }
 
 // f(i) for every i in [0, n).
+//
+// Every parallel loop here hands each thread its own copy of the task
+// (firstprivate): the shared one's address escapes into the parallel region,
+// and a task that stores bytes (which may alias anything) or runs an atomic
+// would then reload each captured pointer from it on every element. Measured
+// on the dragon's octree (one process): the adjacent-prefix-byte pass and
+// Apetrei's pass together 0.7-0.8x the time with private copies.
 template <class F>
 void for_each(const cpu& c, std::int64_t n, F f) {
   const int p = thread_count(c);
@@ -55,7 +62,7 @@ void for_each(const cpu& c, std::int64_t n, F f) {
     for (std::int64_t i = 0; i < n; ++i) f(i);
     return;
   }
-#pragma omp parallel for num_threads(p) schedule(static)
+#pragma omp parallel for num_threads(p) schedule(static) firstprivate(f)
   for (std::int64_t i = 0; i < n; ++i) f(i);
 }
 
@@ -67,13 +74,12 @@ template <class F>
 void for_each_block(const cpu& c, std::int64_t n, std::int64_t block, F f) {
   const std::int64_t blocks = (n + block - 1) / block;
   const int p = thread_count(c);
-  auto one = [&](std::int64_t k) { f(k * block, std::min(n, (k + 1) * block)); };
   if (p == 1 || n < 2048) {
-    for (std::int64_t k = 0; k < blocks; ++k) one(k);
+    for (std::int64_t k = 0; k < blocks; ++k) f(k * block, std::min(n, (k + 1) * block));
     return;
   }
-#pragma omp parallel for num_threads(p) schedule(static)
-  for (std::int64_t k = 0; k < blocks; ++k) one(k);
+#pragma omp parallel for num_threads(p) schedule(static) firstprivate(f)
+  for (std::int64_t k = 0; k < blocks; ++k) f(k * block, std::min(n, (k + 1) * block));
 }
 
 // f(i) for each of a few (m) large tasks, in parallel however few they are.
@@ -84,7 +90,7 @@ void for_each_task(const cpu& c, std::int64_t m, F f) {
     for (std::int64_t i = 0; i < m; ++i) f(i);
     return;
   }
-#pragma omp parallel for num_threads(p) schedule(dynamic, 1)
+#pragma omp parallel for num_threads(p) schedule(dynamic, 1) firstprivate(f)
   for (std::int64_t i = 0; i < m; ++i) f(i);
 }
 
@@ -101,7 +107,7 @@ void for_each_uneven_tid(const cpu& c, std::int64_t n, F f) {
     for (std::int64_t i = 0; i < n; ++i) f(i, 0);
     return;
   }
-#pragma omp parallel for num_threads(p) schedule(dynamic, 64)
+#pragma omp parallel for num_threads(p) schedule(dynamic, 64) firstprivate(f)
   for (std::int64_t i = 0; i < n; ++i) f(i, thread_id());
 }
 
@@ -109,7 +115,7 @@ void for_each_uneven_tid(const cpu& c, std::int64_t n, F f) {
 // the same as for_each's when every task writes only its own output.
 template <class F>
 void for_each_uneven(const cpu& c, std::int64_t n, F f) {
-  for_each_uneven_tid(c, n, [&](std::int64_t i, int) { f(i); });
+  for_each_uneven_tid(c, n, [f](std::int64_t i, int) { f(i); });
 }
 
 // combine(... combine(combine(init, map(0)), map(1)) ...) with per-thread
@@ -184,7 +190,8 @@ Out exclusive_scan(const cpu& c, const In* in, Out* out, std::int64_t n) {
 
 // ---------------------------------------------------------------------------
 // Bottom-up passes (the BVH boxes, later refit): f(i, visit) for every leaf i,
-// where `visit(counter)` is the node visit counter of Karras 2012 section 4.
+// where `visit(counter, from_left)` is the node visit counter of Karras 2012
+// section 4 (from_left: the task arrives from the node's left child).
 //
 // The paper remarks that global atomics can be replaced by cheaper ones
 // "whenever we detect that all the leaves covered by a given internal node are
@@ -198,14 +205,21 @@ Out exclusive_scan(const cpu& c, const In* in, Out* out, std::int64_t n) {
 // leaves at each batch boundary: at most (threads - 1) root paths. They are
 // flagged in their counter's top bit before the pass and keep the
 // acquire-release atomic. With one thread nothing is shared.
+//
+// An unshared node needs no count at all: its batch runs its leaves in
+// increasing order, so every leaf of its left subtree finishes before any leaf
+// of its right subtree starts — the task from the left child always arrives
+// first, the one from the right child second. cpu_visit answers from that
+// alone, with no store (and the slot a right child would leave for its
+// sibling is never read). Measured on the dragon (Apetrei's pass, one
+// process): 0.91-0.98x the time of counting.
 inline constexpr std::uint32_t shared_visit_bit = 0x80000000u;
 
 struct cpu_visit {
-  std::uint32_t operator()(std::uint32_t* counter) const {
+  std::uint32_t operator()(std::uint32_t* counter, bool from_left) const {
     const std::uint32_t v = __atomic_load_n(counter, __ATOMIC_RELAXED);  // the flag never changes
     if (v & shared_visit_bit) return __atomic_fetch_add(counter, 1u, __ATOMIC_ACQ_REL) & ~shared_visit_bit;
-    __atomic_store_n(counter, v + 1, __ATOMIC_RELAXED);  // only this thread ever touches it
-    return v;
+    return from_left ? 0u : 1u;  // only this batch reaches it, left subtree first: nothing to count
   }
 };
 
@@ -239,7 +253,11 @@ void for_each_bottom_up_flagged(const cpu& c, std::int64_t n, std::uint32_t* vis
   auto batch = [&](int t) {
     std::int64_t b, e;
     chunk(n, p, t, b, e);
-    for (std::int64_t i = b; i < e; ++i) f(i, cpu_visit{});
+    // A private copy: the shared one's address escapes into the parallel
+    // region, so after each atomic of a shared counter the compiler would
+    // reload every captured pointer from it.
+    const F task = f;
+    for (std::int64_t i = b; i < e; ++i) task(i, cpu_visit{});
   };
   if (p == 1) {
     batch(0);
