@@ -37,6 +37,27 @@
 #define ZORDER_LAMBDA [=]
 #endif
 
+// x86 SIMD in the CPU backend, decided here once. Every x86-64 CPU has SSE2,
+// so neither needs a run-time choice (the AVX2 kernels do: ZORDER_CPU_AVX2,
+// detail/traverse.hpp).
+//   ZORDER_HOST_SSE2  wherever code is compiled for a CPU, nvcc's host pass
+//                     included: the radix tree's byte scans, the ray and
+//                     query kernels (the device pass keeps the scalar forms).
+//   ZORDER_CPU_SSE2   in a plain C++ compiler only, not under nvcc at all: the
+//                     input passes (morton, bounds), templates whose host and
+//                     device instantiations nvcc must see alike.
+#if defined(__SSE2__) && !defined(__CUDA_ARCH__)
+#include <emmintrin.h>
+#define ZORDER_HOST_SSE2 1
+#else
+#define ZORDER_HOST_SSE2 0
+#endif
+#if defined(__SSE2__) && !defined(__CUDACC__)
+#define ZORDER_CPU_SSE2 1
+#else
+#define ZORDER_CPU_SSE2 0
+#endif
+
 namespace zorder {
 
 // Node and primitive indices are int32 (as in the Python contract). A tree of

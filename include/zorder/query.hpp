@@ -634,7 +634,7 @@ inline constexpr std::int64_t pair_rank_row = 16;
 
 // Store the pair (i, j) at out[0], out[1].
 inline void store_pair(index_t* out, index_t i, index_t j) {
-#if ZORDER_RAY_SSE  // x86: little-endian, one 8-byte store
+#if ZORDER_HOST_SSE2  // x86: little-endian, one 8-byte store
   const std::uint64_t w = std::uint64_t(std::uint32_t(i)) | std::uint64_t(std::uint32_t(j)) << 32;
   std::memcpy(out, &w, sizeof w);
 #else
@@ -647,7 +647,7 @@ inline void store_pair(index_t* out, index_t i, index_t j) {
 // ascending j to out: each j goes to the slot of its rank. js may be read up
 // to seven entries past k (masked).
 inline void rank_row(const index_t* js, std::int64_t k, index_t i, index_t* out) {
-#if ZORDER_RAY_SSE
+#if ZORDER_HOST_SSE2
   // rank = the number of lanes with js[q] < js[e], summed as -1s in four
   // lanes; lanes at or past k masked off.
   __m128i valid[pair_rank_row / 4];

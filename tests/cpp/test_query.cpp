@@ -583,7 +583,7 @@ void check_pairs_brute(const std::vector<T>& lo, const std::vector<T>& hi, std::
 TEST(QueryOverlap, ReportsTheBroadPhaseKernels) {
 #if ZORDER_CPU_AVX2
   std::printf("broad phase float kernels: %s\n", detail::cpu_has_avx2() ? "AVX2 (and SSE2 checked)" : "SSE2 (no AVX2 on this CPU)");
-#elif ZORDER_RAY_SSE
+#elif ZORDER_HOST_SSE2
   std::printf("broad phase float kernels: SSE2 (AVX2 not compiled)\n");
 #else
   std::printf("broad phase float kernels: scalar\n");

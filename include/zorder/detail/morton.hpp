@@ -17,17 +17,6 @@
 #include <algorithm>
 #include <cstdint>
 
-// SSE2 builds of the CPU's input passes (the morton pass here, the bounds pass
-// in bvh.hpp): every x86-64 CPU has SSE2, so no run-time choice is needed.
-// Not under nvcc at all (so its host and device passes see the same code),
-// where the scalar element functions serve both.
-#if defined(__SSE2__) && !defined(__CUDACC__)
-#include <emmintrin.h>
-#define ZORDER_CPU_SSE2 1
-#else
-#define ZORDER_CPU_SSE2 0
-#endif
-
 #include "zorder/config.hpp"
 #include "zorder/types.hpp"
 

@@ -15,13 +15,6 @@
 #include "zorder/detail/bits.hpp"
 #include "zorder/detail/morton.hpp"
 
-#if defined(__SSE2__) && !defined(__CUDA_ARCH__)
-#include <emmintrin.h>
-#define ZORDER_RADIX_SSE2 1
-#else
-#define ZORDER_RADIX_SSE2 0
-#endif
-
 namespace zorder {
 
 // Tuning of the range search of Figure 4, lines 5-8 (the output does not
@@ -228,7 +221,7 @@ ZORDER_HD int argmin_scalar(const std::uint8_t* p, int len) {
 
 // scan_up, scan_down, argmin_bytes: the SSE2 forms on x86 CPUs (16 bytes per
 // compare), the scalar forms elsewhere (nvcc, other CPUs).
-#if ZORDER_RADIX_SSE2
+#if ZORDER_HOST_SSE2
 // Bytes hold 0..96 (delta + 1 <= 63 + 32 + 1), so signed compares are exact.
 inline int scan_up(const std::uint8_t* p, int t) {
   const __m128i tt = _mm_set1_epi8(char(t));
@@ -290,7 +283,7 @@ ZORDER_HD void build_radix_node_scan(std::int64_t i, const std::uint8_t* adj, co
   const bool up = a_next > a_prev;
   std::int64_t lo, gamma;
   int l;
-#if ZORDER_RADIX_SSE2
+#if ZORDER_HOST_SSE2
   // Ranges of up to 15 keys past i (most nodes) in one 16-byte load per
   // side, without a branch on the direction (it is a coin toss per node, so
   // a branch would mispredict half the time): scan both sides, select.

@@ -23,19 +23,14 @@
 #include <cstdint>
 #include <type_traits>
 
-#if defined(__SSE2__) && !defined(__CUDA_ARCH__)
-#include <emmintrin.h>
-#define ZORDER_RAY_SSE 1
-#else
-#define ZORDER_RAY_SSE 0
-#endif
+#include "zorder/config.hpp"
 
 // AVX2 builds of CPU kernels (the broad phase's 8-float compares, the ray
 // groups), for x86 CPUs that have it, chosen at run time (cpu_has_avx2): the
 // library is built without -march, so these functions carry their own target
 // attribute and the SSE2 / scalar paths stay. Not under nvcc (its host pass
 // keeps the SSE2 path).
-#if ZORDER_RAY_SSE && !defined(__CUDACC__) && (defined(__x86_64__) || defined(__i386__)) && \
+#if ZORDER_HOST_SSE2 && !defined(__CUDACC__) && (defined(__x86_64__) || defined(__i386__)) && \
     (defined(__GNUC__) || defined(__clang__))
 #include <immintrin.h>
 #define ZORDER_CPU_AVX2 1
@@ -43,7 +38,6 @@
 #define ZORDER_CPU_AVX2 0
 #endif
 
-#include "zorder/config.hpp"
 #include "zorder/detail/atomic.hpp"
 #include "zorder/detail/bits.hpp"
 #include "zorder/detail/geometry.hpp"
@@ -316,7 +310,7 @@ struct knn_small_set {
   // The worst candidate of a full buffer: the largest d2, among equal d2 the
   // largest index (candidate order).
   ZORDER_HD void find_worst() {
-#if ZORDER_RAY_SSE
+#if ZORDER_HOST_SSE2
     __m128d w = _mm_load_pd(d2);
     for (int i = 2; i < N; i += 2) w = _mm_max_pd(w, _mm_load_pd(d2 + i));
     w = _mm_max_pd(w, _mm_unpackhi_pd(w, w));
@@ -593,7 +587,7 @@ ZORDER_HD void knn_pack_fill(const tree_view<T>& t, std::int64_t i, const index_
 // max(m, 0) are maxpd with box_dist2's NaN behaviour — the second operand —
 // and the sum is (dx^2 + dy^2) + dz^2 as there), so both paths agree bit for
 // bit with box_dist2.
-#if ZORDER_RAY_SSE
+#if ZORDER_HOST_SSE2
 inline void knn_pack_lanes(__m128d lo, __m128d hi, __m128d qa, __m128d& d2) {
   const __m128d m = _mm_max_pd(_mm_sub_pd(lo, qa), _mm_sub_pd(qa, hi));  // below > above ? below : above
   const __m128d d = _mm_max_pd(m, _mm_setzero_pd());                     // m > 0 ? m : 0
@@ -604,7 +598,7 @@ inline void knn_pack_lanes(__m128d lo, __m128d hi, __m128d qa, __m128d& d2) {
 template <class T>
 ZORDER_HD void knn_pack_dist2(const knn_pack_node<T>& r, const vec3<double>& q, double out[2]) {
   const double qs[3] = {q.x, q.y, q.z};
-#if ZORDER_RAY_SSE
+#if ZORDER_HOST_SSE2
   __m128d d2 = _mm_setzero_pd();
   for (int a = 0; a < 3; ++a) {
     __m128d lo, hi;
@@ -1098,7 +1092,7 @@ inline bool cpu_has_avx2() {
 }
 #endif
 
-#if ZORDER_RAY_SSE
+#if ZORDER_HOST_SSE2
 // The CPU's float kernels of the broad phase, written once over a lane
 // width: `touching` tests one box (its six bounds broadcast) against the
 // `width` SoA leaf boxes from p on and returns the lanes it touches, 4 per
@@ -1219,7 +1213,7 @@ __attribute__((target("avx2"), flatten)) void overlap_within_run_avx2(const leaf
   overlap_within_run_lanes<avx2_lanes>(s, f, l, visit);
 }
 #endif
-#endif  // ZORDER_RAY_SSE
+#endif  // ZORDER_HOST_SSE2
 
 // Every overlapping pair (pa, pb), pa in [fa, la] under node a, pb in
 // [fb, lb] under node b (both runs at most 64 leaves), in ascending pa, then
@@ -1229,7 +1223,7 @@ template <class T, class Visit>
 ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::int64_t a, std::int64_t fa,
                             std::int64_t la, std::int64_t b, std::int64_t fb, std::int64_t lb, Visit& visit) {
   const T *alo = t.lower + 3 * a, *ahi = t.upper + 3 * a, *blo = t.lower + 3 * b, *bhi = t.upper + 3 * b;
-#if ZORDER_RAY_SSE
+#if ZORDER_HOST_SSE2
   if constexpr (std::is_same_v<T, float>) {
 #if ZORDER_CPU_AVX2
     if (s.avx2) {
@@ -1265,7 +1259,7 @@ ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::in
 // Every overlapping pair (pa, pb), f <= pa < pb <= l.
 template <class T, class Visit>
 ZORDER_HD void overlap_within_run(const leaf_soa<T>& s, std::int64_t f, std::int64_t l, Visit& visit) {
-#if ZORDER_RAY_SSE
+#if ZORDER_HOST_SSE2
   if constexpr (std::is_same_v<T, float>) {
 #if ZORDER_CPU_AVX2
     if (s.avx2) {
@@ -1658,7 +1652,7 @@ ZORDER_HD bool ray_block_lane(const ray_data<T>& r, const ray_block<T>& b, int l
 template <class T>
 ZORDER_HD int ray_block_hits(const ray_data<T>& r, const ray_block<T>& b, int cnt, T tmax,
                              tri_hit<T> h[ray_leaf_size]) {
-#if ZORDER_RAY_SSE
+#if ZORDER_HOST_SSE2
   if constexpr (std::is_same_v<T, float>) {
     const int active = (1 << cnt) - 1;
     const __m128 ox = _mm_set1_ps(r.org[r.kx]), oy = _mm_set1_ps(r.org[r.ky]), oz = _mm_set1_ps(r.org[r.kz]);
@@ -1720,7 +1714,7 @@ ZORDER_HD T widen(T best) {
 template <class T>
 ZORDER_HD void ray_node_boxes(const ray_data<T>& r, const ray_node<T>& nd, T tmax, T tn[ray_slots],
                               bool hit[ray_slots]) {
-#if ZORDER_RAY_SSE
+#if ZORDER_HOST_SSE2
   if constexpr (std::is_same_v<T, float>) {
     const __m128 scale = _mm_set1_ps(slab_far_scale<float>());
     __m128 tnear = _mm_set1_ps(r.tmin), tfar = _mm_set1_ps(tmax);
