@@ -121,13 +121,18 @@ zorder::octree<T> octree(DedupRunner& dedup_run, Runner& run, const zorder::mort
   index_t* cn = cnt.data();
   std::uint32_t* vis = visits.data();
   index_t* end = ends.data();
+  const std::int64_t na = m - 1 + 2 * zorder::adjacent_pad;  // the adjacent prefix bytes, as octree.hpp on the CPU
+  buffer<std::uint8_t> adj_buf{static_cast<std::size_t>(na)};
+  std::uint8_t* base = adj_buf.data();
+  run.kernel(na, [=](std::int64_t q) { zorder::detail::adjacent_prefix_byte<Bits>(q, cc, m, base); });
+  const std::uint8_t* adj = base + zorder::adjacent_pad;
   bottom_up(
       run, m, vis,
       [=](std::int64_t b, std::uint32_t* v) {
         zorder::flag_shared_splits<Bits>(b, cc, m, v, zorder::exec::shared_visit_bit);
       },
       [=](std::int64_t i, auto visit) {
-        zorder::octree_radix_leaf<Bits>(i, cc, m, L, vis, end, rf, rl, rs, rd, cn, visit);
+        zorder::octree_radix_leaf<Bits>(i, cc, m, L, vis, end, rf, rl, rs, rd, cn, visit, adj);
       });
 
   buffer<std::int64_t> off(static_cast<std::size_t>(nr));
