@@ -72,20 +72,43 @@ full_tree<Bits> build_full(const std::vector<morton_code_t<Bits>>& k, int thread
 
 }  // namespace
 
-// The byte-scan helpers: the SSE2 forms (where compiled) equal the scalar
-// ones on random bytes, every threshold and every length.
-TEST(RadixTreeScan, HelpersAgreeWithScalar) {
+// The byte-scan helpers. The SSE2 forms (where compiled) are unbounded: on
+// random bytes between zero padding, against plain loops, every threshold,
+// start and skip, ranges far past 16 bytes. The scalar forms stop after
+// scan_window bytes.
+TEST(RadixTreeScan, HelpersAgreeWithLoops) {
   std::mt19937 rng(5);
-  std::vector<std::uint8_t> buf(4 * scan_window + 64);
   for (int round = 0; round < 2000; ++round) {
-    const int hi = 1 + int(rng() % 97);
-    for (auto& v : buf) v = std::uint8_t(rng() % std::uint32_t(hi));
-    const std::uint8_t* mid = buf.data() + 2 * scan_window;
+    const int len = 1 + int(rng() % 600);
+    std::vector<std::uint8_t> buf(std::size_t(len) + 2 * adjacent_pad, 0);  // zero padding both sides
+    const int hi = 1 + int(rng() % 96);
+    for (int k = 0; k < len; ++k) buf[std::size_t(adjacent_pad + k)] = std::uint8_t(1 + rng() % std::uint32_t(hi));
+    const std::uint8_t* a = buf.data() + adjacent_pad;
+    const int at = int(rng() % std::uint32_t(len));
+    const std::uint8_t* mid = a + at;
     const int t = int(rng() % 98);
-    EXPECT_EQ(detail::scan_up(mid, t), detail::scan_up_scalar(mid, t)) << "t " << t;
-    EXPECT_EQ(detail::scan_down(mid, t), detail::scan_down_scalar(mid, t)) << "t " << t;
-    const int len = 1 + int(rng() % scan_window);
-    EXPECT_EQ(detail::argmin_bytes(mid, len), detail::argmin_scalar(mid, len)) << "len " << len;
+    std::int64_t up = 0, down = 0;
+    while (mid[up] > t) ++up;
+    while (mid[-down - 1] > t) ++down;
+    int up_s = -1, down_s = -1;  // the scalar forms' answers: the same within scan_window
+    if (up < scan_window) up_s = int(up);
+    if (down < scan_window) down_s = int(down);
+    EXPECT_EQ(detail::scan_up_scalar(mid, t), up_s);
+    EXPECT_EQ(detail::scan_down_scalar(mid, t), down_s);
+#if ZORDER_HOST_SSE2
+    EXPECT_EQ(detail::scan_up(mid, t), up) << "t " << t;
+    EXPECT_EQ(detail::scan_down(mid, t), down) << "t " << t;
+    if (up >= 16) {
+      EXPECT_EQ(detail::scan_up(mid, t, 16), up);
+    }
+    if (down >= 16) {
+      EXPECT_EQ(detail::scan_down(mid, t, 16), down);
+    }
+    const int b = mid[0];
+    std::int64_t first = 0;
+    while (a[first] != b) ++first;
+    EXPECT_EQ(detail::find_byte(a, b), first);
+#endif
   }
   // Scalar semantics on a hand-made case: 9 9 3 | 5 at p.
   const std::uint8_t b[] = {0, 9, 3, 9, 9, 5, 4, 7, 2};

@@ -157,30 +157,40 @@ ZORDER_HD void build_radix_node(std::int64_t i, const morton_code_t<Bits>* codes
 // Figure 4 finds each of these by dependent binary-search steps whose
 // branches a CPU cannot predict (about 28 ns per node per thread measured on
 // the dragon). Most internal nodes cover a handful of keys, so here a node
-// scans at most scan_window bytes around i instead — 16 at a time with SSE2,
-// compare, movemask, count trailing zeros — and only nodes with longer ranges
-// (a few percent) fall back to Figure 4's searches. The output is identical
-// (tests/cpp/test_radix_tree.cpp). The GPU keeps Figure 4 as written (one
-// thread per node, no byte array; cuda.cuh).
-inline constexpr int scan_window = 64;  // bytes scanned before falling back; a multiple of 16
+// scans the bytes around i instead, 16 at a time with SSE2 (compare,
+// movemask, count trailing zeros). With SSE2 every node scans, however long
+// its range: the split is then the first byte equal to the node's own
+// adjacent length, delta(lo, hi) + 1, read off the two end codes. That is
+// linear in the range, but a node's delta exceeds its parent's, so a key lies
+// in at most Bits + 33 ranges and the whole pass reads at most ~96 n bytes —
+// in practice far fewer (the dragon: ~12 per key in ranges over 16 keys),
+// from an n-byte array that stays in cache, where the binary searches it
+// replaces cost ~30 scattered code loads per long node (2.6% of the dragon's
+// nodes, measured as a third of the pass). Without SSE2 the scan stops after
+// scan_window bytes and falls back to Figure 4's searches. The output is
+// identical (tests/cpp/test_radix_tree.cpp). The GPU keeps Figure 4 as written
+// (one thread per node, no byte array; cuda.cuh).
+inline constexpr int scan_window = 64;  // bytes scanned before falling back (no SSE2); a multiple of 16
 inline constexpr int adjacent_pad = scan_window;  // zero bytes before adj[0] and after adj[n-2]
 
 namespace detail {
 
 // delta(a, b) for a != b both in [0, n). For 30-bit codes without a branch
 // on duplicates: a fifth of the dragon's adjacent 30-bit codes are equal, at
-// random, so a branch there mispredicts often (x | 1 keeps clz defined; its
-// value is unused when x == 0). 63-bit codes rarely repeat, and there the
-// predicted branch measured faster than the select.
+// random, so a branch there mispredicts often. The augmented key's XOR fits
+// one 64-bit word — the codes' XOR above the indices' — whose leading zeros,
+// less the two unused top bits, are the prefix length either way: one clz.
+// (Two clz and a mask measured 2x slower in the adjacent-byte pass: on x86
+// without LZCNT each is a BSR, whose false dependency on its destination
+// register chained the iterations.) 63-bit codes rarely repeat, and there the
+// predicted branch measured faster than any select.
 template <int Bits>
 ZORDER_HD int prefix_length_select(const morton_code_t<Bits>* codes, std::int64_t a, std::int64_t b) {
   using code_t = morton_code_t<Bits>;
   const code_t x = codes[a] ^ codes[b];
   if constexpr (Bits == 30) {
-    const int d_code = clz(static_cast<code_t>(x | 1u)) - prefix_length<Bits>::unused;
-    const int d_index = Bits + clz(static_cast<std::uint32_t>(a ^ b));
-    const int same = -int(x == 0);  // all ones for duplicates: a mask, so that GCC keeps no branch
-    return (d_code & ~same) | (d_index & same);
+    const std::uint64_t augmented = (std::uint64_t(x) << 32) | static_cast<std::uint32_t>(a ^ b);  // never 0
+    return clz(augmented) - prefix_length<Bits>::unused;
   } else {
     if (x != 0) return clz(x) - prefix_length<Bits>::unused;
     return Bits + clz(static_cast<std::uint32_t>(a ^ b));
@@ -196,8 +206,43 @@ ZORDER_HD void adjacent_prefix_byte(std::int64_t k, const morton_code_t<Bits>* c
   base[k] = (i >= 0 && i < n - 1) ? std::uint8_t(prefix_length_select<Bits>(codes, i, i + 1) + 1) : std::uint8_t(0);
 }
 
-// How many bytes p[0], p[1], ... exceed t before the first <= t; -1 if none
-// of the first scan_window does. Scalar and SSE2 forms agree (tested).
+#if ZORDER_HOST_SSE2
+// The SSE2 scans (16 bytes per compare; bytes hold 0..96, delta + 1 <= 63 +
+// 32 + 1, so signed compares are exact). Unbounded, for a range of any
+// length: they stop at the zero padding at the latest (every threshold is
+// >= 0). `from`, a multiple of 16, skips bytes already known to hold none.
+// How many bytes p[0], p[1], ... exceed t before the first <= t:
+inline std::int64_t scan_up(const std::uint8_t* p, int t, std::int64_t from = 0) {
+  const __m128i tt = _mm_set1_epi8(char(t));
+  for (std::int64_t c = from;; c += 16) {
+    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p + c));
+    const unsigned m = ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(v, tt))) & 0xffffu;
+    if (m) return c + __builtin_ctz(m);
+  }
+}
+// How many bytes p[-1], p[-2], ... exceed t before the first <= t:
+inline std::int64_t scan_down(const std::uint8_t* p, int t, std::int64_t from = 0) {
+  const __m128i tt = _mm_set1_epi8(char(t));
+  for (std::int64_t c = from + 16;; c += 16) {
+    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p - c));
+    const unsigned m = ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(v, tt))) & 0xffffu;
+    if (m) return c - 1 - (31 - __builtin_clz(m));  // the highest such byte, p[-c + bit]
+  }
+}
+// The position of the first byte equal to b (there must be one).
+inline std::int64_t find_byte(const std::uint8_t* p, int b) {
+  const __m128i bb = _mm_set1_epi8(char(b));
+  for (std::int64_t c = 0;; c += 16) {
+    const unsigned e =
+        unsigned(_mm_movemask_epi8(_mm_cmpeq_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p + c)), bb)));
+    if (e) return c + __builtin_ctz(e);
+  }
+}
+#endif
+
+// The scalar scans, bounded (nvcc, CPUs without SSE2). How many bytes p[0],
+// p[1], ... exceed t before the first <= t; -1 if none of the first
+// scan_window does.
 ZORDER_HD int scan_up_scalar(const std::uint8_t* p, int t) {
   for (int c = 0; c < scan_window; ++c)
     if (p[c] <= t) return c;
@@ -219,56 +264,6 @@ ZORDER_HD int argmin_scalar(const std::uint8_t* p, int len) {
   return at;
 }
 
-// scan_up, scan_down, argmin_bytes: the SSE2 forms on x86 CPUs (16 bytes per
-// compare), the scalar forms elsewhere (nvcc, other CPUs).
-#if ZORDER_HOST_SSE2
-// Bytes hold 0..96 (delta + 1 <= 63 + 32 + 1), so signed compares are exact.
-inline int scan_up(const std::uint8_t* p, int t) {
-  const __m128i tt = _mm_set1_epi8(char(t));
-  for (int c = 0; c < scan_window; c += 16) {
-    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p + c));
-    const unsigned m = ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(v, tt))) & 0xffffu;
-    if (m) return c + __builtin_ctz(m);
-  }
-  return -1;
-}
-inline int scan_down(const std::uint8_t* p, int t) {
-  const __m128i tt = _mm_set1_epi8(char(t));
-  for (int c = 16; c <= scan_window; c += 16) {
-    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p - c));
-    const unsigned m = ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(v, tt))) & 0xffffu;
-    if (m) return c - 1 - (31 - __builtin_clz(m));  // the highest such byte, p[-c + bit]
-  }
-  return -1;
-}
-// Reads p[0..round_up(len, 16)); bytes at len and beyond count as 0xff.
-inline int argmin_bytes(const std::uint8_t* p, int len) {
-  const __m128i lane = _mm_setr_epi8(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
-  const __m128i ones = _mm_set1_epi8(char(0xff));
-  const __m128i ll = _mm_set1_epi8(char(len));
-  __m128i mn = ones;
-  for (int c = 0; c < len; c += 16) {
-    const __m128i in = _mm_cmplt_epi8(_mm_add_epi8(lane, _mm_set1_epi8(char(c))), ll);
-    const __m128i v = _mm_or_si128(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p + c)), _mm_andnot_si128(in, ones));
-    mn = _mm_min_epu8(mn, v);
-  }
-  mn = _mm_min_epu8(mn, _mm_srli_si128(mn, 8));
-  mn = _mm_min_epu8(mn, _mm_srli_si128(mn, 4));
-  mn = _mm_min_epu8(mn, _mm_srli_si128(mn, 2));
-  mn = _mm_min_epu8(mn, _mm_srli_si128(mn, 1));
-  const __m128i m = _mm_set1_epi8(char(_mm_cvtsi128_si32(mn) & 0xff));
-  for (int c = 0;; c += 16) {  // the minimum lies in [0, len): found before c reaches len
-    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p + c));
-    const unsigned e = unsigned(_mm_movemask_epi8(_mm_cmpeq_epi8(v, m)));
-    if (e) return c + __builtin_ctz(e);
-  }
-}
-#else
-ZORDER_HD int scan_up(const std::uint8_t* p, int t) { return scan_up_scalar(p, t); }
-ZORDER_HD int scan_down(const std::uint8_t* p, int t) { return scan_down_scalar(p, t); }
-ZORDER_HD int argmin_bytes(const std::uint8_t* p, int len) { return argmin_scalar(p, len); }
-#endif
-
 }  // namespace detail
 
 // Element function: internal node i, the same output as build_radix_node.
@@ -281,8 +276,7 @@ ZORDER_HD void build_radix_node_scan(std::int64_t i, const std::uint8_t* adj, co
                                      std::int32_t* node_delta = nullptr) {
   const int a_next = adj[i], a_prev = adj[i - 1];
   const bool up = a_next > a_prev;
-  std::int64_t lo, gamma;
-  int l;
+  std::int64_t lo, gamma, l;
 #if ZORDER_HOST_SSE2
   // Ranges of up to 15 keys past i (most nodes) in one 16-byte load per
   // side, without a branch on the direction (it is a coin toss per node, so
@@ -298,9 +292,10 @@ ZORDER_HD void build_radix_node_scan(std::int64_t i, const std::uint8_t* adj, co
   const int l_dn = __builtin_clz((m_dn << 16) | 0x8000u);        // bytes above the highest <= t; 16: none
   // Masks, not ?:, which GCC turned back into a branch on the direction.
   const int up_mask = -int(up);
-  l = (l_up & up_mask) | (l_dn & ~up_mask);
-  if (l < 16) {
-    lo = i - (l & ~up_mask);
+  const int l16 = (l_up & up_mask) | (l_dn & ~up_mask);
+  if (l16 < 16) {
+    l = l16;
+    lo = i - (l16 & ~up_mask);
     // The split is the unique position of the range's smallest adjacent
     // length, delta(lo, hi) + 1; read off the codes, then found by one
     // compare (the first match from lo lies in the range: every byte in it
@@ -309,17 +304,25 @@ ZORDER_HD void build_radix_node_scan(std::int64_t i, const std::uint8_t* adj, co
     const unsigned e = unsigned(_mm_movemask_epi8(
         _mm_cmpeq_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(adj + lo)), _mm_set1_epi8(char(dn)))));
     gamma = lo + __builtin_ctz(e);
-  } else
-#endif
+  } else {
+    // Longer: scan on past the first 16 bytes, however far, and find the
+    // split the same way (no searches, so `search` goes unused).
+    (void)search;
+    l = up ? detail::scan_up(adj + i, a_prev, 16) : detail::scan_down(adj + i, a_next, 16);
+    lo = up ? i : i - l;
+    gamma = lo + detail::find_byte(adj + lo, detail::prefix_length_select<Bits>(codes, lo, lo + l) + 1);
+  }
+#else
   {
-    l = up ? detail::scan_up(adj + i, a_prev) : detail::scan_down(adj + i, a_next);
+    l = up ? detail::scan_up_scalar(adj + i, a_prev) : detail::scan_down_scalar(adj + i, a_next);
     if (l < 0) {  // longer than scan_window: Figure 4's searches
       build_radix_node<Bits>(i, codes, n, children, parent, search, range_first, range_last, node_delta);
       return;
     }
     lo = up ? i : i - l;
-    gamma = lo + detail::argmin_bytes(adj + lo, l);
+    gamma = lo + detail::argmin_scalar(adj + lo, int(l));
   }
+#endif
   detail::write_radix_node(i, n, lo, lo + l, gamma, int(adj[gamma]) - 1, children, parent, range_first, range_last,
                            node_delta);
 }
