@@ -162,9 +162,10 @@ ZORDER_HD void build_radix_node(std::int64_t i, const morton_code_t<Bits>* codes
 // its range: the split is then the first byte equal to the node's own
 // adjacent length, delta(lo, hi) + 1, read off the two end codes. That is
 // linear in the range, but a node's delta exceeds its parent's, so a key lies
-// in at most Bits + 33 ranges and the whole pass reads at most ~96 n bytes —
-// in practice far fewer (the dragon: ~12 per key in ranges over 16 keys),
-// from an n-byte array that stays in cache, where the binary searches it
+// in at most Bits + 33 ranges and the whole pass reads at most ~2 x 96 n
+// bytes (the end, then the split) — in practice far fewer (the dragon's ranges
+// of 16 keys or more add up to 19 n), from an n-byte array that stays in
+// cache, where the binary searches it
 // replaces cost ~30 scattered code loads per long node (2.6% of the dragon's
 // nodes, measured as a third of the pass). Without SSE2 the scan stops after
 // scan_window bytes and falls back to Figure 4's searches. The output is
@@ -180,10 +181,10 @@ namespace detail {
 // random, so a branch there mispredicts often. The augmented key's XOR fits
 // one 64-bit word — the codes' XOR above the indices' — whose leading zeros,
 // less the two unused top bits, are the prefix length either way: one clz.
-// (Two clz and a mask measured 2x slower in the adjacent-byte pass: on x86
-// without LZCNT each is a BSR, whose false dependency on its destination
-// register chained the iterations.) 63-bit codes rarely repeat, and there the
-// predicted branch measured faster than any select.
+// (Two clz and a mask made the adjacent-byte pass 1.6x slower, dragon, one
+// thread: on x86 without LZCNT each clz is a BSR and an XOR.) 63-bit codes
+// rarely repeat, and there the predicted branch measured faster than any
+// select.
 template <int Bits>
 ZORDER_HD int prefix_length_select(const morton_code_t<Bits>* codes, std::int64_t a, std::int64_t b) {
   using code_t = morton_code_t<Bits>;
