@@ -315,15 +315,13 @@ morton_domain<T> reduce_domain(const Exec& exec, const Source& prims, aabb<T>* b
   auto combine = ZORDER_LAMBDA(const bounds_acc<T>& a, const bounds_acc<T>& b) {
     return bounds_acc<T>{merge(a.keys, b.keys), a.flags | b.flags};
   };
-  bounds_acc<T> acc = init;
+  auto finish = [&](const bounds_acc<T>& acc) {
+    if (acc.flags) exec::traits<Exec>::throw_first_bad(exec, prims);
+    return make_domain(acc.keys);
+  };
 #if ZORDER_CPU_SSE2
-  constexpr bool sse2_triangles = std::is_same_v<Exec, cpu> && std::is_same_v<Source, triangle_source<float>>;
-#else
-  constexpr bool sse2_triangles = false;
-#endif
-  if (sse2_triangles && boxes) {
-#if ZORDER_CPU_SSE2
-    if constexpr (sse2_triangles) {
+  if constexpr (std::is_same_v<Exec, cpu> && std::is_same_v<Source, triangle_source<float>>) {
+    if (boxes) {
       // Blocks of rows through the SSE2 pass, then their partials folded in
       // block order (so the same for any thread count).
       constexpr std::int64_t block = 2048;
@@ -333,25 +331,24 @@ morton_domain<T> reduce_domain(const Exec& exec, const Source& prims, aabb<T>* b
       exec::for_each_block(exec, n, block, [=](std::int64_t b, std::int64_t e) {
         pp[b / block] = triangle_bounds_sse2(prims, b, e, boxes);
       });
+      bounds_acc<T> acc = init;
       for (const bounds_acc<T>& a : part) acc = combine(acc, a);
+      return finish(acc);
     }
-#endif
-  } else {
-    acc = exec::reduce(
-        exec, prims.size(), init,
-        ZORDER_LAMBDA(std::int64_t i) {
-          // On bad input the keys are garbage, but then we throw below.
-          bounds_acc<T> a;
-          const aabb<T> b = checked_box(prims, i, a.flags);
-          if (boxes) boxes[i] = b;
-          const vec3<T> c = centre(b);
-          a.keys = {c, c};
-          return a;
-        },
-        combine);
   }
-  if (acc.flags) exec::traits<Exec>::throw_first_bad(exec, prims);
-  return make_domain(acc.keys);
+#endif
+  return finish(exec::reduce(
+      exec, prims.size(), init,
+      ZORDER_LAMBDA(std::int64_t i) {
+        // On bad input the keys are garbage, but then we throw below.
+        bounds_acc<T> a;
+        const aabb<T> b = checked_box(prims, i, a.flags);
+        if (boxes) boxes[i] = b;
+        const vec3<T> c = centre(b);
+        a.keys = {c, c};
+        return a;
+      },
+      combine));
 }
 
 // Whether the morton pass runs the CPU's vector loop (morton.hpp,
@@ -421,19 +418,24 @@ struct scans_radix_tree<Exec, std::void_t<decltype(exec::traits<Exec>::scan_radi
 
 // The adjacent prefix lengths of the sorted codes, one byte each with zero
 // padding (adjacent_prefix_byte, radix_tree.hpp), for backends that scan
-// them: the scanning radix tree and Apetrei's direction tests. Elsewhere an
-// empty array. The bytes start at data() + adjacent_pad.
+// them: the scanning radix tree and the bottom-up passes' direction tests.
+// bytes() is adj as the element functions take it (the first byte past the
+// padding), or nullptr on other backends, whose storage stays empty.
+template <class Array>
+struct adjacent_bytes {
+  Array storage;
+  const std::uint8_t* bytes() const { return storage.size() ? storage.data() + adjacent_pad : nullptr; }
+};
 template <int Bits, class Exec>
-typename exec::traits<Exec>::memory::template array<std::uint8_t> adjacent_prefix_bytes(const Exec& exec,
-                                                                                       const morton_code_t<Bits>* k,
-                                                                                       std::int64_t n) {
+adjacent_bytes<typename exec::traits<Exec>::memory::template array<std::uint8_t>> adjacent_prefix_bytes(
+    const Exec& exec, const morton_code_t<Bits>* k, std::int64_t n) {
   const std::int64_t na = scans_radix_tree<Exec>::value ? n - 1 + 2 * adjacent_pad : 0;
   auto adj = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(na));
   if constexpr (scans_radix_tree<Exec>::value) {
     std::uint8_t* base = adj.data();
     exec::for_each(exec, na, ZORDER_LAMBDA(std::int64_t q) { adjacent_prefix_byte<Bits>(q, k, n, base); });
   }
-  return adj;
+  return {std::move(adj)};
 }
 
 // Whether the builder keeps each primitive's box from the bounds pass
@@ -489,8 +491,8 @@ void build_bvh_agglomerative(const Exec& exec, const Source& prims, const bvh_op
   exec::fill(exec, par, 1, index_t(-1));  // the root: internal node 0, or the single leaf when n == 1
   // Backends that scan the radix tree's adjacent prefix bytes (the CPU) take
   // each step's direction from them too (agglomerative.hpp).
-  auto adj_buf = adjacent_prefix_bytes<Bits>(exec, k, n);
-  const std::uint8_t* adj = scans_radix_tree<Exec>::value ? adj_buf.data() + adjacent_pad : nullptr;
+  const auto adj_buf = adjacent_prefix_bytes<Bits>(exec, k, n);
+  const std::uint8_t* adj = adj_buf.bytes();
   exec::for_each_bottom_up_flagged(
       exec, n, vis,
       [=](std::int64_t b, std::uint32_t* v) { flag_shared_splits<Bits>(b, k, n, v, exec::shared_visit_bit); },
@@ -530,8 +532,8 @@ void build_bvh_bits(const Exec& exec, const Source& prims, const bvh_options& op
   index_t* rf = opt.keep_ranges ? t.range_first.data() : nullptr;
   index_t* rl = opt.keep_ranges ? t.range_last.data() : nullptr;
   if constexpr (scans_radix_tree<Exec>::value) {
-    auto adj_buf = adjacent_prefix_bytes<Bits>(exec, k, n);
-    const std::uint8_t* adj = adj_buf.data() + adjacent_pad;
+    const auto adj_buf = adjacent_prefix_bytes<Bits>(exec, k, n);
+    const std::uint8_t* adj = adj_buf.bytes();
     exec::for_each(exec, n - 1, ZORDER_LAMBDA(std::int64_t i) {
       build_radix_node_scan<Bits>(i, adj, k, n, ch, par, search, rf, rl, nd);
     });

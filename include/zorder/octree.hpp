@@ -128,8 +128,8 @@ void build_octree_bits(const Exec& exec, const Source& prims, Tree& t, Clock& cl
     auto ends = exec::make_array<index_t>(exec, static_cast<std::size_t>(2 * (m - 1)));
     std::uint32_t* vis = visits.data();
     index_t* end = ends.data();
-    auto adj_buf = adjacent_prefix_bytes<Bits>(exec, cc, m);
-    const std::uint8_t* adj = scans_radix_tree<Exec>::value ? adj_buf.data() + adjacent_pad : nullptr;
+    const auto adj_buf = adjacent_prefix_bytes<Bits>(exec, cc, m);
+    const std::uint8_t* adj = adj_buf.bytes();
     exec::for_each_bottom_up_flagged(
         exec, m, vis,
         [=](std::int64_t b, std::uint32_t* v) { flag_shared_splits<Bits>(b, cc, m, v, exec::shared_visit_bit); },
