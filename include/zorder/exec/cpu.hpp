@@ -54,12 +54,18 @@ inline void chunk(std::int64_t n, int p, int t, std::int64_t& begin, std::int64_
 // and a task that stores bytes (which may alias anything) or runs an atomic
 // would then reload each captured pointer from it on every element. Measured
 // on the dragon's octree (one process): the adjacent-prefix-byte pass and
-// Apetrei's pass together 0.7-0.8x the time with private copies.
+// Apetrei's pass together 0.7-0.8x the time with private copies. The serial
+// path (one thread, or a short loop) runs a private copy too, for the same
+// reason: f's address escapes into the region in the other branch. Without
+// it the Zhou baseline (whose assemble pass stores bytes) took 37.4 ms for
+// levels + assemble on one thread instead of 27.8, and the octree's dedup
+// pass 4.1 ms instead of 3.2 (dragon, one process; docs/benchmarks.md).
 template <class F>
 void for_each(const cpu& c, std::int64_t n, F f) {
   const int p = thread_count(c);
   if (p == 1 || n < 2048) {  // too small to pay for a parallel region
-    for (std::int64_t i = 0; i < n; ++i) f(i);
+    const F task = f;  // private: f's address escapes into the region below
+    for (std::int64_t i = 0; i < n; ++i) task(i);
     return;
   }
 #pragma omp parallel for num_threads(p) schedule(static) firstprivate(f)
@@ -75,7 +81,8 @@ void for_each_block(const cpu& c, std::int64_t n, std::int64_t block, F f) {
   const std::int64_t blocks = (n + block - 1) / block;
   const int p = thread_count(c);
   if (p == 1 || n < 2048) {
-    for (std::int64_t k = 0; k < blocks; ++k) f(k * block, std::min(n, (k + 1) * block));
+    const F task = f;
+    for (std::int64_t k = 0; k < blocks; ++k) task(k * block, std::min(n, (k + 1) * block));
     return;
   }
 #pragma omp parallel for num_threads(p) schedule(static) firstprivate(f)
@@ -87,7 +94,8 @@ template <class F>
 void for_each_task(const cpu& c, std::int64_t m, F f) {
   const int p = int(std::min<std::int64_t>(thread_count(c), m));
   if (p <= 1) {
-    for (std::int64_t i = 0; i < m; ++i) f(i);
+    const F task = f;
+    for (std::int64_t i = 0; i < m; ++i) task(i);
     return;
   }
 #pragma omp parallel for num_threads(p) schedule(dynamic, 1) firstprivate(f)
@@ -104,7 +112,8 @@ template <class F>
 void for_each_uneven_tid(const cpu& c, std::int64_t n, F f) {
   const int p = thread_count(c);
   if (p == 1 || n < 128) {
-    for (std::int64_t i = 0; i < n; ++i) f(i, 0);
+    const F task = f;
+    for (std::int64_t i = 0; i < n; ++i) task(i, 0);
     return;
   }
 #pragma omp parallel for num_threads(p) schedule(dynamic, 64) firstprivate(f)
