@@ -155,11 +155,16 @@ class BVH:
         through a shared edge or vertex of a closed mesh never slips through;
         both faces are hit; zero-area triangles never are; ties in t go to the
         lower triangle index, so the answer is the same for every thread count.
-        Rays are computed in the tree's dtype. NaN or infinite rays and zero
-        directions raise ValueError (a silent miss would hide the bug
-        upstream); an empty (0, 3) input gives empty results."""
+        Rays are computed in the tree's dtype, at any scale it represents (the
+        rare candidate hits are decided in float64, or rescaled by a power of
+        two for float64 trees, where the edge functions would overflow or
+        underflow). ``tmin`` must be finite, ``tmax`` may be inf; a hit's t is
+        finite. NaN or infinite rays and zero directions raise ValueError (a
+        silent miss would hide the bug upstream); an empty (0, 3) input gives
+        empty results."""
         f, o, d = self._rays("raycast", origins, directions)
-        t, prim, u, v = f(o, d, float(tmin), float(tmax), False, _validate.threads(threads))
+        tmin, tmax = _validate.real("tmin", tmin), _validate.real("tmax", tmax)
+        t, prim, u, v = f(o, d, tmin, tmax, False, _validate.threads(threads))
         return RayHits(t, prim, u, v)
 
     def occluded(self, origins, directions, *, tmin: float = 0.0, tmax: float = np.inf,
@@ -168,7 +173,8 @@ class BVH:
         rays): an (R,) bool array; stops at the first hit found. Same rays and
         rules as :meth:`raycast`."""
         f, o, d = self._rays("occluded", origins, directions)
-        return f(o, d, float(tmin), float(tmax), True, _validate.threads(threads)).view(np.bool_)
+        tmin, tmax = _validate.real("tmin", tmin), _validate.real("tmax", tmax)
+        return f(o, d, tmin, tmax, True, _validate.threads(threads)).view(np.bool_)
 
     def nearest(self, points, k: int = 1, *, distance_upper_bound: float = np.inf,
                 threads: int | None = None):
@@ -181,7 +187,7 @@ class BVH:
         distance inf and index n; ties go to the lower input index."""
         q, single = _validate.query_points("points", points)
         _validate.no_nan("points", q)
-        k = _validate.neighbours(k)
+        k = _validate.neighbours(k, q.shape[0])
         bound = _validate.upper_bound("distance_upper_bound", distance_upper_bound)
         d, i = self._core.nearest(q, k, bound, _validate.threads(threads))
         return _common.scipy_knn_shape(d, i, k, single)

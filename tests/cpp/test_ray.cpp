@@ -608,6 +608,62 @@ TEST(Rays, DegenerateTrianglesAreNeverHit) {
   for (std::int64_t i = 0; i < rays.size(); ++i) EXPECT_EQ(h.prim[i], -1);
 }
 
+// A zero-area triangle seen from anywhere: its edge functions in ray space
+// are rounded, so they may agree in sign and sum to a nonzero det (this ray
+// was reported hit at t = 1.05 before the zero-area test); none may hit.
+template <class T>
+void expect_segment_never_hit() {
+  mesh<T> m;
+  m.v = {0, 0, 0, 1, 0, 0, T(0.5), 0, 0};
+  m.f = {0, 1, 2};
+  const auto tree = build_bvh(cpu{}, m.source());
+  ray_set<T> rays;
+  rays.add(T(1.8), T(1.32), T(0.36), T(-1.44), T(-1.32), T(-0.36));
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  for (int i = 0; i < 4000; ++i) {  // through a random point of the segment from a random origin
+    const double x = 0.5 + 0.5 * u(rng), o[3] = {x + u(rng), u(rng), u(rng)};
+    rays.add(T(o[0]), T(o[1]), T(o[2]), T(x - o[0]), T(-o[1]), T(-o[2]));
+  }
+  const auto h = raycast(cpu{}, tree, m.source(), rays.o.data(), rays.d.data(), rays.size());
+  std::int64_t hits = 0;
+  for (std::int64_t i = 0; i < rays.size(); ++i) hits += h.prim[i] >= 0;
+  EXPECT_EQ(hits, 0);
+}
+
+TEST(Rays, ZeroAreaTriangleIsNeverHitFromAnyDirection) {
+  expect_segment_never_hit<float>();
+  expect_segment_never_hit<double>();
+}
+
+// The unit triangle (0,0,0), (1,0,0), (0,1,0) scaled by s, hit straight from
+// above its point (1/4, 1/4): at t = 1 with the direction scaled too, at t = s
+// with a unit direction. Every scale that T represents with room to spare,
+// where the edge functions (~s^2) and t's numerator (~s^3) leave T's range.
+template <class T>
+void expect_hit_at_every_scale(const std::vector<double>& scales) {
+  for (double s : scales)
+    for (bool unit : {false, true}) {
+      mesh<T> m;
+      m.v = {0, 0, 0, T(s), 0, 0, 0, T(s), 0};
+      m.f = {0, 1, 2};
+      const auto tree = build_bvh(cpu{}, m.source());
+      ray_set<T> rays;
+      rays.add(T(0.25 * s), T(0.25 * s), T(s), 0, 0, unit ? T(-1) : T(-s));
+      const auto h = raycast(cpu{}, tree, m.source(), rays.o.data(), rays.d.data(), 1);
+      ASSERT_EQ(h.prim[0], 0) << "scale " << s << (unit ? " unit" : " scaled") << " direction";
+      const double want = unit ? s : 1.0;
+      EXPECT_NEAR(double(h.t[0]) / want, 1.0, 1e-6) << s;
+      EXPECT_NEAR(double(h.u[0]), 0.25, 1e-6) << s;
+      EXPECT_NEAR(double(h.v[0]), 0.25, 1e-6) << s;
+    }
+}
+
+TEST(Rays, HitAtEveryScale) {
+  expect_hit_at_every_scale<float>({1e-30, 1e-25, 1e-20, 1e-13, 1e-5, 1, 1e5, 1e13, 1e20, 1e30});
+  expect_hit_at_every_scale<double>({1e-300, 1e-170, 1e-103, 1e-20, 1, 1e20, 1e103, 1e155, 1e300});
+}
+
 TEST(Rays, SameResultForEveryThreadCount) {
   const auto m = random_soup<float>(3000, 5u);
   const auto rays = random_rays<float>(5000, 6u);
@@ -687,6 +743,43 @@ TEST(TriangleDistance, MatchesSampledClosestPoint) {
     const double sampled = sampled_dist2(p, a, b, c);
     EXPECT_LE(exact, sampled + 1e-12) << it;
     EXPECT_NEAR(std::sqrt(exact), std::sqrt(sampled), 0.03) << it;  // sample spacing ~ 2/200 * edge
+  }
+}
+
+// Slivers and nearly collinear triangles, whose distances are known: the
+// triangle a = 0, b = L e_z, c = L e_z + w e_x (w << L) in the plane y = 0 and
+// a query at (x, -h, z), 0 < z < L: inside the sliver's x-range [0, w z / L]
+// the distance is h; left of it (x < 0) it is the distance to edge ab,
+// sqrt(x^2 + h^2). Rotated and moved at random (so only rounding of the
+// coordinates, ~1e-16 of them, separates the answers from these).
+TEST(TriangleDistance, SliversAndNearlyCollinearTriangles) {
+  std::mt19937_64 rng(17);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  for (int it = 0; it < 2000; ++it) {
+    const double L = 0.1 + 10 * u(rng), w = L * std::pow(10.0, -3 - 6 * u(rng)), z = L * (0.05 + 0.9 * u(rng));
+    const double h = std::pow(10.0, -7 * u(rng)) * L;
+    const bool inside = it % 2 == 0;
+    const double x = inside ? w * z / L * (0.1 + 0.8 * u(rng)) : -h * u(rng);
+    const double want = inside ? h : std::sqrt(x * x + h * h);
+    // A random rotation (from a random unit quaternion) and translation.
+    double qv[4], qn = 0;
+    for (double& c : qv) c = u(rng) - 0.5, qn += c * c;
+    for (double& c : qv) c /= std::sqrt(qn);
+    const double qw = qv[0], qx = qv[1], qy = qv[2], qz = qv[3];
+    const double R[3][3] = {{1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)},
+                            {2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)},
+                            {2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)}};
+    const double t[3] = {u(rng), u(rng), u(rng)};
+    auto place = [&](double px, double py, double pz) {
+      return vec3<double>{R[0][0] * px + R[0][1] * py + R[0][2] * pz + t[0],
+                          R[1][0] * px + R[1][1] * py + R[1][2] * pz + t[1],
+                          R[2][0] * px + R[2][1] * py + R[2][2] * pz + t[2]};
+    };
+    const vec3<double> a = place(0, 0, 0), b = place(0, 0, L), c = place(w, 0, L), q = place(x, -h, z);
+    const double got = std::sqrt(detail::point_triangle_dist2(q, a, b, c));
+    EXPECT_NEAR(got, want, 1e-14 * L + 1e-9 * want) << it << (inside ? " inside" : " beside") << " w " << w << " h " << h;
+    // The same triangle with its vertices in another order.
+    EXPECT_NEAR(std::sqrt(detail::point_triangle_dist2(q, c, a, b)), want, 1e-14 * L + 1e-9 * want) << it;
   }
 }
 

@@ -385,6 +385,8 @@ def _tri_bvh():
         ([[0, 0, 0]], [[1, 0, 0]], {"tmin": 2.0, "tmax": 1.0}, ValueError, "tmin:"),
         ([[0, 0, 0]], [[1, 0, 0]], {"tmax": np.nan}, ValueError, "tmax:"),
         ([[0, 0, 0]], [[1, 0, 0]], {"threads": 0}, ValueError, "threads:"),
+        ([[0, 0, 0]], [[1, 0, 0]], {"tmin": "a"}, TypeError, "tmin:"),
+        ([[0, 0, 0]], [[1, 0, 0]], {"tmax": None}, TypeError, "tmax:"),
     ],
 )
 def test_bad_rays(o, d, kw, err, prefix):
@@ -410,6 +412,9 @@ def test_rays_need_a_triangle_bvh():
         (([[0, 0, 0]],), {"k": 1.5}, TypeError, "k:"),
         (([[0, 0]],), {"k": 1}, ValueError, "points:"),
         (([[0, 0, 0]],), {"k": 1, "distance_upper_bound": np.nan}, ValueError, "distance_upper_bound:"),
+        (([[0, 0, 0]],), {"k": 1, "distance_upper_bound": "x"}, TypeError, "distance_upper_bound:"),
+        (([[0, 0, 0]],), {"k": 2**63}, ValueError, "k:"),
+        (([[0, 0, 0]],), {"k": 2**31}, ValueError, "k:"),
     ],
 )
 def test_bad_nearest(args, kw, err, prefix):
@@ -439,3 +444,69 @@ def test_many_python_threads_cast_on_one_tree():
         np.testing.assert_array_equal(h.prim, want.prim)
         np.testing.assert_array_equal(h.t, want.t)
         np.testing.assert_array_equal(occ, want.prim >= 0)
+
+
+# -- found by differential fuzzing (2026-12-17): slivers, zero area, scale ------
+
+def test_distance_to_slivers_and_nearly_collinear_triangles():
+    """A triangle 1e-6 wide: the query above its interior is 1e-7 away (the
+    region walk used before said 1.1e-4, and query_radius missed it); a nearly
+    collinear triangle, checked with exact rational arithmetic."""
+    v = np.array([[0, 0, 0], [0, 0, 2], [1e-6, 0, 2]], np.float64)
+    f = np.array([[0, 1, 2]])
+    q = np.array([1e-7, -1e-7, 1.0000001])
+    bvh = zorder.BVH.from_triangles(v, f)
+    d, i = bvh.nearest(q)
+    assert abs(d - 1e-7) < 1e-15 and i == 0
+    _, idx = bvh.query_radius(q[None], 1e-6)
+    assert idx.tolist() == [0]
+    t = np.array([[0.8990912669233483, 0.28553491643894846, 0.14645871394563378],
+                  [0.6920103853799972, 0.6886879913298276, -0.2994158097180857],
+                  [0.6449206235978132, 0.7803641620940137, -0.4008067490823932]])
+    q2 = np.array([0.7913833116969526, 0.590930844056752, -0.31763702799886395])
+    d2, _ = zorder.BVH.from_triangles(t, f).nearest(q2)
+    assert abs(d2 - 0.11449327045934335) < 1e-12
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_zero_area_triangle_is_never_hit(dtype):
+    """Rays through a collinear triangle's segment from random origins: none
+    hits (the rounded edge functions could agree in sign before)."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [0.5, 0, 0]], dtype)
+    bvh = zorder.BVH.from_triangles(v, np.array([[0, 1, 2]]))
+    rng = np.random.default_rng(5)
+    x = rng.random(3000)
+    o = rng.uniform(-1, 1, (3000, 3)) + np.c_[x, np.zeros(3000), np.zeros(3000)]
+    d = np.c_[x, np.zeros(3000), np.zeros(3000)] - o
+    o, d = np.vstack([o, [[1.8, 1.32, 0.36]]]).astype(dtype), np.vstack([d, [[-1.44, -1.32, -0.36]]]).astype(dtype)
+    assert (bvh.raycast(o, d).prim == -1).all()
+    assert not bvh.occluded(o, d).any()
+
+
+@pytest.mark.parametrize("dtype, scales", [
+    (np.float32, [1e-30, 1e-25, 1e-20, 1e13, 1e20, 1e30]),
+    (np.float64, [1e-300, 1e-170, 1e103, 1e155, 1e300]),
+])
+def test_rays_hit_at_every_scale(dtype, scales):
+    """The unit triangle scaled by s, hit from straight above (1/4, 1/4): t = 1
+    with the direction scaled by s, t = s with a unit one, wherever T
+    represents them (the edge functions overflowed or underflowed before)."""
+    f = np.array([[0, 1, 2]])
+    for s in scales:
+        v = (np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]]) * s).astype(dtype)
+        bvh = zorder.BVH.from_triangles(v, f)
+        o = (np.array([[0.25, 0.25, 1.0]]) * s).astype(dtype)
+        for d, want in ((np.array([[0, 0, -s]]), 1.0), (np.array([[0, 0, -1.0]]), s)):
+            h = bvh.raycast(o, d.astype(dtype))
+            assert h.prim[0] == 0, (dtype, s)
+            assert abs(float(h.t[0]) / want - 1) < 1e-6, (dtype, s, h.t[0])
+            assert abs(float(h.u[0]) - 0.25) < 1e-6 and abs(float(h.v[0]) - 0.25) < 1e-6
+
+
+def test_sah_cost_does_not_depend_on_the_scale():
+    rng = np.random.default_rng(0)
+    lo = rng.random((50, 3))
+    hi = lo + rng.random((50, 3)) * 0.1
+    base = zorder.BVH.from_boxes(lo, hi).sah_cost()
+    for s in (2.0**530, 2.0**-530):
+        assert zorder.BVH.from_boxes(lo * s, hi * s).sah_cost() == base

@@ -113,62 +113,205 @@ struct tri_hit {
   T t, u, v;
 };
 
+// Whether (b - a) x (c - a) evaluates to exactly zero in double. For float
+// vertices the differences are exact in double (where a triangle's
+// coordinates lie within a factor 2^29 of each other, as in any mesh) and so
+// are their products, so this is exactly "the triangle has zero area". For
+// double vertices it is exact where the differences and products are
+// (repeated vertices; collinear ones on an axis or a grid), and otherwise
+// decides within rounding.
+// (Double vertices are first scaled by a power of two, exactly, so that the
+// products neither underflow nor overflow; float ones need not be.)
+template <class T>
+ZORDER_HD bool zero_area(const vec3<T>& a, const vec3<T>& b, const vec3<T>& c) {
+  double e[3] = {double(b.x) - double(a.x), double(b.y) - double(a.y), double(b.z) - double(a.z)};
+  double f[3] = {double(c.x) - double(a.x), double(c.y) - double(a.y), double(c.z) - double(a.z)};
+  if constexpr (sizeof(T) > 4) {
+    double m = 0;
+    for (int k = 0; k < 3; ++k) {
+      m = abs_(e[k]) > m ? abs_(e[k]) : m;
+      m = abs_(f[k]) > m ? abs_(f[k]) : m;
+    }
+    if (m == 0) return true;
+    if (m - m == 0) {  // finite
+      int x;
+      ::frexp(m, &x);
+      for (int k = 0; k < 3; ++k) {
+        e[k] = ::ldexp(e[k], -x);
+        f[k] = ::ldexp(f[k], -x);
+      }
+    }
+  }
+  return e[1] * f[2] == e[2] * f[1] && e[2] * f[0] == e[0] * f[2] && e[0] * f[1] == e[1] * f[0];
+}
+
+// False for +-inf and NaN.
+template <class T>
+ZORDER_HD bool finite_(T x) {
+  return x - x == T(0);
+}
+
+// Some of U, V, W negative and some positive: the ray misses. The sign of a
+// rounded product or difference is exact wherever it is not zero (rounding
+// is monotonic, and an overflow to +-inf keeps the sign), so this rejection
+// is exact in any precision and at any scale.
+template <class T>
+ZORDER_HD bool mixed_signs(T U, T V, T W) {
+  return (U < T(0) || V < T(0) || W < T(0)) && (U > T(0) || V > T(0) || W > T(0));
+}
+
+// The 2D coordinates of vertex P (relative to the ray origin) in ray space.
+template <class T>
+ZORDER_HD void ray_shear(const ray_data<T>& r, const T* P, T& x, T& y) {
+  x = P[r.kx] - r.sx * P[r.kz];
+  y = P[r.ky] - r.sy * P[r.kz];
+}
+
+// The hit of a triangle whose edge functions in T were not of mixed signs —
+// a few per ray, so this may take care: A, B, C are its vertices relative to
+// the ray origin, sheared exactly as the sign test sheared them (so a shared
+// edge is decided alike for both its triangles: watertight).
+//  * float: every product of the sheared coordinates again in double, where
+//    it is exact — edge functions exactly zero are decided exactly (the
+//    paper's fallback) — and det, t and the barycentrics in double too, where
+//    float would overflow or underflow: the test holds at any scale float
+//    can represent.
+//  * double: no wider type, so where det or t would leave double's range
+//    (coordinates relative to the origin beyond ~1e100 or below ~1e-100) the
+//    vertices are scaled by a power of two, exactly, and the test redone:
+//    the same decisions as with an unbounded exponent.
+// Zero-area triangles (zero_area) never hit.
+template <class T>
+ZORDER_HD bool ray_triangle_survivor(const ray_data<T>& r, const vec3<T>& a, const vec3<T>& b, const vec3<T>& c,
+                                     const T (&A0)[3], const T (&B0)[3], const T (&C0)[3], T tmax, tri_hit<T>& hit) {
+  if (zero_area(a, b, c)) return false;
+  if constexpr (sizeof(T) == 4) {
+    T ax, ay, bx, by, cx, cy;
+    ray_shear(r, A0, ax, ay);
+    ray_shear(r, B0, bx, by);
+    ray_shear(r, C0, cx, cy);
+    const double U = double(cx) * double(by) - double(cy) * double(bx);
+    const double V = double(ax) * double(cy) - double(ay) * double(cx);
+    const double W = double(bx) * double(ay) - double(by) * double(ax);
+    if (mixed_signs(U, V, W)) return false;
+    const double det = U + V + W;
+    if (det == 0.0) return false;
+    const double sz = double(r.sz);
+    const double tt = U * (sz * double(A0[r.kz])) + V * (sz * double(B0[r.kz])) + W * (sz * double(C0[r.kz]));
+    const T t = T(tt / det);
+    if (!(t >= r.tmin && t <= tmax) || !finite_(t)) return false;
+    hit.t = t;
+    hit.u = T(V / det);  // weight of b
+    hit.v = T(W / det);  // weight of c
+    return true;
+  } else {
+    T A[3] = {A0[0], A0[1], A0[2]}, B[3] = {B0[0], B0[1], B0[2]}, C[3] = {C0[0], C0[1], C0[2]};
+    int e = 0;  // the vertices are scaled by 2^-e
+    for (int attempt = 0;; ++attempt) {
+      T ax, ay, bx, by, cx, cy;
+      ray_shear(r, A, ax, ay);
+      ray_shear(r, B, bx, by);
+      ray_shear(r, C, cx, cy);
+      const T U = cx * by - cy * bx, V = ax * cy - ay * cx, W = bx * ay - by * ax;
+      if (mixed_signs(U, V, W)) return false;
+      const T det = U + V + W;
+      const T tt = U * (r.sz * A[r.kz]) + V * (r.sz * B[r.kz]) + W * (r.sz * C[r.kz]);
+      // In range: finite, and det far enough above the subnormals that its
+      // products kept their precision.
+      const T tiny = T(2.2250738585072014e-308) * T(18014398509481984.0);  // DBL_MIN * 2^54
+      if (finite_(det) && finite_(tt) && (attempt == 1 ? det != T(0) : abs_(det) >= tiny)) {
+        const T t = ::ldexp(tt / det, e);
+        if (!(t >= r.tmin && t <= tmax) || !finite_(t)) return false;
+        hit.t = t;
+        hit.u = V / det;
+        hit.v = W / det;
+        return true;
+      }
+      if (attempt == 1) return false;
+      T m = T(0);
+      for (int k = 0; k < 3; ++k) {
+        m = abs_(A[k]) > m ? abs_(A[k]) : m;
+        m = abs_(B[k]) > m ? abs_(B[k]) : m;
+        m = abs_(C[k]) > m ? abs_(C[k]) : m;
+      }
+      if (!(m > T(0)) || !finite_(m)) return false;  // all at the origin, or beyond double's range
+      ::frexp(m, &e);                                  // m = f 2^e, f in [0.5, 1)
+      const T s = ::ldexp(T(1), -e);
+      for (int k = 0; k < 3; ++k) {
+        A[k] *= s;
+        B[k] *= s;
+        C[k] *= s;
+      }
+    }
+  }
+}
+
 // Watertight ray/triangle intersection (Woop, Benthin, Wald 2013): the
 // triangle is moved into a ray space where the ray is the +z axis, and the
 // three 2D edge functions U, V, W decide the hit. A point on an edge shared by
 // two triangles is computed identically for both, so a ray through an edge or
-// vertex of a closed mesh never slips between its triangles. Where an edge
-// function is exactly zero in float it is recomputed in double (the paper's
-// fallback), which decides edge hits exactly. Both faces hit (no culling);
-// degenerate (zero-area) triangles never do. Accepts tmin <= t <= tmax.
+// vertex of a closed mesh never slips between its triangles. The edge
+// functions in T reject the triangle where their signs are mixed (exact:
+// mixed_signs); the rest — edge functions exactly zero included —
+// ray_triangle_survivor decides, exactly where it matters and at any scale.
+// Both faces hit (no culling); zero-area triangles never do. Accepts
+// tmin <= t <= tmax, t finite.
 template <class T>
 ZORDER_HD bool ray_triangle(const ray_data<T>& r, const vec3<T>& a, const vec3<T>& b, const vec3<T>& c, T tmax,
                             tri_hit<T>& hit) {
   const T A[3] = {a.x - r.org[0], a.y - r.org[1], a.z - r.org[2]};
   const T B[3] = {b.x - r.org[0], b.y - r.org[1], b.z - r.org[2]};
   const T C[3] = {c.x - r.org[0], c.y - r.org[1], c.z - r.org[2]};
-  const T ax = A[r.kx] - r.sx * A[r.kz], ay = A[r.ky] - r.sy * A[r.kz];
-  const T bx = B[r.kx] - r.sx * B[r.kz], by = B[r.ky] - r.sy * B[r.kz];
-  const T cx = C[r.kx] - r.sx * C[r.kz], cy = C[r.ky] - r.sy * C[r.kz];
-  T U = cx * by - cy * bx;
-  T V = ax * cy - ay * cx;
-  T W = bx * ay - by * ax;
-  if (sizeof(T) == 4 && (U == T(0) || V == T(0) || W == T(0))) {
-    // Products of two floats are exact in double, and the difference of two
-    // doubles is zero only if they are equal, so these signs are exact.
-    U = T(double(cx) * double(by) - double(cy) * double(bx));
-    V = T(double(ax) * double(cy) - double(ay) * double(cx));
-    W = T(double(bx) * double(ay) - double(by) * double(ax));
-  }
-  if ((U < T(0) || V < T(0) || W < T(0)) && (U > T(0) || V > T(0) || W > T(0))) return false;
-  const T det = U + V + W;
-  if (det == T(0)) return false;
-  const T az = r.sz * A[r.kz], bz = r.sz * B[r.kz], cz = r.sz * C[r.kz];
-  const T tt = U * az + V * bz + W * cz;
-  const T rcp = T(1) / det;
-  const T t = tt * rcp;
-  if (!(t >= r.tmin && t <= tmax)) return false;
-  hit.t = t;
-  hit.u = V * rcp;  // weight of b
-  hit.v = W * rcp;  // weight of c
-  return true;
+  T ax, ay, bx, by, cx, cy;
+  ray_shear(r, A, ax, ay);
+  ray_shear(r, B, bx, by);
+  ray_shear(r, C, cx, cy);
+  const T U = cx * by - cy * bx;
+  const T V = ax * cy - ay * cx;
+  const T W = bx * ay - by * ax;
+  if (mixed_signs(U, V, W)) return false;
+  return ray_triangle_survivor(r, a, b, c, A, B, C, tmax, hit);
 }
 
 // ---------------------------------------------------------------------------
 // Squared distance from q to the closest point of triangle (a, b, c), in
-// double: the Voronoi-region walk of Ericson, "Real-Time Collision Detection"
-// section 5.1.5. A degenerate triangle (a segment or a point: zero normal) is
-// measured as the closest of its three edges.
+// double. If q's projection onto the triangle's plane lies inside the
+// triangle (the three edges' orientations about the normal agree), the
+// distance is the plane's; otherwise the closest point lies on the boundary:
+// the nearest of the three edges. A degenerate triangle (zero normal) is its
+// edges. Every quantity is a product of vertex differences, so its error is
+// relative to the triangle's own size and q's distance — slivers and nearly
+// collinear triangles included. (Ericson's Voronoi-region walk, used before,
+// classifies by differences of such products, d1 d4 - d3 d2, which cancel
+// for slivers: on a triangle 1e-6 wide it measured 1.1e-4 for a true 1e-7.)
 
 ZORDER_HD double dot3(const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 
+ZORDER_HD void cross3(const double* a, const double* b, double* c) {
+  c[0] = a[1] * b[2] - a[2] * b[1];
+  c[1] = a[2] * b[0] - a[0] * b[2];
+  c[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+// Squared distance from p to segment ab. Computed the same way whichever
+// triangle asks — the endpoints in a fixed (lexicographic) order, an endpoint
+// nearest measured from that vertex itself — so that triangles sharing an
+// edge or a vertex get bit-identical distances there, and a tie between them
+// goes to the lower index as documented.
 ZORDER_HD double segment_dist2(const double* p, const double* a, const double* b) {
-  const double ab[3] = {b[0] - a[0], b[1] - a[1], b[2] - a[2]};
-  const double ap[3] = {p[0] - a[0], p[1] - a[1], p[2] - a[2]};
-  const double len2 = dot3(ab, ab);
-  double s = len2 > 0 ? dot3(ap, ab) / len2 : 0.0;
-  s = s < 0 ? 0.0 : (s > 1 ? 1.0 : s);
-  const double d[3] = {ap[0] - s * ab[0], ap[1] - s * ab[1], ap[2] - s * ab[2]};
+  const bool swap = b[0] < a[0] || (b[0] == a[0] && (b[1] < a[1] || (b[1] == a[1] && b[2] < a[2])));
+  const double* u = swap ? b : a;
+  const double* w = swap ? a : b;
+  const double uw[3] = {w[0] - u[0], w[1] - u[1], w[2] - u[2]};
+  const double up[3] = {p[0] - u[0], p[1] - u[1], p[2] - u[2]};
+  const double len2 = dot3(uw, uw), proj = dot3(up, uw);
+  if (!(len2 > 0) || proj <= 0) return dot3(up, up);  // nearest: u
+  if (proj >= len2) {                                  // nearest: w
+    const double wp[3] = {p[0] - w[0], p[1] - w[1], p[2] - w[2]};
+    return dot3(wp, wp);
+  }
+  const double s = proj / len2;
+  const double d[3] = {up[0] - s * uw[0], up[1] - s * uw[1], up[2] - s * uw[2]};
   return dot3(d, d);
 }
 
@@ -180,41 +323,55 @@ ZORDER_HD double point_triangle_dist2(const vec3<double>& q, const vec3<T>& ta, 
   const double b[3] = {double(tb.x), double(tb.y), double(tb.z)};
   const double c[3] = {double(tc.x), double(tc.y), double(tc.z)};
   const double ab[3] = {b[0] - a[0], b[1] - a[1], b[2] - a[2]};
-  const double ac[3] = {c[0] - a[0], c[1] - a[1], c[2] - a[2]};
-  const double nrm[3] = {ab[1] * ac[2] - ab[2] * ac[1], ab[2] * ac[0] - ab[0] * ac[2], ab[0] * ac[1] - ab[1] * ac[0]};
-  if (dot3(nrm, nrm) == 0.0) {
-    const double d0 = segment_dist2(p, a, b), d1 = segment_dist2(p, b, c), d2 = segment_dist2(p, c, a);
-    const double m = d0 < d1 ? d0 : d1;
-    return m < d2 ? m : d2;
+  const double bc[3] = {c[0] - b[0], c[1] - b[1], c[2] - b[2]};
+  const double ca[3] = {a[0] - c[0], a[1] - c[1], a[2] - c[2]};
+  // The normal (b - a) x (c - b) = (c - b) x (a - c) = (a - c) x (b - a),
+  // from the two shorter edges: the two long edges of a sliver are nearly
+  // parallel, and their cross product would cancel to a relative error of
+  // ~1e-16 L / w (measured 1e-7 on a triangle 1e-9 wide).
+  const double lab = dot3(ab, ab), lbc = dot3(bc, bc), lca = dot3(ca, ca);
+  double n[3];
+  if (lca >= lab && lca >= lbc)
+    cross3(ab, bc, n);
+  else if (lab >= lbc)
+    cross3(bc, ca, n);
+  else
+    cross3(ca, ab, n);
+  const double nn = dot3(n, n);
+  if (nn > 0) {
+    const double ap[3] = {p[0] - a[0], p[1] - a[1], p[2] - a[2]};
+    const double bp[3] = {p[0] - b[0], p[1] - b[1], p[2] - b[2]};
+    const double cp[3] = {p[0] - c[0], p[1] - c[1], p[2] - c[2]};
+    double e[3];
+    cross3(ab, ap, e);
+    const double s0 = dot3(e, n);
+    cross3(bc, bp, e);
+    const double s1 = dot3(e, n);
+    cross3(ca, cp, e);
+    const double s2 = dot3(e, n);
+    if (s0 >= 0 && s1 >= 0 && s2 >= 0) {  // the projection is inside: the plane's distance
+      const double h = dot3(n, ap);
+      return h / nn * h;
+    }
+    // Outside: the closest point lies on an edge whose line has the
+    // projection on its outer side (at a vertex, one of its two edges does),
+    // so only those are measured. An s rounded to the wrong sign is within
+    // rounding of zero, where that edge is not the only candidate.
+    double m = INFINITY;
+    if (s0 < 0) m = segment_dist2(p, a, b);
+    if (s1 < 0) {
+      const double d = segment_dist2(p, b, c);
+      m = d < m ? d : m;
+    }
+    if (s2 < 0) {
+      const double d = segment_dist2(p, c, a);
+      m = d < m ? d : m;
+    }
+    return m;
   }
-  auto dist2_to = [&](double x, double y, double z) {
-    const double d[3] = {p[0] - x, p[1] - y, p[2] - z};
-    return dot3(d, d);
-  };
-  const double ap[3] = {p[0] - a[0], p[1] - a[1], p[2] - a[2]};
-  const double d1 = dot3(ab, ap), d2 = dot3(ac, ap);
-  if (d1 <= 0 && d2 <= 0) return dist2_to(a[0], a[1], a[2]);  // vertex a
-  const double bp[3] = {p[0] - b[0], p[1] - b[1], p[2] - b[2]};
-  const double d3 = dot3(ab, bp), d4 = dot3(ac, bp);
-  if (d3 >= 0 && d4 <= d3) return dist2_to(b[0], b[1], b[2]);  // vertex b
-  const double vc = d1 * d4 - d3 * d2;
-  if (vc <= 0 && d1 >= 0 && d3 <= 0) return segment_dist2(p, a, b);  // edge ab
-  const double cp[3] = {p[0] - c[0], p[1] - c[1], p[2] - c[2]};
-  const double d5 = dot3(ab, cp), d6 = dot3(ac, cp);
-  if (d6 >= 0 && d5 <= d6) return dist2_to(c[0], c[1], c[2]);  // vertex c
-  const double vb = d5 * d2 - d1 * d6;
-  if (vb <= 0 && d2 >= 0 && d6 <= 0) return segment_dist2(p, a, c);  // edge ac
-  const double va = d3 * d6 - d5 * d4;
-  if (va <= 0 && (d4 - d3) >= 0 && (d5 - d6) >= 0) return segment_dist2(p, b, c);  // edge bc
-  // Inside the face: the distance to the plane.
-  const double den = va + vb + vc;
-  if (!(den > 0)) {  // rounding at a near-degenerate triangle: its edges decide
-    const double e0 = segment_dist2(p, a, b), e1 = segment_dist2(p, b, c), e2 = segment_dist2(p, c, a);
-    const double m = e0 < e1 ? e0 : e1;
-    return m < e2 ? m : e2;
-  }
-  const double v = vb / den, w = vc / den;
-  return dist2_to(a[0] + ab[0] * v + ac[0] * w, a[1] + ab[1] * v + ac[1] * w, a[2] + ab[2] * v + ac[2] * w);
+  const double d0 = segment_dist2(p, a, b), d1 = segment_dist2(p, b, c), d2 = segment_dist2(p, c, a);
+  const double m = d0 < d1 ? d0 : d1;
+  return m < d2 ? m : d2;
 }
 
 }  // namespace detail

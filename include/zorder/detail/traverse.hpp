@@ -22,6 +22,7 @@
 #include <cmath>
 #include <cstdint>
 #include <type_traits>
+#include <utility>
 
 #include "zorder/config.hpp"
 
@@ -382,18 +383,30 @@ struct leaf_box_dist {
 // only by rounding (the triangle lies in its box), and keeps the invariant
 // that no leaf is nearer than any box above it in the computed values, so
 // pruning stays exact for the reported distances.
+// lower(pos), that box distance alone, is a cheaper bound the searches test
+// first: where it already rules the leaf out, the exact distance is skipped
+// (it could only be larger).
 template <class T>
 struct leaf_triangle_dist {
   const tree_view<T>* t;
   triangle_source<T> mesh;
   vec3<double> q;
+  ZORDER_HD double lower(std::int64_t pos) const { return detail::box_dist2(*t, t->n - 1 + pos, q); }
   ZORDER_HD double operator()(std::int64_t pos) const {
     const index_t* f = mesh.faces + 3 * t->order[pos];
     const double d = detail::point_triangle_dist2(q, mesh.vertex(f[0]), mesh.vertex(f[1]), mesh.vertex(f[2]));
-    const double b = detail::box_dist2(*t, t->n - 1 + pos, q);
+    const double b = lower(pos);
     return d > b ? d : b;
   }
 };
+
+namespace detail {
+// Whether a leaf distance offers lower(pos) (leaf_triangle_dist does).
+template <class L, class = void>
+struct has_lower_bound : std::false_type {};
+template <class L>
+struct has_lower_bound<L, std::void_t<decltype(std::declval<const L&>().lower(std::int64_t(0)))>> : std::true_type {};
+}  // namespace detail
 
 // Subtrees of at most this many points are scanned, not descended (needs the
 // tree's node ranges; see tree_view).
@@ -422,6 +435,15 @@ ZORDER_HD std::int64_t knn_search(const tree_view<T>& t, const vec3<double>& q, 
     return h.m;
   }
   if (!h.viable(detail::box_dist2(t, 0, q))) return 0;
+  // A leaf's distance, or just its lower bound where that cannot enter (and
+  // so neither can the distance, which is no smaller).
+  auto leaf_d = [&](std::int64_t p) {
+    if constexpr (detail::has_lower_bound<LeafDist>::value) {
+      const double b = leaf.lower(p);
+      if (!h.viable(b)) return b;
+    }
+    return leaf(p);
+  };
 
   index_t stack_node[traverse_stack_size];
   double stack_d2[traverse_stack_size];
@@ -444,14 +466,13 @@ ZORDER_HD std::int64_t knn_search(const tree_view<T>& t, const vec3<double>& q, 
     // positions: its points are contiguous (a leaf's box is its point), which
     // beats descending through up to knn_bucket - 1 more boxes.
     if (t.range_first && t.range_last[node] - t.range_first[node] < knn_bucket) {
-      for (std::int64_t p = t.range_first[node]; p <= t.range_last[node]; ++p)
-        h.offer(leaf(p), t.order[p]);
+      for (std::int64_t p = t.range_first[node]; p <= t.range_last[node]; ++p) h.offer(leaf_d(p), t.order[p]);
       if (!pop()) break;
       continue;
     }
     const std::int64_t c[2] = {t.children[2 * node], t.children[2 * node + 1]};
     auto dist2 = [&](std::int64_t v) {
-      return t.is_leaf(v) ? leaf(t.leaf_position(v)) : detail::box_dist2(t, v, q);
+      return t.is_leaf(v) ? leaf_d(t.leaf_position(v)) : detail::box_dist2(t, v, q);
     };
     const double dc[2] = {dist2(c[0]), dist2(c[1])};
     bool go[2];
@@ -773,6 +794,9 @@ ZORDER_HD void ball_search(const tree_view<T>& t, const vec3<double>& q, double 
     const std::int64_t node = stack[--sp];
     if (t.is_leaf(node)) {
       const std::int64_t pos = t.leaf_position(node);
+      if constexpr (detail::has_lower_bound<LeafDist>::value) {
+        if (leaf.lower(pos) > r2) continue;  // and so is the distance
+      }
       if (leaf(pos) <= r2) visit(pos, pos);
       continue;
     }
@@ -1643,12 +1667,12 @@ ZORDER_HD bool ray_block_lane(const ray_data<T>& r, const ray_block<T>& b, int l
 
 // The watertight test of the first cnt lanes of a block at once: bit l of
 // the result is set where lane l is hit in [r.tmin, tmax], h[l] its hit.
-// For float on x86 the four lanes are one SSE register per quantity: the very
-// operations of ray_triangle in the very order (no FMA on either path), so
-// the same bits; where any lane has an edge function exactly zero — the rare
-// case that ray_triangle recomputes in double — the whole block takes the
-// scalar path instead (tests/cpp/test_ray.cpp checks the two agree bit for
-// bit, degenerate and in-plane cases included).
+// For float on x86 the sign test of the four lanes is one SSE register per
+// quantity — the very operations of ray_triangle in the very order (no FMA on
+// either path), so the same bits — and only the lanes it does not reject
+// (a few per ray) go on to ray_triangle's scalar path, so the answer is
+// ray_triangle's bit for bit (tests/cpp/test_ray.cpp checks it, degenerate
+// and in-plane cases included).
 template <class T>
 ZORDER_HD int ray_block_hits(const ray_data<T>& r, const ray_block<T>& b, int cnt, T tmax,
                              tri_hit<T> h[ray_leaf_size]) {
@@ -1656,38 +1680,25 @@ ZORDER_HD int ray_block_hits(const ray_data<T>& r, const ray_block<T>& b, int cn
   if constexpr (std::is_same_v<T, float>) {
     const int active = (1 << cnt) - 1;
     const __m128 ox = _mm_set1_ps(r.org[r.kx]), oy = _mm_set1_ps(r.org[r.ky]), oz = _mm_set1_ps(r.org[r.kz]);
-    const __m128 sx = _mm_set1_ps(r.sx), sy = _mm_set1_ps(r.sy), sz = _mm_set1_ps(r.sz);
-    __m128 px[3], py[3], pz[3];
+    const __m128 sx = _mm_set1_ps(r.sx), sy = _mm_set1_ps(r.sy);
+    __m128 px[3], py[3];
     for (int k = 0; k < 3; ++k) {
       const __m128 z = _mm_sub_ps(_mm_load_ps(b.v[3 * k + r.kz]), oz);
       px[k] = _mm_sub_ps(_mm_sub_ps(_mm_load_ps(b.v[3 * k + r.kx]), ox), _mm_mul_ps(sx, z));
       py[k] = _mm_sub_ps(_mm_sub_ps(_mm_load_ps(b.v[3 * k + r.ky]), oy), _mm_mul_ps(sy, z));
-      pz[k] = _mm_mul_ps(sz, z);
     }
     const __m128 U = _mm_sub_ps(_mm_mul_ps(px[2], py[1]), _mm_mul_ps(py[2], px[1]));
     const __m128 V = _mm_sub_ps(_mm_mul_ps(px[0], py[2]), _mm_mul_ps(py[0], px[2]));
     const __m128 W = _mm_sub_ps(_mm_mul_ps(px[1], py[0]), _mm_mul_ps(py[1], px[0]));
     const __m128 zero = _mm_setzero_ps();
-    const __m128 any0 = _mm_or_ps(_mm_or_ps(_mm_cmpeq_ps(U, zero), _mm_cmpeq_ps(V, zero)), _mm_cmpeq_ps(W, zero));
-    if ((_mm_movemask_ps(any0) & active) == 0) {
-      const __m128 neg = _mm_or_ps(_mm_or_ps(_mm_cmplt_ps(U, zero), _mm_cmplt_ps(V, zero)), _mm_cmplt_ps(W, zero));
-      const __m128 pos = _mm_or_ps(_mm_or_ps(_mm_cmpgt_ps(U, zero), _mm_cmpgt_ps(V, zero)), _mm_cmpgt_ps(W, zero));
-      const __m128 det = _mm_add_ps(_mm_add_ps(U, V), W);
-      const __m128 tt = _mm_add_ps(_mm_add_ps(_mm_mul_ps(U, pz[0]), _mm_mul_ps(V, pz[1])), _mm_mul_ps(W, pz[2]));
-      const __m128 rcp = _mm_div_ps(_mm_set1_ps(1.0f), det);
-      const __m128 tv = _mm_mul_ps(tt, rcp);
-      const __m128 ok = _mm_and_ps(_mm_cmpge_ps(tv, _mm_set1_ps(r.tmin)), _mm_cmple_ps(tv, _mm_set1_ps(tmax)));
-      const __m128 good = _mm_andnot_ps(_mm_or_ps(_mm_and_ps(neg, pos), _mm_cmpeq_ps(det, zero)), ok);
-      const int m = _mm_movemask_ps(good) & active;
-      if (m) {
-        alignas(16) float ts[4], us[4], vs[4];
-        _mm_store_ps(ts, tv);
-        _mm_store_ps(us, _mm_mul_ps(V, rcp));
-        _mm_store_ps(vs, _mm_mul_ps(W, rcp));
-        for (int l = 0; l < ray_leaf_size; ++l) h[l] = {ts[l], us[l], vs[l]};
-      }
-      return m;
+    const __m128 neg = _mm_or_ps(_mm_or_ps(_mm_cmplt_ps(U, zero), _mm_cmplt_ps(V, zero)), _mm_cmplt_ps(W, zero));
+    const __m128 pos = _mm_or_ps(_mm_or_ps(_mm_cmpgt_ps(U, zero), _mm_cmpgt_ps(V, zero)), _mm_cmpgt_ps(W, zero));
+    int m = 0;
+    for (int left = ~_mm_movemask_ps(_mm_and_ps(neg, pos)) & active; left; left &= left - 1) {
+      const int l = __builtin_ctz(unsigned(left));
+      if (ray_block_lane(r, b, l, tmax, h[l])) m |= 1 << l;
     }
+    return m;
   }
 #endif
   int m = 0;
