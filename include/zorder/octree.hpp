@@ -196,6 +196,14 @@ basic_octree<T, typename exec::traits<Exec>::memory> build_octree_on(const Exec&
   t.max_level = opt.max_level < 0 ? full : opt.max_level;
   auto clock = exec::start_clock(exec);
   t.domain = reduce_domain<T>(exec, prims);
+  // The cells are fractions of the domain's cube: a side beyond T's range
+  // (points spanning more than ~3.4e38 in float32) would make every cell box
+  // NaN. (The BVH and k-d tree need no cells and accept such input.)
+  if (!(t.domain.side - t.domain.side == T(0)))
+    throw std::invalid_argument(sizeof(T) == 4 ? "points: they span more than float32 can represent, so the "
+                                                 "octree's cells cannot be; pass them as float64"
+                                               : "points: they span more than float64 can represent, so the "
+                                                 "octree's cells cannot be");
   t.timings.bounds = ms_since(clock);
   if (opt.morton_bits == 30)
     build_octree_bits<30, T>(exec, prims, t, clock);

@@ -23,6 +23,7 @@
 #pragma once
 
 #include <algorithm>
+#include <cmath>
 #include <chrono>
 #include <cstring>
 #include <cstdint>
@@ -135,12 +136,14 @@ void check_refit_input(const Exec& exec, const Source& prims) {
   if (flags) exec::traits<Exec>::throw_first_bad(exec, prims);
 }
 
-// SA of node v's box: 2 (dx dy + dy dz + dz dx), in double.
+// SA of node v's box: 2 (dx dy + dy dz + dz dx), in double, with every
+// extent scaled by `scale` (a power of two: exact), so that boxes beyond
+// ~1e154 or below ~1e-154 neither overflow nor underflow.
 template <class T>
-ZORDER_HD double surface_area(const T* lo, const T* hi, std::int64_t v) {
-  const double dx = double(hi[3 * v]) - double(lo[3 * v]);
-  const double dy = double(hi[3 * v + 1]) - double(lo[3 * v + 1]);
-  const double dz = double(hi[3 * v + 2]) - double(lo[3 * v + 2]);
+ZORDER_HD double surface_area(const T* lo, const T* hi, std::int64_t v, double scale = 1.0) {
+  const double dx = (double(hi[3 * v]) - double(lo[3 * v])) * scale;
+  const double dy = (double(hi[3 * v + 1]) - double(lo[3 * v + 1])) * scale;
+  const double dz = (double(hi[3 * v + 2]) - double(lo[3 * v + 2])) * scale;
   return 2.0 * (dx * dy + dy * dz + dz * dx);
 }
 
@@ -348,21 +351,31 @@ double sah_cost_on(const Exec& exec, const basic_bvh<T, Memory>& tree) {
   if (tree.n <= 0) throw std::invalid_argument("tree: is empty or not built");
   const T* lo = tree.lower.data();
   const T* hi = tree.upper.data();
+  // The ratio SA(node) / SA(root) does not depend on the unit: measure the
+  // extents in units of the power of two nearest the root's largest one.
+  double extent = 0;
+  for (int a = 0; a < 3; ++a) {
+    const double d = double(exec::load(exec, hi + a)) - double(exec::load(exec, lo + a));
+    extent = d > extent ? d : extent;
+  }
+  int e = 0;
+  if (extent > 0 && extent - extent == 0) std::frexp(extent, &e);
+  const double scale = std::ldexp(1.0, -e);
   constexpr std::int64_t block = 4096;
   const std::int64_t nb = (nodes + block - 1) / block;
   auto part = exec::make_array<double>(exec, static_cast<std::size_t>(nb + 2));
   double* pp = part.data();
   exec::for_each(exec, nb, ZORDER_LAMBDA(std::int64_t b) {
     double s = 0;
-    const std::int64_t e = (b + 1) * block < nodes ? (b + 1) * block : nodes;
-    for (std::int64_t v = b * block; v < e; ++v) s += detail::surface_area(lo, hi, v);
+    const std::int64_t end = (b + 1) * block < nodes ? (b + 1) * block : nodes;
+    for (std::int64_t v = b * block; v < end; ++v) s += detail::surface_area(lo, hi, v, scale);
     pp[b] = s;
   });
   exec::for_each(exec, 1, ZORDER_LAMBDA(std::int64_t) {
     double sum = 0;
     for (std::int64_t b = 0; b < nb; ++b) sum += pp[b];
     pp[nb] = sum;
-    pp[nb + 1] = detail::surface_area(lo, hi, 0);
+    pp[nb + 1] = detail::surface_area(lo, hi, 0, scale);
   });
   const double root = exec::load(exec, pp + nb + 1);
   if (!(root > 0.0)) return double(nodes);

@@ -96,7 +96,7 @@ class KDTree:
         lower index, so results are identical for every thread count.
         """
         q, single = _validate.query_points("x", x)
-        k = _validate.neighbours(k)
+        k = _validate.neighbours(k, q.shape[0])
         bound = _validate.upper_bound("distance_upper_bound", distance_upper_bound)
         d, i = self._core.knn(q, k, bound, _workers(workers))
         return _common.scipy_knn_shape(d, i, k, single)
@@ -128,7 +128,7 @@ class KDTree:
     def query_pairs(self, r, *, workers=None) -> np.ndarray:
         """Every pair (i, j), i < j, with distance <= r: an (P, 2) intp array,
         each pair once, sorted lexicographically (scipy's output_type='ndarray')."""
-        r = float(r)
+        r = _validate.real("r", r)
         if np.isnan(r) or r < 0:
             raise ValueError(f"r: must be >= 0, got {r}")
         return self._core.pairs(r, _workers(workers)).astype(np.intp)

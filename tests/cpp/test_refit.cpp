@@ -269,3 +269,21 @@ TEST(Sah, CostIsTheAreaSumOverTheRootAndDeterministic) {
   const float pt[3] = {1, 2, 3};
   EXPECT_EQ(sah_cost(cpu{}, build_bvh(cpu{}, point_source<float>{pt, 1})), 1.0);  // zero-area root
 }
+
+// The cost is a ratio of areas, so it does not depend on the unit: boxes
+// scaled by 2^k (exactly) give the same value even where the areas themselves
+// would overflow (2^530 ~ 1e160) or underflow (2^-530) in double.
+TEST(Sah, CostDoesNotDependOnTheScale) {
+  const std::int64_t n = 3000;
+  auto p = ref::make_points<double>(ref::dist::uniform, n, 4);
+  std::vector<double> lo(p), hi(p);
+  for (std::size_t i = 0; i < hi.size(); ++i) hi[i] += 0.01 + 0.001 * double(i % 7);
+  const double base = sah_cost(cpu{}, build_bvh(cpu{}, box_source<double>{lo.data(), hi.data(), n}));
+  ASSERT_TRUE(std::isfinite(base));
+  for (int k : {-530, -200, 200, 530}) {
+    std::vector<double> l2(lo), h2(hi);
+    for (auto& x : l2) x = std::ldexp(x, k);
+    for (auto& x : h2) x = std::ldexp(x, k);
+    EXPECT_EQ(sah_cost(cpu{}, build_bvh(cpu{}, box_source<double>{l2.data(), h2.data(), n})), base) << k;
+  }
+}

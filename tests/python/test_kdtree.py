@@ -586,6 +586,13 @@ for w in (0, -2, -100):
     bad(f"ball-workers-{w}", ValueError, "workers", lambda w=w: kd().query_ball_point(Q, 0.1, workers=w))
     bad(f"pairs-workers-{w}", ValueError, "workers", lambda w=w: kd().query_pairs(0.1, workers=w))
 bad("query-x-str", TypeError, "x", lambda: kd().query(np.array([["a", "b", "c"]])))
+# found by differential fuzzing: huge k, non-numeric scalars
+bad("query-k-2**63", ValueError, "k", lambda: kd().query(Q, k=2**63))
+bad("query-k-2**31", ValueError, "k", lambda: kd().query(Q, k=2**31))
+bad("query-bound-str", TypeError, "distance_upper_bound", lambda: kd().query(Q, distance_upper_bound="x"))
+bad("query-bound-None", TypeError, "distance_upper_bound", lambda: kd().query(Q, distance_upper_bound=None))
+bad("pairs-r-None", TypeError, "r", lambda: kd().query_pairs(None))
+bad("pairs-r-array", TypeError, "r", lambda: kd().query_pairs(np.ones(2)))
 # construction
 for dt in (np.float32, np.float64):
     dn = np.dtype(dt).name

@@ -403,23 +403,6 @@ def test_non_contiguous_and_list_inputs_same_tree():
     check_octree(ref, np.ascontiguousarray(strided), 63, 9)
 
 
-def test_huge_range_structure_still_valid():
-    # the domain side overflows to inf in float32: the box formula is
-    # undefined there, but the node structure must stay consistent with the BVH
-    p = np.array([[-3e38, 0, 0], [3e38, 1, 1], [0, 0, 0], [1, 2, 3]], dtype=np.float32)
-    t = zorder.Octree(p)
-    M = len(t)
-    np.testing.assert_array_equal(t.order, zorder.BVH.from_points(p).order)
-    assert t.parent[0] == -1 and t.level[0] == 0
-    par = t.parent[1:].astype(np.int64)
-    np.testing.assert_array_equal(t.level[par], t.level[1:] - 1)
-    np.testing.assert_array_equal(t.code[par], t.code[1:] >> np.uint64(3))
-    assert np.count_nonzero(t.children >= 0) == M - 1
-    np.testing.assert_array_equal(t.children[par, (t.code[1:] & np.uint64(7)).astype(np.int64)], np.arange(1, M))
-    assert np.all(t.level[t.point_leaf] == 21)
-    assert t.count[0] == 4
-
-
 @pytest.mark.parametrize("dtype, extent", [(np.float32, 1e-36), (np.float64, 1e-305)],
                          ids=["float32", "float64"])
 def test_tiny_domain_cells_contain_points(dtype, extent):
@@ -450,3 +433,14 @@ def test_random_inputs_and_levels(seed):
     lev = None if seed % 5 == 0 else int(rng.integers(0, FULL[bits] + 1))
     t = zorder.Octree(p, max_level=lev, morton_bits=bits, threads=1 + seed % 2)
     check_octree(t, p, bits, lev)
+
+
+def test_points_spanning_more_than_float32_are_refused_not_nan():
+    """The domain's side overflows float32: the cell boxes would be NaN, so the
+    octree refuses, naming the argument; the same points as float64 build."""
+    big = np.finfo(np.float32).max
+    p = np.array([[-big, 0, 0], [big, 0, 0], [0, 0, 0], [1, 1, 1]], np.float32)
+    with pytest.raises(ValueError, match="^points: .*float64"):
+        zorder.Octree(p)
+    t = zorder.Octree(p.astype(np.float64))
+    assert np.isfinite(t.lower).all() and np.isfinite(t.upper).all()
