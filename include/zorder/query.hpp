@@ -179,6 +179,10 @@ basic_knn_result<Memory> knn_with(const Exec& exec, const basic_bvh<T, Memory>& 
     throw std::invalid_argument("k: " + std::to_string(k) + " neighbours for " + std::to_string(nq) +
                                 " queries is too large");
   if (std::isnan(distance_upper_bound)) throw std::invalid_argument("distance_upper_bound: must not be NaN");
+  // The output alone (nq x k distances and indices) may not fit: refuse it
+  // as the builders refuse theirs, naming k.
+  exec::traits<Exec>::check_memory(exec, std::uint64_t(nq) * std::uint64_t(k) * (sizeof(double) + sizeof(index_t)),
+                                   "k", "the nearest-neighbour output", k);
   // d < ub  <=>  d2 < ub^2 for ub > 0; nothing qualifies for ub <= 0.
   const double bound2 = distance_upper_bound > 0 ? distance_upper_bound * distance_upper_bound : 0.0;
 

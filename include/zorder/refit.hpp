@@ -33,6 +33,7 @@
 
 #include "zorder/buffer.hpp"
 #include "zorder/bvh.hpp"
+#include "zorder/detail/bits.hpp"
 #include "zorder/detail/boxes.hpp"
 #include "zorder/exec/cpu.hpp"
 
@@ -358,9 +359,7 @@ double sah_cost_on(const Exec& exec, const basic_bvh<T, Memory>& tree) {
     const double d = double(exec::load(exec, hi + a)) - double(exec::load(exec, lo + a));
     extent = d > extent ? d : extent;
   }
-  int e = 0;
-  if (extent > 0 && extent - extent == 0) std::frexp(extent, &e);
-  const double scale = std::ldexp(1.0, -e);
+  const double scale = std::ldexp(1.0, -unit_exponent(extent));
   constexpr std::int64_t block = 4096;
   const std::int64_t nb = (nodes + block - 1) / block;
   auto part = exec::make_array<double>(exec, static_cast<std::size_t>(nb + 2));

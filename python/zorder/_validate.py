@@ -116,32 +116,16 @@ def query_points(name: str, x) -> tuple[np.ndarray, bool]:
 K_MAX = 2**31 - 1  # neighbour counts are int32 in the core
 
 
-def neighbours(k, queries: int | None = None) -> int:
-    """k of a k-nearest query: an int in 1..2**31-1. With the number of
-    queries, also refuse an output (queries x k distances and indices, 16
-    bytes each) that cannot be allocated, naming k."""
+def neighbours(k) -> int:
+    """k of a k-nearest query: an int in 1..2**31-1 (an output too large for
+    memory is refused by the core, naming k)."""
     if isinstance(k, bool) or not isinstance(k, numbers.Integral):
         raise TypeError(f"k: expected an int >= 1, got {k!r}")
     if k < 1:
         raise ValueError(f"k: must be >= 1, got {k}")
     if k > K_MAX:
         raise ValueError(f"k: must be at most 2**31 - 1, got {k}")
-    if queries is not None and queries * int(k) * 16 > _available_bytes():
-        raise MemoryError(f"k: {k} neighbours for each of {queries} queries need {queries * int(k) * 16} bytes "
-                          f"of output, more than this machine has free")
     return int(k)
-
-
-def _available_bytes() -> int:
-    """Free memory (MemAvailable on Linux), or unlimited where unknown."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 1 << 62
 
 
 def real(name: str, x) -> float:

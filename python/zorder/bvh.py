@@ -187,7 +187,7 @@ class BVH:
         distance inf and index n; ties go to the lower input index."""
         q, single = _validate.query_points("points", points)
         _validate.no_nan("points", q)
-        k = _validate.neighbours(k, q.shape[0])
+        k = _validate.neighbours(k)
         bound = _validate.upper_bound("distance_upper_bound", distance_upper_bound)
         d, i = self._core.nearest(q, k, bound, _validate.threads(threads))
         return _common.scipy_knn_shape(d, i, k, single)

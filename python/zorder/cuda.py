@@ -54,7 +54,7 @@ def _queries(name: str, x):
 
 def _nearest(core, name, x, k, distance_upper_bound, method):
     q, _ = _queries(name, x)
-    k = _validate.neighbours(k, q.shape[0])
+    k = _validate.neighbours(k)
     bound = _validate.upper_bound("distance_upper_bound", distance_upper_bound)
     return _call(getattr(core, method), name, q, k, bound)
 

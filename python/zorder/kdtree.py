@@ -96,7 +96,7 @@ class KDTree:
         lower index, so results are identical for every thread count.
         """
         q, single = _validate.query_points("x", x)
-        k = _validate.neighbours(k, q.shape[0])
+        k = _validate.neighbours(k)
         bound = _validate.upper_bound("distance_upper_bound", distance_upper_bound)
         d, i = self._core.knn(q, k, bound, _workers(workers))
         return _common.scipy_knn_shape(d, i, k, single)

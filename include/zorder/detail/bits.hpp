@@ -2,6 +2,7 @@
 // builtins, MSVC intrinsics). Arguments are never zero where these are called.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
 
 #include "zorder/config.hpp"
@@ -34,6 +35,16 @@ ZORDER_HD int clz(std::uint64_t x) {
 #else
   return __builtin_clzll(x);
 #endif
+}
+
+// The binary exponent e of m: m = f 2^e with f in [0.5, 1), for finite
+// m > 0; 0 for zero, inf or NaN. Scaling by 2^-e (exact) brings such an m
+// into [0.5, 1): how the geometric tests and the SAH keep products of
+// extreme coordinates from overflowing or underflowing.
+ZORDER_HD int unit_exponent(double m) {
+  int e = 0;
+  if (m > 0 && m - m == 0) ::frexp(m, &e);
+  return e;
 }
 
 // Count trailing zeros of a nonzero 64-bit word.

@@ -8,6 +8,7 @@
 #include <cstdint>
 
 #include "zorder/config.hpp"
+#include "zorder/detail/bits.hpp"
 #include "zorder/types.hpp"
 
 namespace zorder {
@@ -122,26 +123,30 @@ struct tri_hit {
 // decides within rounding.
 // (Double vertices are first scaled by a power of two, exactly, so that the
 // products neither underflow nor overflow; float ones need not be.)
+// The largest magnitude among v[0..K).
+template <class T, int K>
+ZORDER_HD T max_abs(const T (&v)[K]) {
+  T m = T(0);
+  for (int k = 0; k < K; ++k) m = abs_(v[k]) > m ? abs_(v[k]) : m;
+  return m;
+}
+
+// v[0..K) *= 2^-e for e = unit_exponent(max_abs(v)) (exact, unless a value
+// is 2^-1074-small beside the largest); returns e.
+template <class T, int K>
+ZORDER_HD int scale_to_unit(T (&v)[K]) {
+  const int e = unit_exponent(double(max_abs(v)));
+  for (int k = 0; k < K; ++k) v[k] = ::ldexp(v[k], -e);
+  return e;
+}
+
 template <class T>
 ZORDER_HD bool zero_area(const vec3<T>& a, const vec3<T>& b, const vec3<T>& c) {
-  double e[3] = {double(b.x) - double(a.x), double(b.y) - double(a.y), double(b.z) - double(a.z)};
-  double f[3] = {double(c.x) - double(a.x), double(c.y) - double(a.y), double(c.z) - double(a.z)};
-  if constexpr (sizeof(T) > 4) {
-    double m = 0;
-    for (int k = 0; k < 3; ++k) {
-      m = abs_(e[k]) > m ? abs_(e[k]) : m;
-      m = abs_(f[k]) > m ? abs_(f[k]) : m;
-    }
-    if (m == 0) return true;
-    if (m - m == 0) {  // finite
-      int x;
-      ::frexp(m, &x);
-      for (int k = 0; k < 3; ++k) {
-        e[k] = ::ldexp(e[k], -x);
-        f[k] = ::ldexp(f[k], -x);
-      }
-    }
-  }
+  // e = b - a, f = c - a
+  double d[6] = {double(b.x) - double(a.x), double(b.y) - double(a.y), double(b.z) - double(a.z),
+                 double(c.x) - double(a.x), double(c.y) - double(a.y), double(c.z) - double(a.z)};
+  if constexpr (sizeof(T) > 4) scale_to_unit(d);
+  const double *e = d, *f = d + 3;
   return e[1] * f[2] == e[2] * f[1] && e[2] * f[0] == e[0] * f[2] && e[0] * f[1] == e[1] * f[0];
 }
 
@@ -205,20 +210,20 @@ ZORDER_HD bool ray_triangle_survivor(const ray_data<T>& r, const vec3<T>& a, con
     hit.v = T(W / det);  // weight of c
     return true;
   } else {
-    T A[3] = {A0[0], A0[1], A0[2]}, B[3] = {B0[0], B0[1], B0[2]}, C[3] = {C0[0], C0[1], C0[2]};
-    int e = 0;  // the vertices are scaled by 2^-e
+    // In range: finite, and det far enough above the subnormals that its
+    // products kept their precision.
+    constexpr T tiny = T(2.2250738585072014e-308) * T(18014398509481984.0);  // DBL_MIN * 2^54
+    T P[9] = {A0[0], A0[1], A0[2], B0[0], B0[1], B0[2], C0[0], C0[1], C0[2]};  // A, B, C
+    int e = 0;  // P is scaled by 2^-e
     for (int attempt = 0;; ++attempt) {
       T ax, ay, bx, by, cx, cy;
-      ray_shear(r, A, ax, ay);
-      ray_shear(r, B, bx, by);
-      ray_shear(r, C, cx, cy);
+      ray_shear(r, P, ax, ay);
+      ray_shear(r, P + 3, bx, by);
+      ray_shear(r, P + 6, cx, cy);
       const T U = cx * by - cy * bx, V = ax * cy - ay * cx, W = bx * ay - by * ax;
       if (mixed_signs(U, V, W)) return false;
       const T det = U + V + W;
-      const T tt = U * (r.sz * A[r.kz]) + V * (r.sz * B[r.kz]) + W * (r.sz * C[r.kz]);
-      // In range: finite, and det far enough above the subnormals that its
-      // products kept their precision.
-      const T tiny = T(2.2250738585072014e-308) * T(18014398509481984.0);  // DBL_MIN * 2^54
+      const T tt = U * (r.sz * P[r.kz]) + V * (r.sz * P[3 + r.kz]) + W * (r.sz * P[6 + r.kz]);
       if (finite_(det) && finite_(tt) && (attempt == 1 ? det != T(0) : abs_(det) >= tiny)) {
         const T t = ::ldexp(tt / det, e);
         if (!(t >= r.tmin && t <= tmax) || !finite_(t)) return false;
@@ -227,21 +232,9 @@ ZORDER_HD bool ray_triangle_survivor(const ray_data<T>& r, const vec3<T>& a, con
         hit.v = W / det;
         return true;
       }
-      if (attempt == 1) return false;
-      T m = T(0);
-      for (int k = 0; k < 3; ++k) {
-        m = abs_(A[k]) > m ? abs_(A[k]) : m;
-        m = abs_(B[k]) > m ? abs_(B[k]) : m;
-        m = abs_(C[k]) > m ? abs_(C[k]) : m;
-      }
-      if (!(m > T(0)) || !finite_(m)) return false;  // all at the origin, or beyond double's range
-      ::frexp(m, &e);                                  // m = f 2^e, f in [0.5, 1)
-      const T s = ::ldexp(T(1), -e);
-      for (int k = 0; k < 3; ++k) {
-        A[k] *= s;
-        B[k] *= s;
-        C[k] *= s;
-      }
+      const T m = max_abs(P);
+      if (attempt == 1 || !(m > T(0)) || !finite_(m)) return false;  // all at the origin, or beyond double's range
+      e = scale_to_unit(P);
     }
   }
 }
@@ -338,6 +331,9 @@ ZORDER_HD double point_triangle_dist2(const vec3<double>& q, const vec3<T>& ta, 
   else
     cross3(ca, ab, n);
   const double nn = dot3(n, n);
+  // Which edges to measure: those on whose outer side the projection lies;
+  // all three for a degenerate triangle (no normal, so no inside).
+  bool out_ab = true, out_bc = true, out_ca = true;
   if (nn > 0) {
     const double ap[3] = {p[0] - a[0], p[1] - a[1], p[2] - a[2]};
     const double bp[3] = {p[0] - b[0], p[1] - b[1], p[2] - b[2]};
@@ -357,21 +353,21 @@ ZORDER_HD double point_triangle_dist2(const vec3<double>& q, const vec3<T>& ta, 
     // projection on its outer side (at a vertex, one of its two edges does),
     // so only those are measured. An s rounded to the wrong sign is within
     // rounding of zero, where that edge is not the only candidate.
-    double m = INFINITY;
-    if (s0 < 0) m = segment_dist2(p, a, b);
-    if (s1 < 0) {
-      const double d = segment_dist2(p, b, c);
-      m = d < m ? d : m;
-    }
-    if (s2 < 0) {
-      const double d = segment_dist2(p, c, a);
-      m = d < m ? d : m;
-    }
-    return m;
+    out_ab = s0 < 0;
+    out_bc = s1 < 0;
+    out_ca = s2 < 0;
   }
-  const double d0 = segment_dist2(p, a, b), d1 = segment_dist2(p, b, c), d2 = segment_dist2(p, c, a);
-  const double m = d0 < d1 ? d0 : d1;
-  return m < d2 ? m : d2;
+  double m = INFINITY;
+  if (out_ab) m = segment_dist2(p, a, b);
+  if (out_bc) {
+    const double d = segment_dist2(p, b, c);
+    m = d < m ? d : m;
+  }
+  if (out_ca) {
+    const double d = segment_dist2(p, c, a);
+    m = d < m ? d : m;
+  }
+  return m;
 }
 
 }  // namespace detail
