@@ -1,5 +1,7 @@
 """k-d tree build and kNN (k = 8, the points as queries) beside scipy's cKDTree
-and pykdtree, in one process, best of R after a warm-up.
+and pykdtree, then the radius queries beside scipy's — query_ball_point (the
+points as queries) and query_pairs, at the radius that gives each point about
+16 neighbours — in one process, best of R after a warm-up.
 Usage: python bench/bench_kdtree.py [FILE.npz ...] [--repeats R]"""
 from __future__ import annotations
 
@@ -54,6 +56,36 @@ def main():
                 tr = build(p)
                 q = best(lambda: query(tr, p, w), args.repeats)
                 print(f"{name:<16}{w:>8}{b[0]:>9.1f}/{b[1]:<8.1f}{q[0]:>9.1f}/{q[1]:<8.1f}{len(p) / q[0] / 1e3:>8.2f}")
+        radius_queries(p, peers, args.repeats)
+
+
+def radius_queries(p, peers, repeats):
+    """query_ball_point and query_pairs beside scipy's, same radius, same answers."""
+    t = zorder.KDTree(p)
+    d, _ = t.query(p[:: max(1, len(p) // 2000)], k=17)  # the point itself, then 16 neighbours
+    r = float(np.median(d[:, -1]))
+    have_scipy = "scipy cKDTree" in peers
+    if have_scipy:
+        from scipy.spatial import cKDTree
+        s = cKDTree(p)
+    npairs = len(t.query_pairs(r))
+    print(f"radius queries at r = {r:.4g} ({npairs:,} pairs; ratio = zorder / scipy time, < 1: zorder faster;"
+          " scipy's query_pairs runs on one thread)")
+    print(f"{'query':<34}{'threads':>8}{'zorder':>18}{'scipy':>18}{'ratio':>8}")
+    for w in (1, zorder.max_threads()):
+        rows = [("query_ball_point (CSR)", lambda: t.query_ball_point(p, r, workers=w),
+                 lambda: s.query_ball_point(p, r, workers=w)),
+                ("query_ball_point (lists)", lambda: t.query_ball_point(p, r, workers=w, return_lists=True),
+                 lambda: s.query_ball_point(p, r, workers=w)),
+                ("query_pairs", lambda: t.query_pairs(r, workers=w),
+                 lambda: s.query_pairs(r, output_type="ndarray"))]
+        for name, ours, theirs in rows:
+            z = best(ours, repeats)
+            if have_scipy:
+                c = best(theirs, repeats)
+                print(f"{name:<34}{w:>8}{z[0]:>9.1f}/{z[1]:<8.1f}{c[0]:>9.1f}/{c[1]:<8.1f}{z[0] / c[0]:>8.2f}")
+            else:
+                print(f"{name:<34}{w:>8}{z[0]:>9.1f}/{z[1]:<8.1f}{'':>18}{'':>8}")
 
 
 if __name__ == "__main__":

@@ -309,6 +309,131 @@ basic_neighbor_lists<Memory> radius_fill_with(const Exec& exec, const basic_bvh<
   return res;
 }
 
+// An append-only list in fixed-size chunks from buffer<> (whose cache serves
+// repeated calls without fresh page faults; chunks never move, unlike a
+// growing vector's storage). One per thread.
+template <class V>
+struct chunked_list {
+  static constexpr std::size_t chunk = std::size_t(1) << 16;
+  std::vector<buffer<V>> chunks;
+  std::size_t size = 0;  // entries
+  void append(const V* p, std::size_t m) {
+    while (m > 0) {
+      const std::size_t at = size % chunk;
+      if (at == 0 && size / chunk == chunks.size()) chunks.emplace_back(chunk);
+      const std::size_t take = std::min(m, chunk - at);
+      std::memcpy(chunks[size / chunk].data() + at, p, take * sizeof(V));
+      size += take, p += take, m -= take;
+    }
+  }
+  // Entries [start, start + m) to out.
+  void copy_out(std::size_t start, std::size_t m, V* out) const {
+    while (m > 0) {
+      const std::size_t at = start % chunk, take = std::min(m, chunk - at);
+      std::memcpy(out, chunks[start / chunk].data() + at, take * sizeof(V));
+      start += take, out += take, m -= take;
+    }
+  }
+};
+
+// The CPU's radius queries. A tree with node ranges (the k-d trees) is
+// walked through its packed k-NN records (ball_search_packed: two child
+// boxes per 64-byte record), others node by node (ball_search); the visits,
+// and so the answers, are the same. The fill walks each query once, not
+// twice (count, then fill, as radius_fill_with and a GPU do): each block of
+// 32 queries appends its lists to its thread's chunked list, and once the
+// offsets are known they are copied into place. On the k-d tree of 110K LiDAR points, ~16
+// neighbours each, query_ball_point took 0.3x the time of the two walks over
+// the nodes (docs/benchmarks.md).
+struct ball_append {
+  const index_t* order;
+  std::vector<index_t>* out;
+  void operator()(std::int64_t first, std::int64_t last) const {
+    out->insert(out->end(), order + first, order + last + 1);
+  }
+};
+
+template <class T, class Visit, class LeafFor>
+void ball_walk(const tree_view<T>& t, const knn_pack_view<T>& pk, const vec3<double>& p, double r2, Visit& visit,
+               LeafFor leaf_for) {
+  if (t.range_first)
+    ball_search_packed(pk, p, r2, visit, leaf_for(&pk.t, p));
+  else
+    ball_search(t, p, r2, visit, leaf_for(&t, p));
+}
+
+template <class T, class Q, class LeafFor>
+buffer<std::int64_t> radius_count_cpu(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq,
+                                      const double* r, std::int64_t nr, LeafFor leaf_for) {
+  check_query_common(exec, tree, x, nq);
+  check_radii(exec, r, nr, nq);
+  const tree_view<T> t = view_of(tree);
+  const auto pack = t.range_first ? make_knn_pack(exec, t) : buffer<knn_pack_node<T>>();
+  const knn_pack_view<T> pk{t, pack.size() ? pack.data() : nullptr};
+  buffer<std::int64_t> counts(static_cast<std::size_t>(nq));
+  std::int64_t* c = counts.data();
+  const std::int64_t step = nr == 1 ? 0 : 1;
+  exec::for_each_uneven(exec, nq, [=](std::int64_t q) {
+    const double rq = r[q * step];
+    ball_count v;
+    ball_walk(t, pk, query_point(x, q), rq * rq, v, leaf_for);
+    c[q] = v.count;
+  });
+  return counts;
+}
+
+template <class T, class Q, class LeafFor>
+neighbor_lists radius_fill_cpu(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq, const double* r,
+                               std::int64_t nr, bool sorted, LeafFor leaf_for) {
+  check_query_common(exec, tree, x, nq);
+  check_radii(exec, r, nr, nq);
+  const tree_view<T> t = view_of(tree);
+  const auto pack = t.range_first ? make_knn_pack(exec, t) : buffer<knn_pack_node<T>>();
+  const knn_pack_view<T> pk{t, pack.size() ? pack.data() : nullptr};
+  neighbor_lists res;
+  res.offsets = buffer<std::int64_t>(static_cast<std::size_t>(nq + 1));
+  std::int64_t* off = res.offsets.data();
+  const std::int64_t step = nr == 1 ? 0 : 1;
+  constexpr std::int64_t block = 32;  // queries per block
+  const std::int64_t nb = (nq + block - 1) / block;
+  const int p = exec::thread_count(exec);
+  struct alignas(64) per_thread {  // a cache line apart: appends write the vectors' ends
+    std::vector<index_t> block;    // the current block's lists
+    chunked_list<index_t> all;     // every block's
+  };
+  std::vector<per_thread> mine(static_cast<std::size_t>(p));
+  buffer<std::int64_t> start(static_cast<std::size_t>(nb));  // where block b's lists went: its start,
+  buffer<int> thread(static_cast<std::size_t>(nb));          // in that thread's list
+  per_thread* pt = mine.data();
+  std::int64_t* st = start.data();
+  int* th = thread.data();
+  exec::for_each_uneven_tid(exec, nb, [=](std::int64_t b, int tid) {
+    std::vector<index_t>& w = pt[tid].block;
+    w.clear();
+    const std::int64_t q1 = std::min(nq, (b + 1) * block);
+    for (std::int64_t q = b * block; q < q1; ++q) {
+      const std::size_t before = w.size();
+      const double rq = r[q * step];
+      ball_append v{t.order, &w};
+      ball_walk(t, pk, query_point(x, q), rq * rq, v, leaf_for);
+      off[q] = std::int64_t(w.size() - before);
+      if (sorted) std::sort(w.begin() + std::ptrdiff_t(before), w.end());
+    }
+    st[b] = std::int64_t(pt[tid].all.size);
+    th[b] = tid;
+    pt[tid].all.append(w.data(), w.size());
+  });
+  const std::int64_t total = exec::exclusive_scan(exec, off, off, nq);
+  off[nq] = total;
+  res.indices = buffer<index_t>(static_cast<std::size_t>(total));
+  index_t* out = res.indices.data();
+  exec::for_each(exec, nb, [=](std::int64_t b) {
+    const std::int64_t o = off[b * block], m = off[std::min(nq, (b + 1) * block)] - o;
+    pt[th[b]].all.copy_out(std::size_t(st[b]), std::size_t(m), out + o);
+  });
+  return res;
+}
+
 }  // namespace detail
 
 // Number of primitives within distance r (<= r) of each query: (nq,)
@@ -317,7 +442,7 @@ basic_neighbor_lists<Memory> radius_fill_with(const Exec& exec, const basic_bvh<
 template <class T, class Q>
 buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq,
                                   const double* r, std::int64_t nr) {
-  return detail::radius_count_with(exec, tree, x, nq, r, nr, detail::box_leaves<T>{});
+  return detail::radius_count_cpu(exec, tree, x, nq, r, nr, detail::box_leaves<T>{});
 }
 
 template <class T, class Q>
@@ -332,7 +457,7 @@ buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const Q* 
 template <class T, class Q>
 neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq, const double* r,
                            std::int64_t nr, bool sorted = true) {
-  return detail::radius_fill_with(exec, tree, x, nq, r, nr, sorted, detail::box_leaves<T>{});
+  return detail::radius_fill_cpu(exec, tree, x, nq, r, nr, sorted, detail::box_leaves<T>{});
 }
 
 template <class T, class Q>
@@ -347,14 +472,14 @@ template <class T, class Q>
 buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const Q* x,
                                   std::int64_t nq, const double* r, std::int64_t nr) {
   detail::check_mesh(tree, mesh);
-  return detail::radius_count_with(exec, tree, x, nq, r, nr, detail::triangle_leaves<T>{mesh});
+  return detail::radius_count_cpu(exec, tree, x, nq, r, nr, detail::triangle_leaves<T>{mesh});
 }
 
 template <class T, class Q>
 neighbor_lists radius_fill(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const Q* x,
                            std::int64_t nq, const double* r, std::int64_t nr, bool sorted = true) {
   detail::check_mesh(tree, mesh);
-  return detail::radius_fill_with(exec, tree, x, nq, r, nr, sorted, detail::triangle_leaves<T>{mesh});
+  return detail::radius_fill_cpu(exec, tree, x, nq, r, nr, sorted, detail::triangle_leaves<T>{mesh});
 }
 
 // All pairs (i, j), i < j, of the tree's points at distance <= r, each once,
@@ -425,40 +550,7 @@ array_on<Exec, index_t> pairs_within_with(const Exec& exec, const basic_bvh<T, M
 
 }  // namespace detail
 
-// Every pair (i, j), i < j, of input points within distance r (<= r), as a
-// (P, 2) row-major array sorted lexicographically, each pair once
-// (scipy's query_pairs, output_type='ndarray').
-template <class T>
-buffer<index_t> pairs_within(const cpu& exec, const bvh<T>& tree, double r) {
-  return detail::pairs_within_with(exec, tree, r);
-}
-
 namespace detail {
-
-// An append-only list in fixed-size chunks from buffer<> (whose cache serves
-// repeated calls without fresh page faults; chunks never move, unlike a
-// growing vector's storage). One per thread.
-template <class V>
-struct chunked_list {
-  static constexpr std::size_t chunk = std::size_t(1) << 16;
-  std::vector<buffer<V>> chunks;
-  std::size_t used = chunk;  // entries in the last chunk
-  void push(V v) {
-    if (used == chunk) {
-      chunks.emplace_back(chunk);
-      used = 0;
-    }
-    chunks.back()[used++] = v;
-  }
-  template <class F>
-  void each(F f) const {
-    for (std::size_t c = 0; c < chunks.size(); ++c) {
-      const std::size_t m = c + 1 == chunks.size() ? used : chunk;
-      const V* k = chunks[c].data();
-      for (std::size_t e = 0; e < m; ++e) f(k[e]);
-    }
-  }
-};
 
 }  // namespace detail
 
@@ -552,16 +644,22 @@ struct big_node {
   index_t node, first, last;
 };
 
-// The broad phase's first step: every overlapping pair, filed by each thread
-// into its own lists[tid] by bucket of the lower input index, as the key
-// (lower's row in the bucket) << hb | higher. The tree is walked over leaf buckets
+// The broad phase's pair filter: every pair whose boxes overlap is one.
+struct keep_all {
+  bool operator()(std::int64_t, std::int64_t) const { return true; }
+};
+
+// The broad phase's first step: every overlapping pair of the tree view t
+// that keep(pos_a, pos_b) accepts, filed by each thread into its own
+// lists[tid] by bucket of the lower input index, as the key (lower's row in
+// the bucket) << hb | higher. The tree is walked over leaf buckets
 // (self_overlap_bucketed) from a sorted-position SoA copy of the leaf boxes.
-template <class T, class Lists>
-void overlap_collect(const cpu& exec, const bvh<T>& tree, Lists* lists, int shift, int hb, bool avx2) {
+template <class T, class Lists, class Keep = keep_all>
+void overlap_collect(const cpu& exec, const tree_view<T>& t, Lists* lists, int shift, int hb, bool avx2,
+                     Keep keep = {}) {
   using K = typename Lists::key_type;
-  const std::int64_t n = tree.n;
-  const tree_view<T> t = view_of(tree);
-  const index_t* order = tree.order.data();
+  const std::int64_t n = t.n;
+  const index_t* order = t.order;
   const std::int64_t stride = leaf_soa_stride(n);
   buffer<T> soa(static_cast<std::size_t>(6 * stride));
   T* d = soa.data();
@@ -576,14 +674,16 @@ void overlap_collect(const cpu& exec, const bvh<T>& tree, Lists* lists, int shif
     const index_t* order;
     Lists* out;
     int shift, hb;
+    Keep keep;
     void operator()(std::int64_t pa, std::int64_t pb) const {
+      if (!keep(pa, pb)) return;
       const std::uint32_t x = std::uint32_t(order[pa]), y = std::uint32_t(order[pb]);
       const std::uint32_t lo = x < y ? x : y, hi = x < y ? y : x;
       out->push(std::int64_t(lo >> shift), K(lo & ((1u << shift) - 1u)) << hb | K(hi));
     }
   };
   if (n <= overlap_bucket) {  // one bucket (or a single leaf)
-    sink v{order, lists, shift, hb};
+    sink v{order, lists, shift, hb, keep};
     detail::overlap_within_run(s, 0, n - 1, v);
     return;
   }
@@ -615,7 +715,7 @@ void overlap_collect(const cpu& exec, const bvh<T>& tree, Lists* lists, int shif
   const big_node* sg = single.data();
   const big_node* sb = subtree.data();
   exec::for_each_task(exec, n1 + n2, [=](std::int64_t k) {
-    sink v{order, lists + exec::thread_id(), shift, hb};
+    sink v{order, lists + exec::thread_id(), shift, hb, keep};
     if (k < n1) {
       self_overlap_big(t, s, sg[k].node, sg[k].first, sg[k].last, v);
       return;
@@ -634,7 +734,7 @@ void overlap_collect(const cpu& exec, const bvh<T>& tree, Lists* lists, int shif
 }
 
 // Rows of at most pair_rank_row entries are ordered by rank (rank_row).
-inline constexpr std::int64_t pair_rank_row = 16;
+inline constexpr std::int64_t pair_rank_row = 32;
 
 // Store the pair (i, j) at out[0], out[1].
 inline void store_pair(index_t* out, index_t i, index_t j) {
@@ -717,15 +817,16 @@ inline void write_rows(const std::int64_t* end, std::int64_t rows, index_t* js, 
 
 #if ZORDER_CPU_AVX2
 // rank_row with 8-lane ranks: a row of up to 8 is one vector, each entry's
-// rank one compare and a popcount of the mask (up to 16: two). Reads up to
-// seven entries past k, as rank_row.
-static_assert(pair_rank_row <= 16, "rank_row_avx2 ranks rows of up to two octets");
+// rank one compare and a popcount of the mask (up to 16: two; up to
+// pair_rank_row: one per octet). Reads up to seven entries past k, as
+// rank_row.
+static_assert(pair_rank_row <= 32, "rank_row_avx2 ranks rows of up to four octets");
 struct rank_row_avx2 {
   __attribute__((target("avx2,popcnt"))) void operator()(const index_t* x, std::int64_t k, index_t i,
                                                          index_t* row) const {
     const __m256i v0 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(x));
-    const unsigned valid = (1u << k) - 1u;
     if (k <= 8) {
+      const unsigned valid = (1u << k) - 1u;
       for (std::int64_t q = 0; q < k; ++q) {
         const __m256i c = _mm256_cmpgt_epi32(_mm256_set1_epi32(x[q]), v0);
         const int rank = __builtin_popcount(unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(c))) & valid);
@@ -734,12 +835,26 @@ struct rank_row_avx2 {
       return;
     }
     const __m256i v1 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(x + 8));
+    if (k <= 16) {
+      const unsigned valid = (1u << k) - 1u;
+      for (std::int64_t q = 0; q < k; ++q) {
+        const __m256i y = _mm256_set1_epi32(x[q]);
+        const unsigned m0 = unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(y, v0))));
+        const unsigned m1 = unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(y, v1))));
+        store_pair(row + 2 * __builtin_popcount((m0 | m1 << 8) & valid), i, x[q]);
+      }
+      return;
+    }
+    const int octets = int((k + 7) / 8);
+    __m256i v[pair_rank_row / 8];
+    for (int o = 0; o < octets; ++o) v[o] = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(x + 8 * o));
+    const std::uint64_t valid = (std::uint64_t(1) << k) - 1u;
     for (std::int64_t q = 0; q < k; ++q) {
       const __m256i y = _mm256_set1_epi32(x[q]);
-      const unsigned m0 = unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(y, v0))));
-      const unsigned m1 = unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(y, v1))));
-      const int rank = __builtin_popcount((m0 | m1 << 8) & valid);
-      store_pair(row + 2 * rank, i, x[q]);
+      std::uint64_t m = 0;
+      for (int o = 0; o < octets; ++o)
+        m |= std::uint64_t(unsigned(_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_cmpgt_epi32(y, v[o]))))) << (8 * o);
+      store_pair(row + 2 * __builtin_popcountll(m & valid), i, x[q]);
     }
   }
 };
@@ -899,10 +1014,10 @@ array_on<Exec, index_t> overlap_pairs_counted(const Exec& exec, const basic_bvh<
 // overlap_pairs' body; wide_keys forces the 64-bit keys (a test compares the
 // two key widths on inputs that fit 32 bits); avx2 = false keeps the walk's
 // float kernels on SSE2 even where the CPU has AVX2 (tests, benchmarks).
-template <class T>
-buffer<index_t> overlap_pairs_keyed(const cpu& exec, const bvh<T>& tree, bool wide_keys, bool avx2 = true) {
-  check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
-  const std::int64_t n = tree.n;
+template <class T, class Keep = keep_all>
+buffer<index_t> overlap_pairs_keyed(const cpu& exec, const tree_view<T>& t, bool wide_keys, bool avx2 = true,
+                                    Keep keep = {}) {
+  const std::int64_t n = t.n;
   const int shift = pair_bucket_shift(n);
   const int p = exec::thread_count(exec);
   // A pair is filed as (lower's row within its bucket) << hb | higher, in 32
@@ -917,10 +1032,16 @@ buffer<index_t> overlap_pairs_keyed(const cpu& exec, const bvh<T>& tree, bool wi
     // meshes), 64 to 1024 keys.
     const std::size_t block = std::size_t(std::min<std::int64_t>(1024, std::max<std::int64_t>(64, std::int64_t(16) << shift)));
     for (int l = 0; l < p; ++l) found.emplace_back(((n - 1) >> shift) + 1, block);
-    overlap_collect(exec, tree, found.data(), shift, hb, avx2);
+    overlap_collect(exec, t, found.data(), shift, hb, avx2, keep);
     return overlap_write(exec, found.data(), p, n, shift, hb, avx2);
   };
   return shift + bits <= 32 && !wide_keys ? run(std::uint32_t(0), bits) : run(std::uint64_t(0), 32);
+}
+
+template <class T>
+buffer<index_t> overlap_pairs_keyed(const cpu& exec, const bvh<T>& tree, bool wide_keys, bool avx2 = true) {
+  check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
+  return overlap_pairs_keyed(exec, view_of(tree), wide_keys, avx2);
 }
 
 }  // namespace detail
@@ -928,6 +1049,84 @@ buffer<index_t> overlap_pairs_keyed(const cpu& exec, const bvh<T>& tree, bool wi
 template <class T>
 buffer<index_t> overlap_pairs(const cpu& exec, const bvh<T>& tree) {
   return detail::overlap_pairs_keyed(exec, tree, false);
+}
+
+namespace detail {
+
+// pairs_within on the CPU is the broad phase over grown boxes. Every box of
+// the tree, leaves' and nodes', grows by a margin H ~ r/2 on every side (in
+// T); two points within r have overlapping grown boxes (pair_margin), and the
+// walk reports each pair of leaves whose grown boxes overlap once
+// (overlap_pairs_keyed, with its buckets, SIMD runs and sorted output). A
+// candidate is then kept by the ball query's own test, point_dist2 <= r * r
+// in double, so the answer is pairs_within_with's, bit for bit; it only
+// finds each pair once instead of twice, in one pass instead of two.
+template <class T>
+struct keep_within {
+  tree_view<T> t;  // the tree's own boxes: its points
+  double r2;
+  bool operator()(std::int64_t pa, std::int64_t pb) const {
+    return point_dist2(t, t.n - 1 + pb, leaf_point(t, pa)) <= r2;
+  }
+};
+
+// The margin H: enough that every pair the test d2 <= r2 accepts overlaps.
+// That test accepts coordinates differing by at most r (1 + 3 eps) (the
+// roundings of the differences, squares and sum), or by less than ~1.5e-154,
+// where the squares underflow to (almost) nothing: H is half of either, with
+// room to spare. Infinite when r * r is (then every pair). No slack for
+// rounding the grown bounds is needed: rounding is monotone, so if
+// x_b - H <= x_a + H then so are their roundings, and a leaf's rounded grown
+// box stays inside its ancestors'.
+inline double pair_margin(double r, double r2) {
+  if (!(r2 < std::numeric_limits<double>::infinity())) return std::numeric_limits<double>::infinity();
+  return std::max(0.5 * r * (1 + 16 * std::numeric_limits<double>::epsilon()), 1e-153);
+}
+
+// x - H (down) or x + H, rounded to T (to nearest: see pair_margin), and
+// infinite past T's range.
+template <class T>
+T grown_bound(T x, double H, bool down) {
+  const double y = down ? double(x) - H : double(x) + H;
+  const double big = double(std::numeric_limits<T>::max());
+  if (y < -big) return -std::numeric_limits<T>::infinity();
+  if (y > big) return std::numeric_limits<T>::infinity();
+  return T(y);
+}
+
+template <class T>
+buffer<index_t> pairs_within_grown(const cpu& exec, const bvh<T>& tree, double r, bool avx2 = true) {
+  check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
+  if (!tree.point_leaves) throw std::invalid_argument("tree: pairs_within needs a BVH over points");
+  check_radii(cpu{1}, &r, 1, 1);
+  const double r2 = r * r;
+  const tree_view<T> t = view_of(tree);
+  const double H = pair_margin(r, r2);
+  const std::int64_t values = 3 * (2 * tree.n - 1);
+  buffer<T> lower(static_cast<std::size_t>(values)), upper(static_cast<std::size_t>(values));
+  T* lo = lower.data();
+  T* hi = upper.data();
+  exec::for_each(exec, values, [=](std::int64_t k) {
+    lo[k] = grown_bound(t.lower[k], H, true);
+    hi[k] = grown_bound(t.upper[k], H, false);
+  });
+  tree_view<T> grown = t;
+  grown.lower = lo;
+  grown.upper = hi;
+  grown.point_leaves = false;
+  return overlap_pairs_keyed(exec, grown, false, avx2, keep_within<T>{t, r2});
+}
+
+}  // namespace detail
+
+// Every pair (i, j), i < j, of input points within distance r (<= r), as a
+// (P, 2) row-major array sorted lexicographically, each pair once
+// (scipy's query_pairs, output_type='ndarray'). On the CPU, the broad phase
+// over boxes grown by r/2 (detail::pairs_within_grown); a GPU runs a ball
+// query per point (detail::pairs_within_with), with the same answer.
+template <class T>
+buffer<index_t> pairs_within(const cpu& exec, const bvh<T>& tree, double r) {
+  return detail::pairs_within_grown(exec, tree, r);
 }
 
 // For each query box [lower[q], upper[q]] (nq x 3 each, the tree's precision),

@@ -439,6 +439,91 @@ TEST(QueryPairs, IdenticalForOneAndTwoThreads) {
   }
 }
 
+// The CPU's pairs_within (the broad phase over boxes grown by r/2, then the
+// exact test) against the ball query per point that a GPU runs
+// (pairs_within_with), on the inputs where growing boxes in T could go wrong:
+// distances of exactly r (grid spacing r), r = 0 (duplicates only), r between
+// two float ulps, coordinates near T's overflow and underflow, r so large that
+// r * r is infinite, and the SIMD and scalar walks.
+template <class T>
+void expect_grown_matches_ball(const std::vector<T>& pts, double r, const std::string& what) {
+  SCOPED_TRACE(what + " r=" + std::to_string(r));
+  for (int threads : {1, 2}) {
+    const auto tree = build(pts, threads);
+    const auto ball = detail::pairs_within_with(cpu{threads}, tree, r);
+    for (bool avx2 : {true, false}) {
+      const auto grown = detail::pairs_within_grown(cpu{threads}, tree, r, avx2);
+      ASSERT_EQ(grown.size(), ball.size()) << threads << " threads, avx2 " << avx2;
+      EXPECT_TRUE(std::equal(grown.begin(), grown.end(), ball.begin())) << threads << " threads, avx2 " << avx2;
+    }
+  }
+}
+
+TEST(QueryPairs, GrownBoxesGiveTheBallQuerysPairs) {
+  for (dist d : all_dists)
+    for (double r : {0.0, 1e-9, 0.02, 0.3, 1.0}) {
+      const auto pd = make_points(d, d == dist::all_duplicate ? 300 : 3000, 77u);
+      expect_grown_matches_ball(pd, r, name(d));
+      expect_grown_matches_ball(cast<float>(pd), r, std::string(name(d)) + " float");
+    }
+  // A grid of spacing 0.25 (exact in binary): neighbours at exactly r, the
+  // diagonals at r * sqrt(2), r * sqrt(3); r one ulp either side too.
+  std::vector<double> grid;
+  for (int x = 0; x < 12; ++x)
+    for (int y = 0; y < 12; ++y)
+      for (int z = 0; z < 12; ++z) grid.insert(grid.end(), {0.25 * x - 1, 0.25 * y + 3, 0.25 * z});
+  for (double r : {0.25, std::nextafter(0.25, 0.0), std::nextafter(0.25, 1.0), 0.25 * std::sqrt(2.0),
+                   0.25 * std::sqrt(3.0), 0.5})
+    for (double scale : {1.0, 1e6, 1e-6, 1e30, 1e-30}) {
+      std::vector<double> g(grid);
+      for (auto& v : g) v *= scale;
+      expect_grown_matches_ball(g, r * scale, "grid x" + std::to_string(scale));
+      expect_grown_matches_ball(cast<float>(g), r * scale, "float grid x" + std::to_string(scale));
+    }
+  // Float points 2^20 apart by one ulp (0.125 at 1e6): r between ulps.
+  std::vector<float> near;
+  for (int i = 0; i < 400; ++i) {
+    const float base = 1048576.0f + 0.125f * float(i % 20);
+    near.insert(near.end(), {base, base - 0.125f * float(i / 20), 7.0f});
+  }
+  for (double r : {0.0, 0.1, 0.125, 0.13, 0.125 * std::sqrt(2.0), 1.0}) expect_grown_matches_ball(near, r, "float ulps");
+  // Pairs at exactly distance r (as computed) at random offsets, where x -+ r/2
+  // rounds either way: the grown boxes' slack must keep every one.
+  auto exact_pairs = [&](auto zero, double r, unsigned seed) {
+    using T = decltype(zero);
+    std::mt19937_64 g(seed);
+    std::uniform_real_distribution<double> w(-1.0, 1.0);
+    std::vector<T> p;
+    for (int k = 0; p.size() < 3 * 600; ++k) {
+      const T xa = T(w(g) * 1000), xb = T(double(xa) + r);
+      if (double(xb) - double(xa) != r) continue;  // keep pairs whose computed distance is r exactly
+      const T y = T(4 * r * k), z = T(0.5);
+      p.insert(p.end(), {xa, y, z, xb, y, z});
+    }
+    return p;
+  };
+  for (double r : {0.3, 0.0625, 1.7, 12.3}) {
+    expect_grown_matches_ball(exact_pairs(0.0, r, 9u), r, "exact-r pairs");
+    const float rf = float(r);
+    expect_grown_matches_ball(exact_pairs(0.0f, double(rf), 10u), double(rf), "float exact-r pairs");
+  }
+  // Near overflow: float points at +-3e38 (their grown boxes reach inf),
+  // doubles at 1e300 with r = 1e300 (r * r = inf: every pair) and 1e150.
+  std::vector<float> big;
+  std::vector<double> huge, tiny;
+  std::mt19937_64 rng(5);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  for (int i = 0; i < 500; ++i)
+    for (int a = 0; a < 3; ++a) {
+      big.push_back(float(3e38 * u(rng)));
+      huge.push_back(1e300 * u(rng));
+      tiny.push_back(1e-300 * u(rng));  // squares underflow: d2 = 0 <= r2 for all of them
+    }
+  for (double r : {1e37, 1e38, 3e38, inf}) expect_grown_matches_ball(big, r, "float near overflow");
+  for (double r : {1e150, 1e300, inf}) expect_grown_matches_ball(huge, r, "double near overflow");
+  for (double r : {0.0, 1e-310, 1e-300, 1e-160, 1e-150}) expect_grown_matches_ball(tiny, r, "double near underflow");
+}
+
 namespace {
 template <class F>
 void expect_invalid(F f, const std::string& prefix) {
@@ -549,7 +634,7 @@ TEST(QueryOverlap, CountedPairsEqualTheOnePassPairs) {
 // overlap_bucket leaves tested all-against-all, run pairs of up to
 // overlap_run_max leaves a side): sizes around both, so trees that are one
 // bucket, a root with one or two bucket children, and deeper ones; float
-// (the AVX2 and SSE2 paths on x86) and double (scalar), thread counts 1 and 2
+// (the AVX2 and SSE2 paths on x86) and double (4 and 2 lanes), thread counts 1 and 2
 // byte-identical, against brute force.
 template <class T>
 void check_pairs_brute(const std::vector<T>& lo, const std::vector<T>& hi, std::int64_t n, const char* what) {
@@ -824,6 +909,50 @@ TEST(QueryKnn, PackedTreeMatchesUnpackedBitForBit) {
         // and a distance bound that cuts through the buckets
         const auto want = knn(cpu{1}, plain_d, q.data(), 2500, 8, 0.05);
         EXPECT_TRUE(same(want, knn(cpu{2}, packed_d, q.data(), 2500, 8, 0.05)));
+      }
+}
+
+// The CPU's radius queries on a tree with node ranges walk the packed
+// records (ball_search_packed) and fill each query's list in one walk:
+// every count, offset and index (sorted and in traversal order) must be the
+// node-by-node walk's and the two-pass fill's (radius_fill_with, a GPU's
+// shape), for bucket-sized and larger trees, radii that take whole subtrees
+// and none, per-query radii, float and double, coordinates far from the
+// origin, and 1 vs 2 threads; and brute force's.
+TEST(QueryRadius, PackedOnePassMatchesNodeWalkAndTwoPasses) {
+  for (dist d : all_dists)
+    for (std::int64_t n : {1, 2, 15, 16, 17, 18, 33, 1000, 4000})
+      for (double offset : {0.0, 6.5e6}) {
+        SCOPED_TRACE(std::string(name(d)) + " n=" + std::to_string(n) + " offset=" + std::to_string(offset));
+        auto p = make_points(d, n, 31u + unsigned(n));
+        auto q = make_queries(p, 700, 6u);
+        for (auto& v : p) v += offset;
+        for (auto& v : q) v += offset;
+        std::vector<double> rs(700);
+        for (std::size_t i = 0; i < rs.size(); ++i) rs[i] = 0.05 * double(i % 7) * (i % 3 == 0 ? 10 : 1);
+        auto check = [&](const auto& pts, const auto& qs) {
+          using T = std::decay_t<decltype(pts[0])>;
+          const auto plain = build(pts), packed = build(pts, 1, 63, true);
+          for (const std::vector<double>& r : {std::vector<double>{0.0}, std::vector<double>{0.15}, rs}) {
+            const std::int64_t nr = std::int64_t(r.size());
+            const auto c0 = radius_count(cpu{1}, plain, qs.data(), 700, r.data(), nr);
+            const auto c1 = radius_count(cpu{2}, packed, qs.data(), 700, r.data(), nr);
+            EXPECT_TRUE(std::equal(c0.begin(), c0.end(), c1.begin()));
+            for (bool sorted : {true, false}) {
+              const auto want = detail::radius_fill_with(cpu{1}, plain, qs.data(), 700, r.data(), nr, sorted,
+                                                         detail::box_leaves<T>{});
+              EXPECT_TRUE(same(want, radius_fill(cpu{1}, plain, qs.data(), 700, r.data(), nr, sorted))) << sorted;
+              EXPECT_TRUE(same(want, radius_fill(cpu{2}, plain, qs.data(), 700, r.data(), nr, sorted))) << sorted;
+              EXPECT_TRUE(same(want, radius_fill(cpu{1}, packed, qs.data(), 700, r.data(), nr, sorted))) << sorted;
+              EXPECT_TRUE(same(want, radius_fill(cpu{2}, packed, qs.data(), 700, r.data(), nr, sorted))) << sorted;
+            }
+            if (n <= 1000) {
+              EXPECT_TRUE(ball_matches(cpu{2}, packed, pts, qs, r));
+            }
+          }
+        };
+        check(p, q);
+        check(cast<float>(p), cast<float>(q));
       }
 }
 

@@ -814,6 +814,99 @@ ZORDER_HD void ball_search(const tree_view<T>& t, const vec3<double>& q, double 
 
 namespace detail {
 
+// The squared distances from q to the farthest corners of a record's two
+// child boxes: box_max_dist2's arithmetic.
+template <class T>
+ZORDER_HD void knn_pack_max_dist2(const knn_pack_node<T>& r, const vec3<double>& q, double out[2]) {
+  const double qs[3] = {q.x, q.y, q.z};
+  for (int s = 0; s < 2; ++s) {
+    double d2 = 0;
+    for (int a = 0; a < 3; ++a) {
+      const double dl = qs[a] - double(r.box[a][s]);
+      const double du = double(r.box[a][2 + s]) - qs[a];
+      const double d = dl > du ? dl : du;
+      d2 += d * d;
+    }
+    out[s] = d2;
+  }
+}
+
+}  // namespace detail
+
+// Element function: ball_search over the packed tree of a tree with node
+// ranges (knn_pack_node, as the k-NN queries read it): the same visits in the
+// same order — runs of ascending sorted positions, a child taken whole when
+// its box's farthest corner is within r, buckets of up to knn_bucket points
+// scanned — from two child boxes per 64-byte record instead of one node box
+// per step.
+template <class T, class Visit, class LeafDist>
+ZORDER_HD void ball_search_packed(const knn_pack_view<T>& pk, const vec3<double>& q, double r2, Visit& visit,
+                                  const LeafDist& leaf) {
+  const tree_view<T>& t = pk.t;
+  const std::int64_t n = t.n;
+  auto scan = [&](std::int64_t first, std::int64_t last) {
+    for (std::int64_t p = first; p <= last; ++p) {
+      if constexpr (detail::has_lower_bound<LeafDist>::value) {
+        if (leaf.lower(p) > r2) continue;
+      }
+      if (leaf(p) <= r2) visit(p, p);
+    }
+  };
+  if (n == 1) {
+    scan(0, 0);
+    return;
+  }
+  if (detail::box_dist2(t, 0, q) > r2) return;
+  if (detail::box_max_dist2(t, 0, q) <= r2) {
+    visit(0, n - 1);
+    return;
+  }
+  // Current item: a record (ref >= 0) or the bucket [first, last]; pending
+  // right children on the stack, flagged `whole` when taken entire.
+  index_t ref = pk.nodes ? 0 : ~index_t(0), first = 0, last = index_t(n - 1);
+  struct item {
+    index_t ref, first, last;
+    bool whole;
+  };
+  item stack[traverse_stack_size];
+  int sp = 0;
+  for (;;) {
+    if (ref < 0) {
+      scan(first, last);
+    } else {
+      const knn_pack_node<T>& r = pk.nodes[ref];
+      double dc[2], dm[2];
+      knn_pack_dist2(r, q, dc);
+      detail::knn_pack_max_dist2(r, q, dm);
+      const index_t cref[2] = {r.ref[0], r.ref[1]};
+      const index_t cfirst[2] = {first, r.mid}, clast[2] = {index_t(r.mid - 1), r.last};
+      const bool in1 = dc[1] <= r2;
+      if (in1) stack[sp++] = {cref[1], cfirst[1], clast[1], dm[1] <= r2};
+      if (dc[0] <= r2) {
+        if (dm[0] <= r2) {
+          visit(cfirst[0], clast[0]);
+        } else {
+          ref = cref[0], first = cfirst[0], last = clast[0];
+          continue;
+        }
+      }
+    }
+    // Next: the pending right children, the whole ones visited in order.
+    for (;;) {
+      if (sp == 0) return;
+      const item it = stack[--sp];
+      if (it.whole) {
+        visit(it.first, it.last);
+        continue;
+      }
+      ref = it.ref, first = it.first, last = it.last;
+      break;
+    }
+  }
+}
+
+namespace detail {
+
 struct ball_count {
   std::int64_t count = 0;
   ZORDER_HD void operator()(std::int64_t first, std::int64_t last) { count += last - first + 1; }
@@ -1117,14 +1210,17 @@ inline bool cpu_has_avx2() {
 #endif
 
 #if ZORDER_HOST_SSE2
-// The CPU's float kernels of the broad phase, written once over a lane
+// The CPU's kernels of the broad phase, written once over a lane type and
 // width: `touching` tests one box (its six bounds broadcast) against the
-// `width` SoA leaf boxes from p on and returns the lanes it touches, 4 per
-// SSE2 compare or 8 per AVX2 compare (where the CPU has it: cpu_has_avx2).
-// Both make the same <= compares on the same floats as leaf_pair_overlaps
+// `width` SoA leaf boxes from p on and returns the lanes it touches: floats 4
+// per SSE2 compare or 8 per AVX2 compare (where the CPU has it:
+// cpu_has_avx2), doubles 2 or 4 (the double kernels made pairs_within on
+// LiDAR in float64 1.14-1.23x faster than the scalar loop; docs/benchmarks.md).
+// All make the same <= compares on the same values as leaf_pair_overlaps
 // (_CMP_LE_OQ is cmpleps without the signal), and the kernels below visit the
 // same pairs in the same order as the scalar loops.
 struct sse2_lanes {
+  using value = float;
   static constexpr int width = 4;
   using reg = __m128;
   // r[a] = the float at x[a] in every lane (out through a reference: a
@@ -1141,11 +1237,32 @@ struct sse2_lanes {
   }
 };
 
+// The same for double trees: 2 lanes per SSE2 compare, 4 per AVX2 one.
+struct sse2d_lanes {
+  using value = double;
+  static constexpr int width = 2;
+  using reg = __m128d;
+  static void splat(reg (&r)[3], const double* x, const double* y, const double* z) {
+    r[0] = _mm_set1_pd(*x), r[1] = _mm_set1_pd(*y), r[2] = _mm_set1_pd(*z);
+  }
+  static unsigned touching(const leaf_soa<double>& s, std::int64_t p, const reg (&lo)[3], const reg (&hi)[3]) {
+    __m128d c = _mm_and_pd(_mm_cmple_pd(_mm_loadu_pd(s.lo(0) + p), hi[0]), _mm_cmple_pd(lo[0], _mm_loadu_pd(s.hi(0) + p)));
+    for (int a = 1; a < 3; ++a)
+      c = _mm_and_pd(c, _mm_and_pd(_mm_cmple_pd(_mm_loadu_pd(s.lo(a) + p), hi[a]),
+                                   _mm_cmple_pd(lo[a], _mm_loadu_pd(s.hi(a) + p))));
+    return unsigned(_mm_movemask_pd(c));
+  }
+};
+template <class T>
+using sse2_lanes_of = std::conditional_t<std::is_same_v<T, float>, sse2_lanes, sse2d_lanes>;
+
+
 #if ZORDER_CPU_AVX2
 // The library is built without -march: these carry their own target, and
 // the kernels reach them through the flatten wrappers further down (a
 // generic function cannot inline an AVX2 one).
 struct avx2_lanes {
+  using value = float;
   static constexpr int width = 8;
   using reg = __m256;
   __attribute__((target("avx2"))) static void splat(reg (&r)[3], const float* x, const float* y, const float* z) {
@@ -1161,6 +1278,23 @@ struct avx2_lanes {
     return unsigned(_mm256_movemask_ps(c));
   }
 };
+struct avx2d_lanes {
+  using value = double;
+  static constexpr int width = 4;
+  using reg = __m256d;
+  __attribute__((target("avx2"))) static void splat(reg (&r)[3], const double* x, const double* y, const double* z) {
+    r[0] = _mm256_broadcast_sd(x), r[1] = _mm256_broadcast_sd(y), r[2] = _mm256_broadcast_sd(z);
+  }
+  __attribute__((target("avx2"))) static unsigned touching(const leaf_soa<double>& s, std::int64_t p,
+                                                           const reg (&lo)[3], const reg (&hi)[3]) {
+    __m256d c = _mm256_and_pd(_mm256_cmp_pd(_mm256_loadu_pd(s.lo(0) + p), hi[0], _CMP_LE_OQ),
+                              _mm256_cmp_pd(lo[0], _mm256_loadu_pd(s.hi(0) + p), _CMP_LE_OQ));
+    for (int a = 1; a < 3; ++a)
+      c = _mm256_and_pd(c, _mm256_and_pd(_mm256_cmp_pd(_mm256_loadu_pd(s.lo(a) + p), hi[a], _CMP_LE_OQ),
+                                         _mm256_cmp_pd(lo[a], _mm256_loadu_pd(s.hi(a) + p), _CMP_LE_OQ)));
+    return unsigned(_mm256_movemask_pd(c));
+  }
+};
 #endif
 
 // The lanes of a full group of L's width.
@@ -1169,8 +1303,8 @@ inline constexpr unsigned all_lanes = (1u << L::width) - 1u;
 
 // Bit k set when leaf f + k (k < m <= 64) overlaps the box [lo, hi].
 template <class L>
-inline std::uint64_t run_mask(const leaf_soa<float>& s, std::int64_t f, std::int64_t m, const float* lo,
-                              const float* hi) {
+inline std::uint64_t run_mask(const leaf_soa<typename L::value>& s, std::int64_t f, std::int64_t m,
+                              const typename L::value* lo, const typename L::value* hi) {
   typename L::reg l[3], h[3];
   L::splat(l, lo, lo + 1, lo + 2);
   L::splat(h, hi, hi + 1, hi + 2);
@@ -1182,7 +1316,8 @@ inline std::uint64_t run_mask(const leaf_soa<float>& s, std::int64_t f, std::int
 // visit(pa, p + k), ascending k, for each lane k of `want` whose leaf
 // overlaps leaf pa.
 template <class L, class Visit>
-inline void leaf_lanes(const leaf_soa<float>& s, std::int64_t pa, std::int64_t p, unsigned want, Visit& visit) {
+inline void leaf_lanes(const leaf_soa<typename L::value>& s, std::int64_t pa, std::int64_t p, unsigned want,
+                       Visit& visit) {
   typename L::reg l[3], h[3];
   L::splat(l, s.lo(0) + pa, s.lo(1) + pa, s.lo(2) + pa);
   L::splat(h, s.hi(0) + pa, s.hi(1) + pa, s.hi(2) + pa);
@@ -1194,9 +1329,10 @@ inline void leaf_lanes(const leaf_soa<float>& s, std::int64_t pa, std::int64_t p
 // filtered by that first (one compare per `width` leaves), and only the
 // survivors are tested pairwise.
 template <class L, class Visit>
-inline void overlap_runs_lanes(const leaf_soa<float>& s, const float* alo, const float* ahi, std::int64_t fa,
-                               std::int64_t la, const float* blo, const float* bhi, std::int64_t fb, std::int64_t lb,
-                               Visit& visit) {
+inline void overlap_runs_lanes(const leaf_soa<typename L::value>& s, const typename L::value* alo,
+                               const typename L::value* ahi, std::int64_t fa, std::int64_t la,
+                               const typename L::value* blo, const typename L::value* bhi, std::int64_t fb,
+                               std::int64_t lb, Visit& visit) {
   std::uint64_t ma = run_mask<L>(s, fa, la - fa + 1, blo, bhi);
   if (!ma) return;
   const std::uint64_t mb = run_mask<L>(s, fb, lb - fb + 1, alo, ahi);
@@ -1213,7 +1349,8 @@ inline void overlap_runs_lanes(const leaf_soa<float>& s, const float* alo, const
 
 // overlap_within_run below for float trees.
 template <class L, class Visit>
-inline void overlap_within_run_lanes(const leaf_soa<float>& s, std::int64_t f, std::int64_t l, Visit& visit) {
+inline void overlap_within_run_lanes(const leaf_soa<typename L::value>& s, std::int64_t f, std::int64_t l,
+                                     Visit& visit) {
   for (std::int64_t pa = f; pa < l; ++pa)
     for (std::int64_t pb = pa + 1; pb <= l; pb += L::width) {
       const std::int64_t left = l - pb + 1;  // lanes inside the run
@@ -1224,38 +1361,40 @@ inline void overlap_within_run_lanes(const leaf_soa<float>& s, std::int64_t f, s
 #if ZORDER_CPU_AVX2
 // The AVX2 instances, compiled for AVX2 with everything inlined (flatten);
 // called, not inlined, from the generic walk: one call per run pair.
-template <class Visit>
-__attribute__((target("avx2"), flatten)) void overlap_runs_avx2(const leaf_soa<float>& s, const float* alo,
-                                                                const float* ahi, std::int64_t fa, std::int64_t la,
-                                                                const float* blo, const float* bhi, std::int64_t fb,
-                                                                std::int64_t lb, Visit& visit) {
-  overlap_runs_lanes<avx2_lanes>(s, alo, ahi, fa, la, blo, bhi, fb, lb, visit);
+template <class T>
+using avx2_lanes_of = std::conditional_t<std::is_same_v<T, float>, avx2_lanes, avx2d_lanes>;
+template <class T, class Visit>
+__attribute__((target("avx2"), flatten)) void overlap_runs_avx2(const leaf_soa<T>& s, const T* alo, const T* ahi,
+                                                                std::int64_t fa, std::int64_t la, const T* blo,
+                                                                const T* bhi, std::int64_t fb, std::int64_t lb,
+                                                                Visit& visit) {
+  overlap_runs_lanes<avx2_lanes_of<T>>(s, alo, ahi, fa, la, blo, bhi, fb, lb, visit);
 }
-template <class Visit>
-__attribute__((target("avx2"), flatten)) void overlap_within_run_avx2(const leaf_soa<float>& s, std::int64_t f,
+template <class T, class Visit>
+__attribute__((target("avx2"), flatten)) void overlap_within_run_avx2(const leaf_soa<T>& s, std::int64_t f,
                                                                       std::int64_t l, Visit& visit) {
-  overlap_within_run_lanes<avx2_lanes>(s, f, l, visit);
+  overlap_within_run_lanes<avx2_lanes_of<T>>(s, f, l, visit);
 }
 #endif
 #endif  // ZORDER_HOST_SSE2
 
 // Every overlapping pair (pa, pb), pa in [fa, la] under node a, pb in
 // [fb, lb] under node b (both runs at most 64 leaves), in ascending pa, then
-// pb. Float trees on the CPU: the lane kernels above; elsewhere the same
-// filter, one leaf at a time.
+// pb. On the CPU: the lane kernels above (float or double); elsewhere the
+// same filter, one leaf at a time.
 template <class T, class Visit>
 ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::int64_t a, std::int64_t fa,
                             std::int64_t la, std::int64_t b, std::int64_t fb, std::int64_t lb, Visit& visit) {
   const T *alo = t.lower + 3 * a, *ahi = t.upper + 3 * a, *blo = t.lower + 3 * b, *bhi = t.upper + 3 * b;
 #if ZORDER_HOST_SSE2
-  if constexpr (std::is_same_v<T, float>) {
+  {
 #if ZORDER_CPU_AVX2
     if (s.avx2) {
       overlap_runs_avx2(s, alo, ahi, fa, la, blo, bhi, fb, lb, visit);
       return;
     }
 #endif
-    overlap_runs_lanes<sse2_lanes>(s, alo, ahi, fa, la, blo, bhi, fb, lb, visit);
+    overlap_runs_lanes<sse2_lanes_of<T>>(s, alo, ahi, fa, la, blo, bhi, fb, lb, visit);
     return;
   }
 #endif
@@ -1284,14 +1423,14 @@ ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::in
 template <class T, class Visit>
 ZORDER_HD void overlap_within_run(const leaf_soa<T>& s, std::int64_t f, std::int64_t l, Visit& visit) {
 #if ZORDER_HOST_SSE2
-  if constexpr (std::is_same_v<T, float>) {
+  {
 #if ZORDER_CPU_AVX2
     if (s.avx2) {
       overlap_within_run_avx2(s, f, l, visit);
       return;
     }
 #endif
-    overlap_within_run_lanes<sse2_lanes>(s, f, l, visit);
+    overlap_within_run_lanes<sse2_lanes_of<T>>(s, f, l, visit);
     return;
   }
 #endif
