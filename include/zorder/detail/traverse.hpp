@@ -1387,17 +1387,14 @@ ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::in
                             std::int64_t la, std::int64_t b, std::int64_t fb, std::int64_t lb, Visit& visit) {
   const T *alo = t.lower + 3 * a, *ahi = t.upper + 3 * a, *blo = t.lower + 3 * b, *bhi = t.upper + 3 * b;
 #if ZORDER_HOST_SSE2
-  {
 #if ZORDER_CPU_AVX2
-    if (s.avx2) {
-      overlap_runs_avx2(s, alo, ahi, fa, la, blo, bhi, fb, lb, visit);
-      return;
-    }
-#endif
-    overlap_runs_lanes<sse2_lanes_of<T>>(s, alo, ahi, fa, la, blo, bhi, fb, lb, visit);
+  if (s.avx2) {
+    overlap_runs_avx2(s, alo, ahi, fa, la, blo, bhi, fb, lb, visit);
     return;
   }
 #endif
+  overlap_runs_lanes<sse2_lanes_of<T>>(s, alo, ahi, fa, la, blo, bhi, fb, lb, visit);
+#else
   auto mask = [&](std::int64_t f, std::int64_t l, const T* lo, const T* hi) {
     std::uint64_t m = 0;
     for (std::int64_t p = f; p <= l; ++p)
@@ -1417,26 +1414,25 @@ ZORDER_HD void overlap_runs(const tree_view<T>& t, const leaf_soa<T>& s, std::in
       if (leaf_pair_overlaps(s, pa, pb)) visit(pa, pb);
     }
   }
+#endif
 }
 
 // Every overlapping pair (pa, pb), f <= pa < pb <= l.
 template <class T, class Visit>
 ZORDER_HD void overlap_within_run(const leaf_soa<T>& s, std::int64_t f, std::int64_t l, Visit& visit) {
 #if ZORDER_HOST_SSE2
-  {
 #if ZORDER_CPU_AVX2
-    if (s.avx2) {
-      overlap_within_run_avx2(s, f, l, visit);
-      return;
-    }
-#endif
-    overlap_within_run_lanes<sse2_lanes_of<T>>(s, f, l, visit);
+  if (s.avx2) {
+    overlap_within_run_avx2(s, f, l, visit);
     return;
   }
 #endif
+  overlap_within_run_lanes<sse2_lanes_of<T>>(s, f, l, visit);
+#else
   for (std::int64_t pa = f; pa < l; ++pa)
     for (std::int64_t pb = pa + 1; pb <= l; ++pb)
       if (leaf_pair_overlaps(s, pa, pb)) visit(pa, pb);
+#endif
 }
 
 // The sorted range [f, l] of internal node i (layout contract, see above):
