@@ -115,7 +115,7 @@ class KDTree:
         q, single = _validate.query_points("x", x)
         rr = _validate.radii("r", r, q.shape[0])
         off, idx = self._core.ball_point(q, rr, bool(return_sorted or return_lists), _workers(workers))
-        idx = idx.astype(np.intp)
+        idx = idx.astype(np.intp, copy=False)  # int64 from the core already, on 64-bit platforms
         if not return_lists:
             return off, idx
         lists = [idx[off[j]:off[j + 1]].tolist() for j in range(q.shape[0])]
@@ -131,7 +131,7 @@ class KDTree:
         r = _validate.real("r", r)
         if np.isnan(r) or r < 0:
             raise ValueError(f"r: must be >= 0, got {r}")
-        return self._core.pairs(r, _workers(workers)).astype(np.intp)
+        return self._core.pairs(r, _workers(workers)).astype(np.intp, copy=False)
 
     def __repr__(self) -> str:
         return f"<zorder.KDTree of {self.n} points, built in {self.timings['total']:.3f} ms>"

@@ -146,6 +146,17 @@ nb::object owned(zorder::buffer<V>&& b, std::size_t rows, std::size_t cols) {
   return nb::cast(nb::ndarray<nb::numpy, V>(heap->data(), 2, shape2, del));
 }
 
+// Input indices widened to numpy's intp (int64 on 64-bit platforms), the
+// k-d tree's scipy-compatible index type, in parallel into a cached block:
+// numpy's astype made a fresh array (page faults on every call) on one thread.
+inline zorder::buffer<std::int64_t> widened(const zorder::cpu& exec, const zorder::buffer<zorder::index_t>& b) {
+  zorder::buffer<std::int64_t> w(b.size());
+  const zorder::index_t* src = b.data();
+  std::int64_t* dst = w.data();
+  zorder::exec::for_each(exec, std::int64_t(b.size()), [=](std::int64_t i) { dst[i] = src[i]; });
+  return w;
+}
+
 // A read-only numpy view of a tree array, kept alive by the tree's Python
 // object (no copy on access).
 template <class Owner, class V>
@@ -849,23 +860,25 @@ NB_MODULE(_core, m) {
            [](const PyKDTree& s, queries_in x, radii_in r, bool sorted, int threads) {
              const auto exec = make_exec(threads);
              const std::int64_t nq = std::int64_t(x.shape(0));
+             zorder::buffer<std::int64_t> idx;
              zorder::neighbor_lists l = [&] {
                nb::gil_scoped_release release;
-               return s.visit([&](auto& kd) {
+               auto res = s.visit([&](auto& kd) {
                  return zorder::radius_fill(exec, kd.tree, x.data(), nq, r.data(), std::int64_t(r.shape(0)), sorted);
                });
+               idx = widened(exec, res.indices);
+               return res;
              }();
-             const std::size_t total = l.indices.size();
-             return nb::make_tuple(owned(std::move(l.offsets), std::size_t(nq + 1), 0),
-                                   owned(std::move(l.indices), total, 0));
+             const std::size_t total = idx.size();
+             return nb::make_tuple(owned(std::move(l.offsets), std::size_t(nq + 1), 0), owned(std::move(idx), total, 0));
            },
            "x"_a, "r"_a, "sorted"_a, "threads"_a)
       .def("pairs",
            [](const PyKDTree& s, double r, int threads) {
              const auto exec = make_exec(threads);
-             zorder::buffer<zorder::index_t> p = [&] {
+             zorder::buffer<std::int64_t> p = [&] {
                nb::gil_scoped_release release;
-               return s.visit([&](auto& kd) { return zorder::pairs_within(exec, kd.tree, r); });
+               return widened(exec, s.visit([&](auto& kd) { return zorder::pairs_within(exec, kd.tree, r); }));
              }();
              const std::size_t rows = p.size() / 2;
              return owned(std::move(p), rows, 2);
