@@ -306,6 +306,27 @@ def kd_peers(points, threads_all, repeats, peers) -> dict:
     return race(var, repeats)
 
 
+def radius_peers(points, threads_all, repeats, peers) -> dict:
+    """query_ball_point (the points as queries; zorder's CSR against scipy's lists) and query_pairs
+    (both (P, 2) arrays) beside scipy's, at the radius that gives each point ~16 neighbours."""
+    import zorder
+
+    p = np.ascontiguousarray(points, np.float64)
+    t = zorder.KDTree(p)
+    d, _ = t.query(p[:: max(1, len(p) // 2000)], k=17)  # the point itself, then 16 neighbours
+    r = float(np.median(d[:, -1]))
+    var = {}
+    for w in sorted({1, threads_all}):
+        var[f"zorder query_ball_point, {w} thr"] = lambda w=w: t.query_ball_point(p, r, workers=w)
+        var[f"zorder query_pairs, {w} thr"] = lambda w=w: t.query_pairs(r, workers=w)
+    if not isinstance(peers.get("scipy"), Exception):
+        ck = peers["scipy"](p)
+        for w in sorted({1, threads_all}):
+            var[f"scipy query_ball_point, {w} thr"] = lambda w=w: ck.query_ball_point(p, r, workers=w)
+        var["scipy query_pairs, 1 thr"] = lambda: ck.query_pairs(r, output_type="ndarray")
+    return {"r": r, "pairs": int(len(t.query_pairs(r))), "times": race(var, repeats)}
+
+
 def octree_peers(points, threads_all, repeats, peers) -> dict:
     import zorder
 
@@ -460,12 +481,12 @@ def main(argv=None) -> int:
     kd_clouds = [g.name for g in clouds if g.points.dtype == np.float64] or [g.name for g in clouds]
     # the work, counted up front for the progress display
     steps = 2 + len(geoms) * len(bits_list) * 2 + len(geoms) * len(bits_list)
-    steps += len(meshes) + len(clouds) + len(clouds) + (1 if any(g.name == "stanford_dragon_871k" for g in meshes) else 0)
+    steps += len(meshes) + 3 * len(clouds) + (1 if any(g.name == "stanford_dragon_871k" for g in meshes) else 0)
     steps += 2 + (0 if quick else len(meshes) + len(meshes) + len(kd_clouds) + 1)  # paper, plots; C++ peers
     prog = Progress(steps)
     res: dict = {"machine": mach, "load_before": load0, "repeats": repeats, "quick": quick, "threads": threads,
                  "bits": bits_list, "table1": {}, "table2": {}, "quality": {}, "bvh_peers": {}, "kd_peers": {},
-                 "octree_peers": {}, "embree": {}, "kdtree_cpp": {}, "build_both": {}, "paper": None,
+                 "octree_peers": {}, "radius_peers": {}, "embree": {}, "kdtree_cpp": {}, "build_both": {}, "paper": None,
                  "queries": None, "notes": []}
 
     # 1. build the drivers, write the raw inputs
@@ -507,6 +528,9 @@ def main(argv=None) -> int:
     for g in clouds:
         res["octree_peers"][g.name] = octree_peers(g.points, nthreads, peer_repeats, peers)
         prog.step(f"octree peers {g.name}")
+    for g in clouds:
+        res["radius_peers"][g.name] = radius_peers(g.points, nthreads, peer_repeats, peers)
+        prog.step(f"radius queries {g.name}")
     for g in meshes:
         if g.name == "stanford_dragon_871k":
             from zorder.__main__ import _key_points
@@ -620,6 +644,12 @@ def peer_ratio_rows(res) -> list[tuple]:
         if T in d:
             rows.append(("k-d tree", cloud, f"zorder kdtree C++ ({T} thr)", d[T]["zorder build"][0],
                          "nanoflann (C++)", d[T]["nanoflann build"][0]))
+    for cloud, d in res.get("radius_peers", {}).items():
+        tm = d["times"]
+        for q, peer in (("query_ball_point", f"scipy query_ball_point, {T} thr"), ("query_pairs", "scipy query_pairs, 1 thr")):
+            z = tm.get(f"zorder {q}, {T} thr")
+            if z and peer in tm:
+                rows.append(("radius", cloud, f"zorder {q} ({T} thr)", z[0], peer, tm[peer][0]))
     for cloud, d in res["octree_peers"].items():
         z = d.get(f"zorder Octree depth 10, {T} threads")
         for k, v in d.items():
@@ -726,17 +756,17 @@ def make_plots(res, plots: Path) -> list[str]:
         fig, ax = plt.subplots(figsize=(12, max(3, 0.2 * len(rows) + 1.2)))
         labels = [f"{r[1][:26]}: {r[2]} / {r[4]}" for r in rows]
         vals = [r[6] for r in rows]
-        colors = [{"BVH": "C0", "k-d tree": "C1", "octree": "C2"}[r[0]] for r in rows]
+        colors = [{"BVH": "C0", "k-d tree": "C1", "octree": "C2", "radius": "C3"}[r[0]] for r in rows]
         ax.barh(range(len(rows)), vals, color=colors)
         ax.axvline(1.0, color="k", linewidth=0.8)
         ax.set_xscale("log")
         ax.set_yticks(range(len(rows)))
         ax.set_yticklabels(labels, fontsize=6)
         ax.invert_yaxis()
-        ax.set_xlabel("build time ratio zorder / peer (< 1: zorder faster), log scale")
+        ax.set_xlabel("time ratio zorder / peer (builds; radius: queries) (< 1: zorder faster), log scale")
         for i, v in enumerate(vals):
             ax.text(v, i, f" {v:.2f}", va="center", fontsize=6)
-        ax.set_title("zorder vs peers: build time ratio, best of rounds, side by side")
+        ax.set_title("zorder vs peers: time ratio, best of rounds, side by side")
         fig.subplots_adjust(left=0.42, right=0.97, top=1 - 0.5 / fig.get_figheight(), bottom=0.6 / fig.get_figheight())
         fig.savefig(plots / "suite_ratios.png", dpi=90)
         plt.close(fig)
@@ -952,6 +982,23 @@ def render(res, plot_files, args, logfile) -> str:
                          f"{r['nanoflann build'][0]:.2f} | {r['nanoflann build'][1]:.2f} | "
                          f"**{fmt(z1 / r['nanoflann build'][0], 3) if z1 else '—'}** | "
                          f"**{d[t]['zorder build'][0] / r['nanoflann build'][0]:.3f}** (zorder at {t} thr) |")
+        L.append("")
+    if res.get("radius_peers"):
+        L += ["## Radius queries vs scipy (Python)", "",
+              "`KDTree.query_ball_point(p, r)` (every point a query; zorder's CSR form, scipy's lists) and "
+              "`query_pairs(r)` (both a (P, 2) array; scipy's on one thread) at the r that gives each point "
+              "about 16 neighbours; the same answers. Quality: **n/a**.", "",
+              "| cloud | r (pairs) | variant | best ms | median ms | zorder/this (same threads) |",
+              "|---|---|---|--:|--:|--:|"]
+        for cloud, d in res["radius_peers"].items():
+            tm = d["times"]
+            for k, (b, med) in tm.items():
+                ratio = ""
+                if k.startswith("scipy"):
+                    q, w = k[len("scipy "):].split(", ")
+                    z = tm.get(f"zorder {q}, {T} thr" if q == "query_pairs" else f"zorder {q}, {w}")
+                    ratio = f"**{z[0] / b:.3f}**" + (f" (zorder at {T} thr)" if q == "query_pairs" else "") if z else ""
+                L.append(f"| {cloud} | {d['r']:.4g} ({d['pairs']:,}) | {k} | {b:.2f} | {med:.2f} | {ratio} |")
         L.append("")
     if res["octree_peers"]:
         L += ["## Octree builds vs Open3D (Python)", "",

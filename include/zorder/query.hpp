@@ -734,7 +734,7 @@ void overlap_collect(const cpu& exec, const tree_view<T>& t, Lists* lists, int s
 }
 
 // Rows of at most pair_rank_row entries are ordered by rank (rank_row).
-inline constexpr std::int64_t pair_rank_row = 32;
+inline constexpr std::int64_t pair_rank_row = 64;
 
 // Store the pair (i, j) at out[0], out[1].
 inline void store_pair(index_t* out, index_t i, index_t j) {
@@ -820,7 +820,7 @@ inline void write_rows(const std::int64_t* end, std::int64_t rows, index_t* js, 
 // rank one compare and a popcount of the mask (up to 16: two; up to
 // pair_rank_row: one per octet). Reads up to seven entries past k, as
 // rank_row.
-static_assert(pair_rank_row <= 32, "rank_row_avx2 ranks rows of up to four octets");
+static_assert(pair_rank_row <= 64, "rank_row_avx2 ranks rows of up to eight octets (a 64-bit mask)");
 struct rank_row_avx2 {
   __attribute__((target("avx2,popcnt"))) void operator()(const index_t* x, std::int64_t k, index_t i,
                                                          index_t* row) const {
@@ -848,7 +848,7 @@ struct rank_row_avx2 {
     const int octets = int((k + 7) / 8);
     __m256i v[pair_rank_row / 8];
     for (int o = 0; o < octets; ++o) v[o] = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(x + 8 * o));
-    const std::uint64_t valid = (std::uint64_t(1) << k) - 1u;
+    const std::uint64_t valid = k >= 64 ? ~std::uint64_t(0) : (std::uint64_t(1) << k) - 1u;
     for (std::int64_t q = 0; q < k; ++q) {
       const __m256i y = _mm256_set1_epi32(x[q]);
       std::uint64_t m = 0;

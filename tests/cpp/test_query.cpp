@@ -108,6 +108,18 @@ std::vector<double> make_queries(const std::vector<double>& pts, std::int64_t nq
   return q;
 }
 
+// Points of distribution d and queries around them (make_queries), both
+// shifted by offset (LiDAR-like coordinates far from the origin).
+std::pair<std::vector<double>, std::vector<double>> shifted_points_and_queries(dist d, std::int64_t n, unsigned seed,
+                                                                               std::int64_t nq, unsigned qseed,
+                                                                               double offset) {
+  auto p = make_points(d, n, seed);
+  auto q = make_queries(p, nq, qseed);
+  for (auto& v : p) v += offset;
+  for (auto& v : q) v += offset;
+  return {p, q};
+}
+
 template <class T>
 std::vector<T> cast(const std::vector<double>& v) {
   return std::vector<T>(v.begin(), v.end());
@@ -892,10 +904,7 @@ TEST(QueryKnn, PackedTreeMatchesUnpackedBitForBit) {
     for (std::int64_t n : {1, 2, 15, 16, 17, 18, 33, 1000, 4000})
       for (double offset : {0.0, 6.5e6}) {
         SCOPED_TRACE(std::string(name(d)) + " n=" + std::to_string(n) + " offset=" + std::to_string(offset));
-        auto p = make_points(d, n, 77u + unsigned(n));
-        auto q = make_queries(p, 2500, 5u);
-        for (auto& v : p) v += offset;
-        for (auto& v : q) v += offset;
+        const auto [p, q] = shifted_points_and_queries(d, n, 77u + unsigned(n), 2500, 5u, offset);
         const auto pf = cast<float>(p);
         const auto qf = cast<float>(q);
         const auto plain_d = build(p), packed_d = build(p, 1, 63, true);
@@ -924,10 +933,7 @@ TEST(QueryRadius, PackedOnePassMatchesNodeWalkAndTwoPasses) {
     for (std::int64_t n : {1, 2, 15, 16, 17, 18, 33, 1000, 4000})
       for (double offset : {0.0, 6.5e6}) {
         SCOPED_TRACE(std::string(name(d)) + " n=" + std::to_string(n) + " offset=" + std::to_string(offset));
-        auto p = make_points(d, n, 31u + unsigned(n));
-        auto q = make_queries(p, 700, 6u);
-        for (auto& v : p) v += offset;
-        for (auto& v : q) v += offset;
+        const auto [p, q] = shifted_points_and_queries(d, n, 31u + unsigned(n), 700, 6u, offset);
         std::vector<double> rs(700);
         for (std::size_t i = 0; i < rs.size(); ++i) rs[i] = 0.05 * double(i % 7) * (i % 3 == 0 ? 10 : 1);
         auto check = [&](const auto& pts, const auto& qs) {

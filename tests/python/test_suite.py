@@ -37,7 +37,7 @@ def test_suite_quick(tmp_path):
     assert "**Generated** by `python bench/suite.py --quick`" in md
     assert "Load (`/proc/loadavg`" in md
     for section in ("## Table 1", "## Table 2", "## Both builders in C++", "## The paper's baselines",
-                    "## Issue 6's targets", "## k-d tree builds"):
+                    "## Issue 6's targets", "## k-d tree builds", "## Radius queries vs scipy"):
         assert section in md, section
     # the quality column: a SAH value and the two builders' trees identical on every row
     t1 = [line for line in md.splitlines() if line.startswith("| stanford_bunny_69k | 69,451 |")]
