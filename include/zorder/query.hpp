@@ -407,22 +407,27 @@ neighbor_lists radius_fill_cpu(const cpu& exec, const bvh<T>& tree, const Q* x, 
   per_thread* pt = mine.data();
   std::int64_t* st = start.data();
   int* th = thread.data();
+  exec::detail::task_errors errors;  // the lists grow as they go: std::bad_alloc must not leave the region
+  exec::detail::task_errors* err = &errors;
   exec::for_each_uneven_tid(exec, nb, [=](std::int64_t b, int tid) {
-    std::vector<index_t>& w = pt[tid].block;
-    w.clear();
-    const std::int64_t q1 = std::min(nq, (b + 1) * block);
-    for (std::int64_t q = b * block; q < q1; ++q) {
-      const std::size_t before = w.size();
-      const double rq = r[q * step];
-      ball_append v{t.order, &w};
-      ball_walk(t, pk, query_point(x, q), rq * rq, v, leaf_for);
-      off[q] = std::int64_t(w.size() - before);
-      if (sorted) std::sort(w.begin() + std::ptrdiff_t(before), w.end());
-    }
-    st[b] = std::int64_t(pt[tid].all.size);
-    th[b] = tid;
-    pt[tid].all.append(w.data(), w.size());
+    err->run([&] {
+      std::vector<index_t>& w = pt[tid].block;
+      w.clear();
+      const std::int64_t q1 = std::min(nq, (b + 1) * block);
+      for (std::int64_t q = b * block; q < q1; ++q) {
+        const std::size_t before = w.size();
+        const double rq = r[q * step];
+        ball_append v{t.order, &w};
+        ball_walk(t, pk, query_point(x, q), rq * rq, v, leaf_for);
+        off[q] = std::int64_t(w.size() - before);
+        if (sorted) std::sort(w.begin() + std::ptrdiff_t(before), w.end());
+      }
+      st[b] = std::int64_t(pt[tid].all.size);
+      th[b] = tid;
+      pt[tid].all.append(w.data(), w.size());
+    });
   });
+  errors.rethrow();
   const std::int64_t total = exec::exclusive_scan(exec, off, off, nq);
   off[nq] = total;
   res.indices = buffer<index_t>(static_cast<std::size_t>(total));
@@ -714,23 +719,28 @@ void overlap_collect(const cpu& exec, const tree_view<T>& t, Lists* lists, int s
   const std::int64_t n1 = std::int64_t(single.size()), n2 = std::int64_t(subtree.size());
   const big_node* sg = single.data();
   const big_node* sb = subtree.data();
+  exec::detail::task_errors errors;  // the lists grow as they go: std::bad_alloc must not leave the region
+  exec::detail::task_errors* err = &errors;
   exec::for_each_task(exec, n1 + n2, [=](std::int64_t k) {
-    sink v{order, lists + exec::thread_id(), shift, hb, keep};
-    if (k < n1) {
-      self_overlap_big(t, s, sg[k].node, sg[k].first, sg[k].last, v);
-      return;
-    }
-    big_node stack[traverse_stack_size];
-    int sp = 0;
-    stack[sp++] = sb[k - n1];
-    while (sp > 0) {
-      const big_node w = stack[--sp];
-      self_overlap_big(t, s, w.node, w.first, w.last, v);
-      const std::int64_t g = split_of(t, w.node);
-      if (g - w.first + 1 > overlap_bucket) stack[sp++] = {t.children[2 * w.node], w.first, index_t(g)};
-      if (w.last - g > overlap_bucket) stack[sp++] = {t.children[2 * w.node + 1], index_t(g + 1), w.last};
-    }
+    err->run([&] {
+      sink v{order, lists + exec::thread_id(), shift, hb, keep};
+      if (k < n1) {
+        self_overlap_big(t, s, sg[k].node, sg[k].first, sg[k].last, v);
+        return;
+      }
+      big_node stack[traverse_stack_size];
+      int sp = 0;
+      stack[sp++] = sb[k - n1];
+      while (sp > 0) {
+        const big_node w = stack[--sp];
+        self_overlap_big(t, s, w.node, w.first, w.last, v);
+        const std::int64_t g = split_of(t, w.node);
+        if (g - w.first + 1 > overlap_bucket) stack[sp++] = {t.children[2 * w.node], w.first, index_t(g)};
+        if (w.last - g > overlap_bucket) stack[sp++] = {t.children[2 * w.node + 1], index_t(g + 1), w.last};
+      }
+    });
   });
+  errors.rethrow();
 }
 
 // Rows of at most pair_rank_row entries are ordered by rank (rank_row).
@@ -901,29 +911,33 @@ buffer<index_t> overlap_write(const cpu& exec, const Lists* lists, int p, std::i
   };
   std::vector<bucket_scratch> scratch(static_cast<std::size_t>(p));
   bucket_scratch* scr = scratch.data();
+  exec::detail::task_errors errors;  // the scratch rows grow: std::bad_alloc must not leave the region
+  exec::detail::task_errors* err = &errors;
   exec::for_each_uneven_tid(exec, nb, [=](std::int64_t b, int tid) {
-    const std::int64_t b0 = st[b], m = st[b + 1] - b0;
-    if (m == 0) return;
-    bucket_scratch& w = scr[tid];
-    if (w.js.size() < std::size_t(m + 7)) w.js.resize(std::size_t(m + 7));  // + 7: a row's last octet
-    w.off.assign(std::size_t(rows + 1), 0);
-    std::int64_t* off = w.off.data();
-    index_t* js = w.js.data();
-    const K jmask = K((K(1) << hb) - 1);
-    for (int l = 0; l < p; ++l) lists[l].each(b, [=](K key) { ++off[(key >> hb) + 1]; });
-    for (std::int64_t r = 0; r < rows; ++r) off[r + 1] += off[r];
-    for (int l = 0; l < p; ++l)
-      lists[l].each(b, [=](K key) { js[off[key >> hb]++] = index_t(key & jmask); });
-    // off[r] is now the end of row r (the start of row r + 1).
-    const index_t i0 = index_t(std::uint64_t(b) << shift);
+    err->run([&] {
+      const std::int64_t b0 = st[b], m = st[b + 1] - b0;
+      if (m == 0) return;
+      bucket_scratch& w = scr[tid];
+      if (w.js.size() < std::size_t(m + 7)) w.js.resize(std::size_t(m + 7));  // + 7: a row's last octet
+      w.off.assign(std::size_t(rows + 1), 0);
+      std::int64_t* off = w.off.data();
+      index_t* js = w.js.data();
+      const K jmask = K((K(1) << hb) - 1);
+      for (int l = 0; l < p; ++l) lists[l].each(b, [=](K key) { ++off[(key >> hb) + 1]; });
+      for (std::int64_t r = 0; r < rows; ++r) off[r + 1] += off[r];
+      for (int l = 0; l < p; ++l) lists[l].each(b, [=](K key) { js[off[key >> hb]++] = index_t(key & jmask); });
+      // off[r] is now the end of row r (the start of row r + 1).
+      const index_t i0 = index_t(std::uint64_t(b) << shift);
 #if ZORDER_CPU_AVX2
-    if (wide) {
-      write_rows_avx2(off, rows, js, i0, out + 2 * b0);
-      return;
-    }
+      if (wide) {
+        write_rows_avx2(off, rows, js, i0, out + 2 * b0);
+        return;
+      }
 #endif
-    write_rows(off, rows, js, i0, out + 2 * b0);
+      write_rows(off, rows, js, i0, out + 2 * b0);
+    });
   });
+  errors.rethrow();
   return pairs;
 }
 

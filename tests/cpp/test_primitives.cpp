@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <new>
 #include <numeric>
 #include <random>
 #include <vector>
@@ -150,4 +151,26 @@ TEST(Bits, CtzFindsEverySetBit) {
   }
   EXPECT_EQ(detail::ctz(std::uint64_t(1) << 63), 63);
   EXPECT_EQ(detail::ctz(1), 0);
+}
+
+// A task that throws inside a parallel pass (the radius fill's and the broad
+// phase's lists allocate as they grow) must reach the caller as that
+// exception, not terminate the process from inside the OpenMP region.
+TEST(Primitives, TaskErrorsCarryTheFirstExceptionOutOfTheParallelPass) {
+  for (int threads : {1, 2}) {
+    std::vector<int> done(20000, 0);
+    int* d = done.data();
+    exec::detail::task_errors errors;
+    exec::detail::task_errors* err = &errors;
+    exec::for_each_uneven_tid(cpu{threads}, 20000, [=](std::int64_t i, int) {
+      err->run([&] {
+        if (i == 7000) throw std::bad_alloc();
+        d[i] = 1;
+      });
+    });
+    EXPECT_THROW(errors.rethrow(), std::bad_alloc) << threads;
+    EXPECT_EQ(done[7000], 0);
+    exec::detail::task_errors none;
+    EXPECT_NO_THROW(none.rethrow());
+  }
 }

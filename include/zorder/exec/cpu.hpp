@@ -8,9 +8,12 @@
 #pragma once
 
 #include <algorithm>
+#include <atomic>
 #include <cstdint>
 #include <cstring>
+#include <exception>
 #include <memory>
+#include <mutex>
 #include <vector>
 
 #if defined(_OPENMP)
@@ -88,6 +91,36 @@ void for_each_block(const cpu& c, std::int64_t n, std::int64_t block, F f) {
 #pragma omp parallel for num_threads(p) schedule(static) firstprivate(f)
   for (std::int64_t k = 0; k < blocks; ++k) f(k * block, std::min(n, (k + 1) * block));
 }
+
+namespace detail {
+
+// An exception must not leave an OpenMP region (the process would
+// terminate): tasks that allocate as they go (the broad phase's per-thread
+// lists, the radius fill's) wrap their bodies in run(), which keeps the first
+// exception and skips the tasks not yet started; rethrow() after the pass
+// hands it to the caller (std::bad_alloc: Python's MemoryError). The other
+// passes' element functions do not throw.
+struct task_errors {
+  std::atomic<bool> failed{false};
+  std::exception_ptr first;
+  std::mutex m;
+  template <class G>
+  void run(G&& g) {
+    if (failed.load(std::memory_order_relaxed)) return;
+    try {
+      g();
+    } catch (...) {
+      std::lock_guard<std::mutex> lock(m);
+      if (!first) first = std::current_exception();
+      failed.store(true, std::memory_order_relaxed);
+    }
+  }
+  void rethrow() {
+    if (first) std::rethrow_exception(first);
+  }
+};
+
+}  // namespace detail
 
 // f(i) for each of a few (m) large tasks, in parallel however few they are.
 template <class F>
