@@ -261,6 +261,15 @@ knn_result knn(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& me
 
 namespace detail {
 
+// The packed records the radius queries walk for a tree with node ranges
+// (the k-d trees; ball_walk), made as the k-NN queries make them; empty for
+// a tree without.
+template <class Exec, class T>
+typename exec::traits<Exec>::memory::template array<knn_pack_node<T>> make_ball_pack(const Exec& exec,
+                                                                                       const tree_view<T>& t) {
+  return t.range_first ? make_knn_pack(exec, t) : exec::make_array<knn_pack_node<T>>(exec, 0);
+}
+
 template <class T, class Exec, class Memory, class Q, class LeafFor>
 typename Memory::template array<std::int64_t> radius_count_with(const Exec& exec, const basic_bvh<T, Memory>& tree,
                                                                 const Q* x, std::int64_t nq, const double* r,
@@ -269,42 +278,43 @@ typename Memory::template array<std::int64_t> radius_count_with(const Exec& exec
   check_radii(exec, r, nr, nq);
   auto counts = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(nq));
   const tree_view<T> t = view_of(tree);
+  const auto pack = make_ball_pack(exec, t);
+  const knn_pack_view<T> pk{t, pack.size() ? pack.data() : nullptr};
   std::int64_t* c = counts.data();
   const std::int64_t step = nr == 1 ? 0 : 1;
   exec::for_each_uneven(exec, nq, ZORDER_LAMBDA(std::int64_t q) {
     const double rq = r[q * step];
-    const vec3<double> p = query_point(x, q);
-    c[q] = ball_count_one(t, p, rq * rq, leaf_for(&t, p));
+    ball_count v;
+    ball_walk(pk, query_point(x, q), rq * rq, v, leaf_for);
+    c[q] = v.count;
   });
   return counts;
 }
 
+// The radius fill as a GPU runs it: count, scan, fill (two walks per query;
+// the CPU's radius_fill_cpu walks once).
 template <class T, class Exec, class Memory, class Q, class LeafFor>
 basic_neighbor_lists<Memory> radius_fill_with(const Exec& exec, const basic_bvh<T, Memory>& tree, const Q* x,
                                               std::int64_t nq, const double* r, std::int64_t nr, bool sorted,
                                               LeafFor leaf_for) {
-  check_query_common(exec, tree, x, nq);
-  check_radii(exec, r, nr, nq);
+  auto counts = radius_count_with(exec, tree, x, nq, r, nr, leaf_for);
   basic_neighbor_lists<Memory> res;
   res.offsets = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(nq + 1));
-  const tree_view<T> t = view_of(tree);
   std::int64_t* off = res.offsets.data();
+  const std::int64_t total = exec::exclusive_scan(exec, counts.data(), off, nq);
+  exec::fill(exec, off + nq, 1, total);
+  res.indices = exec::make_array<index_t>(exec, static_cast<std::size_t>(total));
+  const tree_view<T> t = view_of(tree);
+  const auto pack = make_ball_pack(exec, t);
+  const knn_pack_view<T> pk{t, pack.size() ? pack.data() : nullptr};
+  index_t* out = res.indices.data();
   const std::int64_t step = nr == 1 ? 0 : 1;
   exec::for_each_uneven(exec, nq, ZORDER_LAMBDA(std::int64_t q) {
     const double rq = r[q * step];
-    const vec3<double> p = query_point(x, q);
-    off[q] = ball_count_one(t, p, rq * rq, leaf_for(&t, p));
-  });
-  const std::int64_t total = exec::exclusive_scan(exec, off, off, nq);
-  exec::fill(exec, off + nq, 1, total);
-  res.indices = exec::make_array<index_t>(exec, static_cast<std::size_t>(total));
-  index_t* out = res.indices.data();
-  exec::for_each_uneven(exec, nq, ZORDER_LAMBDA(std::int64_t q) {
-    const double rq = r[q * step];
-    const vec3<double> p = query_point(x, q);
     index_t* row = out + off[q];
-    const std::int64_t m = ball_fill_one(t, p, rq * rq, row, leaf_for(&t, p));
-    if (sorted) sort_indices(row, m);
+    ball_fill v{t.order, row, 0};
+    ball_walk(pk, query_point(x, q), rq * rq, v, leaf_for);
+    if (sorted) sort_indices(row, v.count);
   });
   return res;
 }
@@ -336,15 +346,15 @@ struct chunked_list {
   }
 };
 
-// The CPU's radius queries. A tree with node ranges (the k-d trees) is
-// walked through its packed k-NN records (ball_search_packed: two child
-// boxes per 64-byte record), others node by node (ball_search); the visits,
-// and so the answers, are the same. The fill walks each query once, not
-// twice (count, then fill, as radius_fill_with and a GPU do): each block of
-// 32 queries appends its lists to its thread's chunked list, and once the
-// offsets are known they are copied into place. On the k-d tree of 110K LiDAR points, ~16
-// neighbours each, query_ball_point took 0.3x the time of the two walks over
-// the nodes (docs/benchmarks.md).
+// The CPU's radius fill. Every backend walks a tree with node ranges (the
+// k-d trees) through its packed k-NN records (ball_walk ->
+// ball_search_packed: two child boxes per 64-byte record), others node by
+// node; the visits, and so the answers, are the same. The CPU also walks each
+// query once, not twice (count, then fill, as radius_fill_with and a GPU
+// do): each block of 32 queries appends its lists to its thread's chunked
+// list, and once the offsets are known they are copied into place. On the k-d
+// tree of 110K LiDAR points, ~16 neighbours each, query_ball_point took 0.3x
+// the time of the two walks over the nodes (docs/benchmarks.md).
 struct ball_append {
   const index_t* order;
   std::vector<index_t>* out;
@@ -353,42 +363,13 @@ struct ball_append {
   }
 };
 
-template <class T, class Visit, class LeafFor>
-void ball_walk(const tree_view<T>& t, const knn_pack_view<T>& pk, const vec3<double>& p, double r2, Visit& visit,
-               LeafFor leaf_for) {
-  if (t.range_first)
-    ball_search_packed(pk, p, r2, visit, leaf_for(&pk.t, p));
-  else
-    ball_search(t, p, r2, visit, leaf_for(&t, p));
-}
-
-template <class T, class Q, class LeafFor>
-buffer<std::int64_t> radius_count_cpu(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq,
-                                      const double* r, std::int64_t nr, LeafFor leaf_for) {
-  check_query_common(exec, tree, x, nq);
-  check_radii(exec, r, nr, nq);
-  const tree_view<T> t = view_of(tree);
-  const auto pack = t.range_first ? make_knn_pack(exec, t) : buffer<knn_pack_node<T>>();
-  const knn_pack_view<T> pk{t, pack.size() ? pack.data() : nullptr};
-  buffer<std::int64_t> counts(static_cast<std::size_t>(nq));
-  std::int64_t* c = counts.data();
-  const std::int64_t step = nr == 1 ? 0 : 1;
-  exec::for_each_uneven(exec, nq, [=](std::int64_t q) {
-    const double rq = r[q * step];
-    ball_count v;
-    ball_walk(t, pk, query_point(x, q), rq * rq, v, leaf_for);
-    c[q] = v.count;
-  });
-  return counts;
-}
-
 template <class T, class Q, class LeafFor>
 neighbor_lists radius_fill_cpu(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq, const double* r,
                                std::int64_t nr, bool sorted, LeafFor leaf_for) {
   check_query_common(exec, tree, x, nq);
   check_radii(exec, r, nr, nq);
   const tree_view<T> t = view_of(tree);
-  const auto pack = t.range_first ? make_knn_pack(exec, t) : buffer<knn_pack_node<T>>();
+  const auto pack = make_ball_pack(exec, t);
   const knn_pack_view<T> pk{t, pack.size() ? pack.data() : nullptr};
   neighbor_lists res;
   res.offsets = buffer<std::int64_t>(static_cast<std::size_t>(nq + 1));
@@ -418,7 +399,7 @@ neighbor_lists radius_fill_cpu(const cpu& exec, const bvh<T>& tree, const Q* x, 
         const std::size_t before = w.size();
         const double rq = r[q * step];
         ball_append v{t.order, &w};
-        ball_walk(t, pk, query_point(x, q), rq * rq, v, leaf_for);
+        ball_walk(pk, query_point(x, q), rq * rq, v, leaf_for);
         off[q] = std::int64_t(w.size() - before);
         if (sorted) std::sort(w.begin() + std::ptrdiff_t(before), w.end());
       }
@@ -447,7 +428,7 @@ neighbor_lists radius_fill_cpu(const cpu& exec, const bvh<T>& tree, const Q* x, 
 template <class T, class Q>
 buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const Q* x, std::int64_t nq,
                                   const double* r, std::int64_t nr) {
-  return detail::radius_count_cpu(exec, tree, x, nq, r, nr, detail::box_leaves<T>{});
+  return detail::radius_count_with(exec, tree, x, nq, r, nr, detail::box_leaves<T>{});
 }
 
 template <class T, class Q>
@@ -477,7 +458,7 @@ template <class T, class Q>
 buffer<std::int64_t> radius_count(const cpu& exec, const bvh<T>& tree, const triangle_source<T>& mesh, const Q* x,
                                   std::int64_t nq, const double* r, std::int64_t nr) {
   detail::check_mesh(tree, mesh);
-  return detail::radius_count_cpu(exec, tree, x, nq, r, nr, detail::triangle_leaves<T>{mesh});
+  return detail::radius_count_with(exec, tree, x, nq, r, nr, detail::triangle_leaves<T>{mesh});
 }
 
 template <class T, class Q>

@@ -127,6 +127,14 @@ ZORDER_HD double tree_view<T>::leaf_dist2(std::int64_t leaf, const vec3<double>&
 
 namespace detail {
 
+// On one axis, the distance from q to the farther side of [l, u]: of q - l
+// (>= 0 unless q is below) and u - q (>= 0 unless q is above), the larger,
+// which is >= |p - q| for p in [l, u].
+ZORDER_HD double far_side(double q, double l, double u) {
+  const double dl = q - l, du = u - q;
+  return dl > du ? dl : du;
+}
+
 // Squared distance from q to the farthest corner of the box: an upper bound
 // (again in the computed values) on d2 of every point in it.
 template <class T>
@@ -136,9 +144,7 @@ ZORDER_HD double box_max_dist2(const tree_view<T>& t, std::int64_t node, const v
   const double qs[3] = {q.x, q.y, q.z};
   double d2 = 0;
   for (int a = 0; a < 3; ++a) {
-    const double dl = qs[a] - double(l[a]);  // >= 0 unless q is below the box
-    const double du = double(u[a]) - qs[a];  // >= 0 unless q is above the box
-    const double d = dl > du ? dl : du;      // the larger one is >= |p - q| for p in [l, u]
+    const double d = far_side(qs[a], double(l[a]), double(u[a]));
     d2 += d * d;
   }
   return d2;
@@ -822,9 +828,7 @@ ZORDER_HD void knn_pack_max_dist2(const knn_pack_node<T>& r, const vec3<double>&
   for (int s = 0; s < 2; ++s) {
     double d2 = 0;
     for (int a = 0; a < 3; ++a) {
-      const double dl = qs[a] - double(r.box[a][s]);
-      const double du = double(r.box[a][2 + s]) - qs[a];
-      const double d = dl > du ? dl : du;
+      const double d = far_side(qs[a], double(r.box[a][s]), double(r.box[a][2 + s]));
       d2 += d * d;
     }
     out[s] = d2;
@@ -880,8 +884,7 @@ ZORDER_HD void ball_search_packed(const knn_pack_view<T>& pk, const vec3<double>
       detail::knn_pack_max_dist2(r, q, dm);
       const index_t cref[2] = {r.ref[0], r.ref[1]};
       const index_t cfirst[2] = {first, r.mid}, clast[2] = {index_t(r.mid - 1), r.last};
-      const bool in1 = dc[1] <= r2;
-      if (in1) stack[sp++] = {cref[1], cfirst[1], clast[1], dm[1] <= r2};
+      if (dc[1] <= r2) stack[sp++] = {cref[1], cfirst[1], clast[1], dm[1] <= r2};
       if (dc[0] <= r2) {
         if (dm[0] <= r2) {
           visit(cfirst[0], clast[0]);
@@ -968,6 +971,18 @@ ZORDER_HD std::int64_t ball_fill_one(const tree_view<T>& t, const vec3<double>& 
   detail::ball_fill v{t.order, out, 0};
   ball_search(t, q, r2, v, leaf);
   return v.count;
+}
+
+// ball_search_packed for a tree with node ranges (whose records pk holds),
+// else ball_search: the same visits either way. leaf_for(&t, q) makes the
+// leaf distance (detail::box_leaves, detail::triangle_leaves).
+template <class T, class Visit, class LeafFor>
+ZORDER_HD void ball_walk(const knn_pack_view<T>& pk, const vec3<double>& q, double r2, Visit& visit,
+                         const LeafFor& leaf_for) {
+  if (pk.t.range_first)
+    ball_search_packed(pk, q, r2, visit, leaf_for(&pk.t, q));
+  else
+    ball_search(pk.t, q, r2, visit, leaf_for(&pk.t, q));
 }
 
 // Pairs within r, the query being the tree's own point at sorted position
