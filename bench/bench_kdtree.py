@@ -59,11 +59,17 @@ def main():
         radius_queries(p, peers, args.repeats)
 
 
+def neighbour_radius(t, p, k=16):
+    """The radius that gives each point of p about k neighbours in its k-d tree t: the median
+    distance to the k-th (over a sample of up to ~2000 points; each point is its own 0th)."""
+    d, _ = t.query(p[:: max(1, len(p) // 2000)], k=k + 1)
+    return float(np.median(d[:, -1]))
+
+
 def radius_queries(p, peers, repeats):
     """query_ball_point and query_pairs beside scipy's, same radius, same answers."""
     t = zorder.KDTree(p)
-    d, _ = t.query(p[:: max(1, len(p) // 2000)], k=17)  # the point itself, then 16 neighbours
-    r = float(np.median(d[:, -1]))
+    r = neighbour_radius(t, p)
     have_scipy = "scipy cKDTree" in peers
     if have_scipy:
         from scipy.spatial import cKDTree

@@ -310,11 +310,11 @@ def radius_peers(points, threads_all, repeats, peers) -> dict:
     """query_ball_point (the points as queries; zorder's CSR against scipy's lists) and query_pairs
     (both (P, 2) arrays) beside scipy's, at the radius that gives each point ~16 neighbours."""
     import zorder
+    from bench_kdtree import neighbour_radius  # this directory: the same radius as bench_kdtree.py's
 
     p = np.ascontiguousarray(points, np.float64)
     t = zorder.KDTree(p)
-    d, _ = t.query(p[:: max(1, len(p) // 2000)], k=17)  # the point itself, then 16 neighbours
-    r = float(np.median(d[:, -1]))
+    r = neighbour_radius(t, p)
     var = {}
     for w in sorted({1, threads_all}):
         var[f"zorder query_ball_point, {w} thr"] = lambda w=w: t.query_ball_point(p, r, workers=w)

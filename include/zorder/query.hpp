@@ -522,11 +522,17 @@ array_on<Exec, index_t> self_join(const Exec& exec, const basic_bvh<T, Memory>& 
   return rows_to_pairs(exec, off, j, n, total);
 }
 
+// pairs_within's arguments, for both of its bodies.
 template <class T, class Exec, class Memory>
-array_on<Exec, index_t> pairs_within_with(const Exec& exec, const basic_bvh<T, Memory>& tree, double r) {
+void check_pairs_within(const Exec& exec, const basic_bvh<T, Memory>& tree, double r) {
   check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
   if (!tree.point_leaves) throw std::invalid_argument("tree: pairs_within needs a BVH over points");
   check_radii(cpu{1}, &r, 1, 1);  // r is a host value, whichever context runs the query
+}
+
+template <class T, class Exec, class Memory>
+array_on<Exec, index_t> pairs_within_with(const Exec& exec, const basic_bvh<T, Memory>& tree, double r) {
+  check_pairs_within(exec, tree, r);
   const double r2 = r * r;
   const tree_view<T> t = view_of(tree);
   return self_join(
@@ -1091,9 +1097,7 @@ T grown_bound(T x, double H, bool down) {
 
 template <class T>
 buffer<index_t> pairs_within_grown(const cpu& exec, const bvh<T>& tree, double r, bool avx2 = true) {
-  check_query_common<T>(exec, tree, static_cast<const T*>(nullptr), 0);
-  if (!tree.point_leaves) throw std::invalid_argument("tree: pairs_within needs a BVH over points");
-  check_radii(cpu{1}, &r, 1, 1);
+  check_pairs_within(exec, tree, r);
   const double r2 = r * r;
   const tree_view<T> t = view_of(tree);
   const double H = pair_margin(r, r2);

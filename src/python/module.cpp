@@ -860,17 +860,17 @@ NB_MODULE(_core, m) {
            [](const PyKDTree& s, queries_in x, radii_in r, bool sorted, int threads) {
              const auto exec = make_exec(threads);
              const std::int64_t nq = std::int64_t(x.shape(0));
-             zorder::buffer<std::int64_t> idx;
-             zorder::neighbor_lists l = [&] {
+             zorder::buffer<std::int64_t> off, idx;
+             {
                nb::gil_scoped_release release;
-               auto res = s.visit([&](auto& kd) {
+               zorder::neighbor_lists l = s.visit([&](auto& kd) {
                  return zorder::radius_fill(exec, kd.tree, x.data(), nq, r.data(), std::int64_t(r.shape(0)), sorted);
                });
-               idx = widened(exec, res.indices);
-               return res;
-             }();
+               idx = widened(exec, l.indices);
+               off = std::move(l.offsets);
+             }
              const std::size_t total = idx.size();
-             return nb::make_tuple(owned(std::move(l.offsets), std::size_t(nq + 1), 0), owned(std::move(idx), total, 0));
+             return nb::make_tuple(owned(std::move(off), std::size_t(nq + 1), 0), owned(std::move(idx), total, 0));
            },
            "x"_a, "r"_a, "sorted"_a, "threads"_a)
       .def("pairs",
