@@ -65,7 +65,7 @@ void boxes(simulated_cores& sim, const Source& prims, std::int64_t n, const inde
 // boundary serially, one task per leaf).
 template <class Flag, class F>
 void bottom_up(const real_runner& run, std::int64_t n, std::uint32_t* visits, Flag flag, F f) {
-  zorder::exec::for_each_bottom_up_flagged(run.exec, n, visits, flag, f);
+  zorder::exec::for_each_bottom_up_flagged(run.exec, n, visits, flag, f, zorder::exec::bit_scan);
 }
 template <class Flag, class F>
 void bottom_up(simulated_cores& sim, std::int64_t n, std::uint32_t* visits, Flag flag, F f) {

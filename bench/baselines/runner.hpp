@@ -4,6 +4,11 @@
 //
 //   real_runner      kernel(n, f) = zorder::exec::for_each, scan = exclusive_scan:
 //                    exactly the primitives the library's own builders use.
+//                    Every kernel, ours and the baselines', takes the bit_scan
+//                    tag (exec/cpu.hpp: the tasks compiled for LZCNT/TZCNT
+//                    where the CPU has them), whether or not the library's
+//                    own pass does, so no method gets instructions the
+//                    others lack; simulated_cores runs its groups the same way.
 //   simulated_cores  Karras 2012, section 5: "we simulated larger GPUs with N
 //                    times as many cores [...] by breaking each kernel launch
 //                    into N equal sized groups of thread blocks [...] We thus
@@ -35,7 +40,7 @@ struct real_runner {
   zorder::cpu exec;
   template <class F>
   void kernel(std::int64_t n, F f) const {
-    zorder::exec::for_each(exec, n, f);
+    zorder::exec::for_each(exec, n, f, zorder::exec::bit_scan);
   }
   template <class In, class Out>
   Out scan(const In* in, Out* out, std::int64_t n) const {
@@ -59,7 +64,7 @@ class simulated_cores {
   template <class F>
   void kernel(std::int64_t n, F f) {
     ranges(n, [&](int, std::int64_t b, std::int64_t e) {
-      for (std::int64_t i = b; i < e; ++i) f(i);
+      zorder::exec::detail::run_range(b, e, f, zorder::exec::bit_scan);
     });
   }
 

@@ -433,7 +433,8 @@ adjacent_bytes<typename exec::traits<Exec>::memory::template array<std::uint8_t>
   auto adj = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(na));
   if constexpr (scans_radix_tree<Exec>::value) {
     std::uint8_t* base = adj.data();
-    exec::for_each(exec, na, ZORDER_LAMBDA(std::int64_t q) { adjacent_prefix_byte<Bits>(q, k, n, base); });
+    exec::for_each(
+        exec, na, ZORDER_LAMBDA(std::int64_t q) { adjacent_prefix_byte<Bits>(q, k, n, base); }, exec::bit_scan);
   }
   return {std::move(adj)};
 }
@@ -534,9 +535,18 @@ void build_bvh_bits(const Exec& exec, const Source& prims, const bvh_options& op
   if constexpr (scans_radix_tree<Exec>::value) {
     const auto adj_buf = adjacent_prefix_bytes<Bits>(exec, k, n);
     const std::uint8_t* adj = adj_buf.bytes();
-    exec::for_each(exec, n - 1, ZORDER_LAMBDA(std::int64_t i) {
-      build_radix_node_scan<Bits>(i, adj, k, n, ch, par, search, rf, rl, nd);
-    });
+    // Without the optional outputs (a plain BVH) the task gets them as
+    // literal nullptrs, so their code folds away: held in registers they made
+    // the pass 1.44x slower (dragon 30-bit, one thread, 13.1 vs 9.1 ms).
+    if (rf || rl || nd) {
+      exec::for_each(
+          exec, n - 1, [=](std::int64_t i) { build_radix_node_scan<Bits>(i, adj, k, n, ch, par, search, rf, rl, nd); },
+          exec::bit_scan);
+    } else {
+      exec::for_each(
+          exec, n - 1, [=](std::int64_t i) { build_radix_node_scan<Bits>(i, adj, k, n, ch, par, search); },
+          exec::bit_scan);
+    }
   } else {
     exec::for_each(exec, n - 1,
                    ZORDER_LAMBDA(std::int64_t i) { build_radix_node<Bits>(i, k, n, ch, par, search, rf, rl, nd); });

@@ -20,6 +20,13 @@ struct cuda {
 };
 
 namespace exec {
+// A primitive's optional last argument: its tasks count leading or trailing
+// zeros in their hot loop (the radix tree's prefix lengths and byte scans).
+// The CPU then runs a copy of the tasks compiled for LZCNT and TZCNT where
+// the processor has them (exec/cpu.hpp); other backends ignore it.
+struct bit_scan_t {};
+inline constexpr bit_scan_t bit_scan{};
+
 // What a builder written once over an execution context needs to know of it:
 //   memory      where its arrays live (host_memory: buffer<>, device_memory: device_buffer<>)
 //   visit       the bottom-up pass's visit-counter functor

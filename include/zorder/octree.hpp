@@ -135,7 +135,8 @@ void build_octree_bits(const Exec& exec, const Source& prims, Tree& t, Clock& cl
         [=](std::int64_t b, std::uint32_t* v) { flag_shared_splits<Bits>(b, cc, m, v, exec::shared_visit_bit); },
         ZORDER_LAMBDA(std::int64_t i, visit_t visit) {
           octree_radix_leaf<Bits>(i, cc, m, L, vis, end, rf, rl, rs, rd, cn, visit, adj);
-        });
+        },
+        exec::bit_scan);
   }
   t.timings.build = ms_since(clock);
 

@@ -14,6 +14,7 @@
 #include <exception>
 #include <memory>
 #include <mutex>
+#include <type_traits>
 #include <vector>
 
 #if defined(_OPENMP)
@@ -90,6 +91,79 @@ void for_each_block(const cpu& c, std::int64_t n, std::int64_t block, F f) {
   }
 #pragma omp parallel for num_threads(p) schedule(static) firstprivate(f)
   for (std::int64_t k = 0; k < blocks; ++k) f(k * block, std::min(n, (k + 1) * block));
+}
+
+// Bit-scan instructions. The library is built for baseline x86-64, where
+// __builtin_clz is BSR (and an XOR) and __builtin_ctz is BSF, encoded so that
+// CPUs with BMI1 run it as TZCNT. BSR is slow on AMD's cores (Zen 3: 4
+// cycles' throughput against LZCNT's 1): the scanning radix-tree pass, which
+// takes two per node, ran 1.55x faster as a copy compiled for LZCNT
+// (dragon 871K, 30-bit, one thread, 14.6 -> 9.3 ms; docs/benchmarks.md). So
+// the passes that take the bit_scan tag run such a copy of their tasks where
+// the CPU has LZCNT and BMI1 (every x86-64 CPU from AMD since 2007, from
+// Intel since Haswell): the loop over a thread's indices is one function with
+// the target attribute and `flatten`, which inlines the task, and the element
+// functions' clz/ctz compile to LZCNT/TZCNT. The output is the same bit for
+// bit (LZCNT of a nonzero word is what 31 - BSR computes); the tests run both.
+#if ZORDER_CPU_SSE2 && (defined(__x86_64__) || defined(__i386__)) && (defined(__GNUC__) || defined(__clang__))
+#define ZORDER_CPU_BIT_SCAN 1
+#else
+#define ZORDER_CPU_BIT_SCAN 0
+#endif
+
+namespace detail {
+inline std::atomic<bool>& bit_scan_allowed() {
+  static std::atomic<bool> allowed{true};
+  return allowed;
+}
+// Tasks [b, e) of f, on a private copy (the caller's address may escape).
+template <class F>
+void run_range(std::int64_t b, std::int64_t e, const F& f) {
+  const F task = f;
+  for (std::int64_t i = b; i < e; ++i) task(i);
+}
+#if ZORDER_CPU_BIT_SCAN
+inline bool cpu_has_bit_scan() {
+  static const bool has = (__builtin_cpu_init(), __builtin_cpu_supports("lzcnt") && __builtin_cpu_supports("bmi"));
+  return has;
+}
+template <class F>
+__attribute__((target("lzcnt,bmi"), flatten)) void run_range_bit_scan(std::int64_t b, std::int64_t e, const F& f) {
+  const F task = f;
+  for (std::int64_t i = b; i < e; ++i) task(i);
+}
+#endif
+}  // namespace detail
+
+// Whether the bit_scan passes run their LZCNT/TZCNT copy here: the CPU has
+// them and set_bit_scan_instructions has not switched them off.
+inline bool uses_bit_scan_instructions() {
+#if ZORDER_CPU_BIT_SCAN
+  return detail::cpu_has_bit_scan() && detail::bit_scan_allowed().load(std::memory_order_relaxed);
+#else
+  return false;
+#endif
+}
+// Switch the LZCNT/TZCNT copies off (false) or back on, process-wide (the
+// tests compare both; a profiler or emulator that lacks them).
+inline void set_bit_scan_instructions(bool allowed) { detail::bit_scan_allowed().store(allowed); }
+
+namespace detail {
+// f(i) for i in [b, e) on the calling thread, the LZCNT/TZCNT copy where used.
+template <class F>
+void run_range(std::int64_t b, std::int64_t e, const F& f, bit_scan_t) {
+#if ZORDER_CPU_BIT_SCAN
+  if (uses_bit_scan_instructions()) return run_range_bit_scan(b, e, f);
+#endif
+  run_range(b, e, f);
+}
+}  // namespace detail
+
+// for_each, with the tasks compiled for LZCNT/TZCNT where the CPU has them.
+template <class F>
+void for_each(const cpu& c, std::int64_t n, F f, bit_scan_t) {
+  if (!uses_bit_scan_instructions()) return for_each(c, n, f);
+  for_each_block(c, n, 4096, [f](std::int64_t b, std::int64_t e) { detail::run_range(b, e, f, bit_scan); });
 }
 
 namespace detail {
@@ -282,9 +356,11 @@ inline void flag_shared_path(const index_t* parent, std::int64_t n, std::int64_t
 // batch boundary b (leaves b-1 and b) can reach; it runs once per boundary,
 // serially, after the counters are zeroed and before f runs.
 // `visits` must hold n-1 counters; their contents on entry do not matter.
-template <class FlagBoundary, class F>
-void for_each_bottom_up_flagged(const cpu& c, std::int64_t n, std::uint32_t* visits, FlagBoundary flag_boundary,
-                                F f) {
+// With the bit_scan tag the leaves' tasks run as for_each's do with it.
+template <class FlagBoundary, class F, class... BitScan>
+void for_each_bottom_up_flagged(const cpu& c, std::int64_t n, std::uint32_t* visits, FlagBoundary flag_boundary, F f,
+                                BitScan...) {
+  static_assert((std::is_same_v<BitScan, bit_scan_t> && ...), "the optional last argument is exec::bit_scan");
   const int p = n < 2048 ? 1 : thread_count(c);
   for_each(c, n - 1, [=](std::int64_t i) { visits[i] = 0; });
   for (int t = 1; t < p; ++t) {
@@ -295,11 +371,11 @@ void for_each_bottom_up_flagged(const cpu& c, std::int64_t n, std::uint32_t* vis
   auto batch = [&](int t) {
     std::int64_t b, e;
     chunk(n, p, t, b, e);
-    // A private copy: the shared one's address escapes into the parallel
-    // region, so after each atomic of a shared counter the compiler would
-    // reload every captured pointer from it.
-    const F task = f;
-    for (std::int64_t i = b; i < e; ++i) task(i, cpu_visit{});
+    // A private copy (run_range makes one): the shared one's address escapes
+    // into the parallel region, so after each atomic of a shared counter the
+    // compiler would reload every captured pointer from it.
+    const auto task = [f](std::int64_t i) { f(i, cpu_visit{}); };
+    detail::run_range(b, e, task, BitScan{}...);
   };
   if (p == 1) {
     batch(0);

@@ -87,6 +87,12 @@ void for_each(const cuda& c, std::int64_t n, F f) {
   ZORDER_CUDA_CHECK(cudaGetLastError());
 }
 
+// The bit_scan tag changes nothing on the GPU (__clz is one instruction).
+template <class F>
+void for_each(const cuda& c, std::int64_t n, F f, bit_scan_t) {
+  for_each(c, n, f);
+}
+
 // Per-query work of uneven cost: on the GPU the hardware schedules warps, so
 // this is for_each (the thread id is the index's own, for per-task output).
 template <class F>
@@ -165,7 +171,8 @@ void sort_codes(const cuda& c, const Code* codes, std::int64_t n, int key_bits, 
 // sibling's box safe). The CPU's batch boundaries do not exist here, so
 // flag_boundary is not called.
 template <class FlagBoundary, class F>
-void for_each_bottom_up_flagged(const cuda& c, std::int64_t n, std::uint32_t* visits, FlagBoundary, F f) {
+void for_each_bottom_up_flagged(const cuda& c, std::int64_t n, std::uint32_t* visits, FlagBoundary, F f,
+                                bit_scan_t = {}) {  // the GPU's clz is one instruction already
   if (n <= 0) return;  // a launch of zero blocks is an error (cudaErrorInvalidConfiguration)
   if (n > 1) ZORDER_CUDA_CHECK(cudaMemsetAsync(visits, 0, sizeof(std::uint32_t) * std::size_t(n - 1), stream_of(c)));
   detail::bottom_up_kernel<<<detail::blocks_for(n), detail::block_size, 0, stream_of(c)>>>(n, f, device_visit{});
