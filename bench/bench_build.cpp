@@ -66,14 +66,12 @@ void radix_ab(const zorder::triangle_source<float>& src, int repeats, int maxt) 
       par = p2.data();
       c0 = cpu_ms();
       t0 = std::chrono::steady_clock::now();
-      const std::int64_t na = n - 1 + 2 * zorder::adjacent_pad;
-      zorder::buffer<std::uint8_t> adj{std::size_t(na)};
-      std::uint8_t* base = adj.data();
-      zorder::exec::for_each(zorder::cpu{t}, na,
-                             [=](std::int64_t q) { zorder::detail::adjacent_prefix_byte<Bits>(q, k, n, base); });
-      const std::uint8_t* ad = base + zorder::adjacent_pad;
-      zorder::exec::for_each(zorder::cpu{t}, n - 1,
-                             [=](std::int64_t i) { zorder::build_radix_node_scan<Bits>(i, ad, k, n, ch, par); });
+      const auto adj = zorder::detail::adjacent_prefix_bytes<Bits>(zorder::cpu{t}, k, n, true);
+      const std::uint8_t* ad = adj.bytes();
+      const std::uint8_t* bm = adj.block_min();
+      zorder::exec::for_each(
+          zorder::cpu{t}, n - 1, [=](std::int64_t i) { zorder::build_radix_node_scan<Bits>(i, ad, bm, k, n, ch, par); },
+          zorder::exec::bit_scan);
       const double fb = ms_since(t0), gb = cpu_ms() - c0;
       if (r == 0) continue;  // warm-up
       a.push_back(fa);

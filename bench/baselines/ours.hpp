@@ -8,6 +8,7 @@
 // builders, not from here. Not part of the library's public API.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 
 #include "runner.hpp"
@@ -24,18 +25,24 @@ namespace baselines::ours {
 using zorder::index_t;
 
 // The BVH's "build" stage as bvh.hpp runs it on the CPU: the byte array of
-// adjacent prefix lengths (one pass), then one task per internal node
-// (Figure 4 by scanning those bytes, radix_tree.hpp).
+// adjacent prefix lengths (one pass) and its block minima (one pass), then
+// one task per internal node (Figure 4 by scanning those bytes,
+// radix_tree.hpp).
 template <int Bits, class Runner>
 void radix_tree(Runner& run, const zorder::morton_code_t<Bits>* codes, std::int64_t n, index_t* children,
                 index_t* parent) {
   parent[0] = -1;
-  const std::int64_t na = n - 1 + 2 * zorder::adjacent_pad;
+  const std::int64_t na = n - 1 + 2 * zorder::adjacent_pad, nb = zorder::scan_blocks(na);
   zorder::buffer<std::uint8_t> adj{static_cast<std::size_t>(na)};
+  zorder::buffer<std::uint8_t> minima{static_cast<std::size_t>(nb + 2 * zorder::block_min_pad)};
   std::uint8_t* base = adj.data();
+  std::uint8_t* bm = minima.data() + zorder::block_min_pad;
+  std::fill(minima.data(), bm, std::uint8_t(0));
+  std::fill(bm + nb, bm + nb + zorder::block_min_pad, std::uint8_t(0));
   run.kernel(na, [=](std::int64_t q) { zorder::detail::adjacent_prefix_byte<Bits>(q, codes, n, base); });
+  run.kernel(nb, [=](std::int64_t b) { zorder::detail::adjacent_block_min(b, base, na, bm); });
   const std::uint8_t* a = base + zorder::adjacent_pad;
-  run.kernel(n - 1, [=](std::int64_t i) { zorder::build_radix_node_scan<Bits>(i, a, codes, n, children, parent); });
+  run.kernel(n - 1, [=](std::int64_t i) { zorder::build_radix_node_scan<Bits>(i, a, bm, codes, n, children, parent); });
 }
 
 // The BVH's "boxes" stage as zorder::exec::for_each_bottom_up runs it on N

@@ -421,22 +421,35 @@ struct scans_radix_tree<Exec, std::void_t<decltype(exec::traits<Exec>::scan_radi
 // them: the scanning radix tree and the bottom-up passes' direction tests.
 // bytes() is adj as the element functions take it (the first byte past the
 // padding), or nullptr on other backends, whose storage stays empty.
+// With `block_minima` (the scanning radix tree's long ranges) also the
+// minimum of each scan_block bytes (adjacent_block_min): block_min().
 template <class Array>
 struct adjacent_bytes {
-  Array storage;
+  Array storage, minima;
   const std::uint8_t* bytes() const { return storage.size() ? storage.data() + adjacent_pad : nullptr; }
+  const std::uint8_t* block_min() const { return minima.size() ? minima.data() + block_min_pad : nullptr; }
 };
 template <int Bits, class Exec>
 adjacent_bytes<typename exec::traits<Exec>::memory::template array<std::uint8_t>> adjacent_prefix_bytes(
-    const Exec& exec, const morton_code_t<Bits>* k, std::int64_t n) {
+    const Exec& exec, const morton_code_t<Bits>* k, std::int64_t n, bool block_minima = false) {
   const std::int64_t na = scans_radix_tree<Exec>::value ? n - 1 + 2 * adjacent_pad : 0;
   auto adj = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(na));
+  auto minima = exec::make_array<std::uint8_t>(exec, 0);
   if constexpr (scans_radix_tree<Exec>::value) {
     std::uint8_t* base = adj.data();
     exec::for_each(
         exec, na, ZORDER_LAMBDA(std::int64_t q) { adjacent_prefix_byte<Bits>(q, k, n, base); }, exec::bit_scan);
+    if (block_minima) {
+      const std::int64_t nb = scan_blocks(na);
+      minima = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(nb + 2 * block_min_pad));
+      std::uint8_t* bm = minima.data();
+      std::memset(bm, 0, block_min_pad);
+      std::memset(bm + block_min_pad + nb, 0, block_min_pad);
+      exec::for_each(exec, nb, [=](std::int64_t b) { adjacent_block_min(b, base, na, bm + block_min_pad); });
+    }
   }
-  return {std::move(adj)};
+  (void)block_minima;
+  return {std::move(adj), std::move(minima)};
 }
 
 // Whether the builder keeps each primitive's box from the bounds pass
@@ -533,18 +546,20 @@ void build_bvh_bits(const Exec& exec, const Source& prims, const bvh_options& op
   index_t* rf = opt.keep_ranges ? t.range_first.data() : nullptr;
   index_t* rl = opt.keep_ranges ? t.range_last.data() : nullptr;
   if constexpr (scans_radix_tree<Exec>::value) {
-    const auto adj_buf = adjacent_prefix_bytes<Bits>(exec, k, n);
+    const auto adj_buf = adjacent_prefix_bytes<Bits>(exec, k, n, true);
     const std::uint8_t* adj = adj_buf.bytes();
+    const std::uint8_t* bm = adj_buf.block_min();
     // Without the optional outputs (a plain BVH) the task gets them as
     // literal nullptrs, so their code folds away: held in registers they made
     // the pass 1.44x slower (dragon 30-bit, one thread, 13.1 vs 9.1 ms).
     if (rf || rl || nd) {
       exec::for_each(
-          exec, n - 1, [=](std::int64_t i) { build_radix_node_scan<Bits>(i, adj, k, n, ch, par, search, rf, rl, nd); },
+          exec, n - 1,
+          [=](std::int64_t i) { build_radix_node_scan<Bits>(i, adj, bm, k, n, ch, par, search, rf, rl, nd); },
           exec::bit_scan);
     } else {
       exec::for_each(
-          exec, n - 1, [=](std::int64_t i) { build_radix_node_scan<Bits>(i, adj, k, n, ch, par, search); },
+          exec, n - 1, [=](std::int64_t i) { build_radix_node_scan<Bits>(i, adj, bm, k, n, ch, par, search); },
           exec::bit_scan);
     }
   } else {

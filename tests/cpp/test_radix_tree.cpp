@@ -56,14 +56,17 @@ full_tree<Bits> build_full(const std::vector<morton_code_t<Bits>>& k, int thread
   index_t* l = t.last.data();
   std::int32_t* d = t.delta.data();
   const auto* kp = k.data();
-  std::vector<std::uint8_t> base(std::size_t(n - 1 + 2 * adjacent_pad), 0xee);
+  const std::int64_t na = n - 1 + 2 * adjacent_pad, nb = scan_blocks(na);
+  std::vector<std::uint8_t> base(std::size_t(na), 0xee);
   std::uint8_t* b = base.data();
-  exec::for_each(cpu{threads}, n - 1 + 2 * adjacent_pad,
-                 [=](std::int64_t q) { detail::adjacent_prefix_byte<Bits>(q, kp, n, b); });
+  exec::for_each(cpu{threads}, na, [=](std::int64_t q) { detail::adjacent_prefix_byte<Bits>(q, kp, n, b); });
+  std::vector<std::uint8_t> minima(std::size_t(nb + 2 * block_min_pad), 0);  // zero padding
+  std::uint8_t* bm = minima.data() + block_min_pad;
+  exec::for_each(cpu{threads}, nb, [=](std::int64_t q) { detail::adjacent_block_min(q, b, na, bm); });
   const std::uint8_t* adj = b + adjacent_pad;
   exec::for_each(cpu{threads}, n - 1, [=](std::int64_t i) {
     if (scan)
-      build_radix_node_scan<Bits>(i, adj, kp, n, ch, par, {}, f, l, d);
+      build_radix_node_scan<Bits>(i, adj, bm, kp, n, ch, par, {}, f, l, d);
     else
       build_radix_node<Bits>(i, kp, n, ch, par, {}, f, l, d);
   });
@@ -72,10 +75,10 @@ full_tree<Bits> build_full(const std::vector<morton_code_t<Bits>>& k, int thread
 
 }  // namespace
 
-// The byte-scan helpers. The SSE2 forms (where compiled) are unbounded: on
-// random bytes between zero padding, against plain loops, every threshold,
-// start and skip, ranges far past 16 bytes. The scalar forms stop after
-// scan_window bytes.
+// The byte-scan helpers, on random bytes between zero padding, against plain
+// loops. The scalar forms stop after scan_window bytes; the SSE2 forms (where
+// compiled) go through the block minima, over arrays of many blocks, every
+// threshold and start.
 TEST(RadixTreeScan, HelpersAgreeWithLoops) {
   std::mt19937 rng(5);
   for (int round = 0; round < 2000; ++round) {
@@ -95,19 +98,34 @@ TEST(RadixTreeScan, HelpersAgreeWithLoops) {
     if (down < scan_window) down_s = int(down);
     EXPECT_EQ(detail::scan_up_scalar(mid, t), up_s);
     EXPECT_EQ(detail::scan_down_scalar(mid, t), down_s);
+  }
+  // The block-minimum scans over long arrays (many blocks, a partial last
+  // one) against plain loops, from every kind of start.
+  for (int round = 0; round < 400; ++round) {
+    const std::int64_t len = 1 + std::int64_t(rng() % 9000);
+    const std::int64_t na = len + 2 * adjacent_pad, nb = scan_blocks(na);
+    std::vector<std::uint8_t> base(std::size_t(na), 0);
+    const int lowest = 1 + int(rng() % 60);  // most bytes large: long runs above t
+    for (std::int64_t k = 0; k < len; ++k)
+      base[std::size_t(adjacent_pad + k)] =
+          std::uint8_t(rng() % 50 == 0 ? 1 + rng() % 96 : lowest + rng() % std::uint32_t(97 - lowest));
+    std::vector<std::uint8_t> minima(std::size_t(nb + 2 * block_min_pad), 0);
+    std::uint8_t* bm = minima.data() + block_min_pad;
+    for (std::int64_t q = 0; q < nb; ++q) {
+      detail::adjacent_block_min(q, base.data(), na, bm);
+      const std::int64_t e = std::min(na, (q + 1) * scan_block);
+      ASSERT_EQ(bm[q], *std::min_element(base.begin() + q * scan_block, base.begin() + e));
+    }
 #if ZORDER_HOST_SSE2
-    EXPECT_EQ(detail::scan_up(mid, t), up) << "t " << t;
-    EXPECT_EQ(detail::scan_down(mid, t), down) << "t " << t;
-    if (up >= 16) {
-      EXPECT_EQ(detail::scan_up(mid, t, 16), up);
+    for (int probe = 0; probe < 20; ++probe) {
+      const std::int64_t x = adjacent_pad - 16 + std::int64_t(rng() % std::uint64_t(len + 32));
+      const int t = int(rng() % 98);
+      std::int64_t up = x, down = x;
+      while (base[std::size_t(up)] > t) ++up;
+      while (base[std::size_t(down)] > t) --down;
+      ASSERT_EQ(detail::first_at_most(base.data(), bm, x, t), up) << "x " << x << " t " << t << " len " << len;
+      ASSERT_EQ(detail::last_at_most(base.data(), bm, x, t), down) << "x " << x << " t " << t << " len " << len;
     }
-    if (down >= 16) {
-      EXPECT_EQ(detail::scan_down(mid, t, 16), down);
-    }
-    const int b = mid[0];
-    std::int64_t first = 0;
-    while (a[first] != b) ++first;
-    EXPECT_EQ(detail::find_byte(a, b), first);
 #endif
   }
   // Scalar semantics on a hand-made case: 9 9 3 | 5 at p.

@@ -24,8 +24,8 @@ __global__ void pipeline(Source prims, zorder::morton_domain<T> dom, zorder::mor
   // The CPU's scanning radix tree (its scalar path on the device).
   zorder::detail::adjacent_prefix_byte<Bits>(i, codes, n, reinterpret_cast<std::uint8_t*>(visits));
   if (i < n - 1)
-    zorder::build_radix_node_scan<Bits>(i, reinterpret_cast<const std::uint8_t*>(visits) + zorder::adjacent_pad, codes,
-                                        n, children, parent);
+    zorder::build_radix_node_scan<Bits>(i, reinterpret_cast<const std::uint8_t*>(visits) + zorder::adjacent_pad,
+                                        nullptr, codes, n, children, parent);
   zorder::propagate_boxes<T>(i, prims, n, order, children, parent, visits, lower, upper);
   // Apetrei's fused pass (the default builder): hierarchy and boxes at once.
   zorder::build_agglomerative_leaf<Bits, T>(i, prims, codes, n, order, visits, children, children, parent, lower,

@@ -173,6 +173,14 @@ ZORDER_HD void build_radix_node(std::int64_t i, const morton_code_t<Bits>* codes
 // (one thread per node, no byte array; cuda.cuh).
 inline constexpr int scan_window = 64;  // bytes scanned before falling back (no SSE2); a multiple of 16
 inline constexpr int adjacent_pad = scan_window;  // zero bytes before adj[0] and after adj[n-2]
+// With SSE2, ranges longer than a block of the padded byte array are scanned
+// block by block through the blocks' minima (one byte each, block_min_pad
+// zero bytes before and after), so that no task's time grows with n.
+inline constexpr int scan_block_log = 8;
+inline constexpr std::int64_t scan_block = std::int64_t(1) << scan_block_log;  // bytes per block
+inline constexpr int block_min_pad = 16;
+// Blocks of a padded byte array of na bytes.
+ZORDER_HD std::int64_t scan_blocks(std::int64_t na) { return (na + scan_block - 1) >> scan_block_log; }
 
 namespace detail {
 
@@ -207,37 +215,74 @@ ZORDER_HD void adjacent_prefix_byte(std::int64_t k, const morton_code_t<Bits>* c
   base[k] = (i >= 0 && i < n - 1) ? std::uint8_t(prefix_length_select<Bits>(codes, i, i + 1) + 1) : std::uint8_t(0);
 }
 
+// Element function, b in [0, scan_blocks(na)): the minimum of block b of the
+// padded byte array base[0, na) into bm[b] (bm: block_min_pad bytes past the
+// start of an array of scan_blocks(na) + 2 * block_min_pad bytes whose
+// padding is zero). Host code: only the SSE2 scans read the minima.
+inline void adjacent_block_min(std::int64_t b, const std::uint8_t* base, std::int64_t na, std::uint8_t* bm) {
+  const std::int64_t s = b << scan_block_log, e = s + scan_block < na ? s + scan_block : na;
+  std::uint8_t m = 0xff;
+#if ZORDER_HOST_SSE2
+  if (e - s == scan_block) {
+    __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(base + s));
+    for (std::int64_t c = s + 16; c < e; c += 16)
+      v = _mm_min_epu8(v, _mm_loadu_si128(reinterpret_cast<const __m128i*>(base + c)));
+    v = _mm_min_epu8(v, _mm_srli_si128(v, 8));
+    v = _mm_min_epu8(v, _mm_srli_si128(v, 4));
+    v = _mm_min_epu8(v, _mm_srli_si128(v, 2));
+    v = _mm_min_epu8(v, _mm_srli_si128(v, 1));
+    m = std::uint8_t(_mm_cvtsi128_si32(v));
+  } else
+#endif
+  {
+    for (std::int64_t c = s; c < e; ++c) m = base[c] < m ? base[c] : m;
+  }
+  bm[b] = m;
+}
+
 #if ZORDER_HOST_SSE2
 // The SSE2 scans (16 bytes per compare; bytes hold 0..96, delta + 1 <= 63 +
-// 32 + 1, so signed compares are exact). Unbounded, for a range of any
-// length: they stop at the zero padding at the latest (every threshold is
-// >= 0). `from`, a multiple of 16, skips bytes already known to hold none.
-// How many bytes p[0], p[1], ... exceed t before the first <= t:
-inline std::int64_t scan_up(const std::uint8_t* p, int t, std::int64_t from = 0) {
+// 32 + 1, so signed compares are exact), for a range of any length: they stop
+// at the zero padding at the latest (every threshold is >= 0).
+// The first y >= x with base[y] <= t, through the block minima bm for the
+// whole blocks on the way: at most a block's bytes, then the blocks' bytes,
+// then the bytes of the block that holds y. It exists (the zero padding).
+inline std::int64_t first_at_most(const std::uint8_t* base, const std::uint8_t* bm, std::int64_t x, int t) {
   const __m128i tt = _mm_set1_epi8(char(t));
-  for (std::int64_t c = from;; c += 16) {
-    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p + c));
-    const unsigned m = ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(v, tt))) & 0xffffu;
-    if (m) return c + __builtin_ctz(m);
-  }
+  auto le = [&](const std::uint8_t* p) {
+    return ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p)), tt))) &
+           0xffffu;
+  };
+  const std::int64_t e = (x | (scan_block - 1)) + 1;  // the end of x's block
+  for (std::int64_t c = x; c < e; c += 16)
+    if (const unsigned m = le(base + c)) return c + __builtin_ctz(m);
+  std::int64_t b = e >> scan_block_log;
+  for (;; b += 16)
+    if (const unsigned m = le(bm + b)) {
+      b += __builtin_ctz(m);
+      break;
+    }
+  for (std::int64_t c = b << scan_block_log;; c += 16)
+    if (const unsigned m = le(base + c)) return c + __builtin_ctz(m);
 }
-// How many bytes p[-1], p[-2], ... exceed t before the first <= t:
-inline std::int64_t scan_down(const std::uint8_t* p, int t, std::int64_t from = 0) {
+// The last y <= x with base[y] <= t, the same way downwards.
+inline std::int64_t last_at_most(const std::uint8_t* base, const std::uint8_t* bm, std::int64_t x, int t) {
   const __m128i tt = _mm_set1_epi8(char(t));
-  for (std::int64_t c = from + 16;; c += 16) {
-    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p - c));
-    const unsigned m = ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(v, tt))) & 0xffffu;
-    if (m) return c - 1 - (31 - __builtin_clz(m));  // the highest such byte, p[-c + bit]
-  }
-}
-// The position of the first byte equal to b (there must be one).
-inline std::int64_t find_byte(const std::uint8_t* p, int b) {
-  const __m128i bb = _mm_set1_epi8(char(b));
-  for (std::int64_t c = 0;; c += 16) {
-    const unsigned e =
-        unsigned(_mm_movemask_epi8(_mm_cmpeq_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p + c)), bb)));
-    if (e) return c + __builtin_ctz(e);
-  }
+  auto le = [&](const std::uint8_t* p) {
+    return ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p)), tt))) &
+           0xffffu;
+  };
+  const std::int64_t s = x & ~(scan_block - 1);  // the start of x's block
+  for (std::int64_t c = x - 15; c + 15 >= s; c -= 16)
+    if (const unsigned m = le(base + c)) return c + 31 - __builtin_clz(m);
+  std::int64_t b = (s >> scan_block_log) - 1;
+  for (;; b -= 16)
+    if (const unsigned m = le(bm + b - 15)) {
+      b += -15 + 31 - __builtin_clz(m);
+      break;
+    }
+  for (std::int64_t c = (b << scan_block_log) + scan_block - 16;; c -= 16)
+    if (const unsigned m = le(base + c)) return c + 31 - __builtin_clz(m);
 }
 #endif
 
@@ -271,10 +316,10 @@ ZORDER_HD int argmin_scalar(const std::uint8_t* p, int len) {
 // `adj` = base + adjacent_pad of the padded byte array (adjacent_prefix_byte);
 // `codes` and `search` serve the long-range fallback.
 template <int Bits>
-ZORDER_HD void build_radix_node_scan(std::int64_t i, const std::uint8_t* adj, const morton_code_t<Bits>* codes,
-                                     std::int64_t n, index_t* children, index_t* parent, lmax_search search = {},
-                                     index_t* range_first = nullptr, index_t* range_last = nullptr,
-                                     std::int32_t* node_delta = nullptr) {
+ZORDER_HD void build_radix_node_scan(std::int64_t i, const std::uint8_t* adj, const std::uint8_t* block_min,
+                                     const morton_code_t<Bits>* codes, std::int64_t n, index_t* children,
+                                     index_t* parent, lmax_search search = {}, index_t* range_first = nullptr,
+                                     index_t* range_last = nullptr, std::int32_t* node_delta = nullptr) {
   const int a_next = adj[i], a_prev = adj[i - 1];
   const bool up = a_next > a_prev;
   std::int64_t lo, gamma, l;
@@ -306,15 +351,23 @@ ZORDER_HD void build_radix_node_scan(std::int64_t i, const std::uint8_t* adj, co
         _mm_cmpeq_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(adj + lo)), _mm_set1_epi8(char(dn)))));
     gamma = lo + __builtin_ctz(e);
   } else {
-    // Longer: scan on past the first 16 bytes, however far, and find the
-    // split the same way (no searches, so `search` goes unused).
+    // Longer: scan on past the first 16 bytes, through the block minima past
+    // the next block boundary, and find the split the same way: the first
+    // byte from lo that is at most delta(lo, hi) + 1 (no searches, so
+    // `search` goes unused).
     (void)search;
-    l = up ? detail::scan_up(adj + i, a_prev, 16) : detail::scan_down(adj + i, a_next, 16);
+    const std::uint8_t* base = adj - adjacent_pad;
+    const std::int64_t at = i + adjacent_pad;  // i in base's numbering
+    l = up ? detail::first_at_most(base, block_min, at + 16, a_prev) - at
+           : at - 1 - detail::last_at_most(base, block_min, at - 17, a_next);
     lo = up ? i : i - l;
-    gamma = lo + detail::find_byte(adj + lo, detail::prefix_length_select<Bits>(codes, lo, lo + l) + 1);
+    gamma = detail::first_at_most(base, block_min, lo + adjacent_pad,
+                                  detail::prefix_length_select<Bits>(codes, lo, lo + l) + 1) -
+            adjacent_pad;
   }
 #else
   {
+    (void)block_min;
     l = up ? detail::scan_up_scalar(adj + i, a_prev) : detail::scan_down_scalar(adj + i, a_next);
     if (l < 0) {  // longer than scan_window: Figure 4's searches
       build_radix_node<Bits>(i, codes, n, children, parent, search, range_first, range_last, node_delta);
