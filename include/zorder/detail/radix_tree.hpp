@@ -159,23 +159,31 @@ ZORDER_HD void build_radix_node(std::int64_t i, const morton_code_t<Bits>* codes
 // the dragon). Most internal nodes cover a handful of keys, so here a node
 // scans the bytes around i instead, 16 at a time with SSE2 (compare,
 // movemask, count trailing zeros). With SSE2 every node scans, however long
-// its range: the split is then the first byte equal to the node's own
-// adjacent length, delta(lo, hi) + 1, read off the two end codes. That is
-// linear in the range, but a node's delta exceeds its parent's, so a key lies
-// in at most Bits + 33 ranges and the whole pass reads at most ~2 x 96 n
-// bytes (the end, then the split) — in practice far fewer (the dragon's ranges
-// of 16 keys or more add up to 19 n), from an n-byte array that stays in
-// cache, where the binary searches it
-// replaces cost ~30 scattered code loads per long node (2.6% of the dragon's
-// nodes, measured as a third of the pass). Without SSE2 the scan stops after
+// its range: the split is then the first byte from lo that is at most the
+// node's own adjacent length, delta(lo, hi) + 1, read off the two end codes.
+// Past the next boundary of a 256-byte block a scan reads the blocks'
+// minima (one byte per block, adjacent_block_min) until the block that
+// holds its answer, then that block's bytes: so a node reads at most ~3
+// blocks of bytes plus one byte per block of its range (the root: n/256),
+// where a plain scan made the root's task read 2n bytes and, at 64 simulated
+// cores, the group holding it the longest. A node's delta exceeds its
+// parent's, so a key lies in at most Bits + 33 ranges and the whole pass
+// reads O(n) bytes (the dragon's ranges of 16 keys or more add up to 19 n),
+// from arrays that stay in cache, where the binary searches it replaces cost
+// ~30 scattered code loads per long node (2.6% of the dragon's nodes,
+// measured as a third of the pass). Without SSE2 the scan stops after
 // scan_window bytes and falls back to Figure 4's searches. The output is
 // identical (tests/cpp/test_radix_tree.cpp). The GPU keeps Figure 4 as written
-// (one thread per node, no byte array; cuda.cuh).
+// (one thread per node, no byte array; cuda.cuh). A node takes two clz (the
+// downward scan's mask, delta(lo, hi)): on x86 the CPU runs this pass, and
+// the byte array's, as copies compiled for LZCNT where the processor has it
+// (exec::bit_scan, exec/cpu.hpp), since baseline x86-64's BSR made them
+// 1.6x slower on AMD's cores.
 inline constexpr int scan_window = 64;  // bytes scanned before falling back (no SSE2); a multiple of 16
 inline constexpr int adjacent_pad = scan_window;  // zero bytes before adj[0] and after adj[n-2]
-// With SSE2, ranges longer than a block of the padded byte array are scanned
-// block by block through the blocks' minima (one byte each, block_min_pad
-// zero bytes before and after), so that no task's time grows with n.
+// With SSE2, scans past a block boundary of the padded byte array go
+// through the blocks' minima (one byte each, block_min_pad zero bytes before
+// and after).
 inline constexpr int scan_block_log = 8;
 inline constexpr std::int64_t scan_block = std::int64_t(1) << scan_block_log;  // bytes per block
 inline constexpr int block_min_pad = 16;
