@@ -107,6 +107,7 @@ void for_each_block(const cpu& c, std::int64_t n, std::int64_t block, F f) {
 // bit (LZCNT of a nonzero word is what 31 - BSR computes); the tests run both.
 #if ZORDER_CPU_SSE2 && (defined(__x86_64__) || defined(__i386__)) && (defined(__GNUC__) || defined(__clang__))
 #define ZORDER_CPU_BIT_SCAN 1
+#include <cpuid.h>
 #else
 #define ZORDER_CPU_BIT_SCAN 0
 #endif
@@ -123,8 +124,15 @@ void run_range(std::int64_t b, std::int64_t e, const F& f) {
   for (std::int64_t i = b; i < e; ++i) task(i);
 }
 #if ZORDER_CPU_BIT_SCAN
+// From CPUID (not __builtin_cpu_supports, whose "lzcnt" Clang 14 rejects):
+// LZCNT is leaf 0x80000001 ECX bit 5 (ABM), BMI1 leaf 7 EBX bit 3.
 inline bool cpu_has_bit_scan() {
-  static const bool has = (__builtin_cpu_init(), __builtin_cpu_supports("lzcnt") && __builtin_cpu_supports("bmi"));
+  static const bool has = [] {
+    unsigned a = 0, b = 0, c = 0, d = 0;
+    const bool lzcnt = __get_cpuid(0x80000001u, &a, &b, &c, &d) && (c & (1u << 5));
+    const bool bmi = __get_cpuid_count(7, 0, &a, &b, &c, &d) && (b & (1u << 3));
+    return lzcnt && bmi;
+  }();
   return has;
 }
 template <class F>
