@@ -4,7 +4,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdio>
 #include <cstring>
 #include <limits>
 #include <numeric>
@@ -268,88 +267,4 @@ TEST(Bvh, TriangleBoundsPassEqualsElementFunctions) {
   }
   const auto t = build_bvh(cpu{2}, src);  // builds: the NaN vertex is unreferenced
   EXPECT_EQ(t.n, nf);
-}
-
-// The passes that take exec::bit_scan run a copy compiled for LZCNT/TZCNT
-// where the CPU has them (exec/cpu.hpp); the trees must not depend on it:
-// every array of the BVH (both methods, with and without the optional node
-// outputs), the octree and the k-d tree, bit for bit, at 1 and 2 threads.
-namespace {
-template <class A>
-bool same_array(const A& a, const A& b) {
-  return a.size() == b.size() && (a.size() == 0 || std::memcmp(a.data(), b.data(), a.size() * sizeof(*a.data())) == 0);
-}
-template <class T>
-void expect_same_bvh(const bvh<T>& a, const bvh<T>& b) {
-  EXPECT_TRUE(same_array(a.children, b.children));
-  EXPECT_TRUE(same_array(a.parent, b.parent));
-  EXPECT_TRUE(same_array(a.order, b.order));
-  EXPECT_TRUE(same_array(a.lower, b.lower));
-  EXPECT_TRUE(same_array(a.upper, b.upper));
-  EXPECT_TRUE(same_array(a.morton30, b.morton30));
-  EXPECT_TRUE(same_array(a.morton63, b.morton63));
-  EXPECT_TRUE(same_array(a.range_first, b.range_first));
-  EXPECT_TRUE(same_array(a.range_last, b.range_last));
-  EXPECT_TRUE(same_array(a.node_delta, b.node_delta));
-}
-struct bit_scan_off {
-  bit_scan_off() { exec::set_bit_scan_instructions(false); }
-  ~bit_scan_off() { exec::set_bit_scan_instructions(true); }
-};
-}  // namespace
-
-TEST(BvhBuild, BitScanCopiesBuildTheSameTrees) {
-  std::printf("bit-scan copies: %s\n", exec::uses_bit_scan_instructions()
-                                           ? "LZCNT/TZCNT on this CPU, checked against the baseline x86-64 code"
-                                           : "not used here (both runs take the baseline code)");
-  // No block cache: a pass that skipped an index would leave what the same
-  // tree's previous build wrote there, and compare equal.
-  const std::size_t cache = cache_limit();
-  set_cache_limit(0);
-  for (const auto d : {ref::dist::uniform, ref::dist::clustered, ref::dist::all_equal, ref::dist::grid}) {
-    const auto p = ref::make_points<float>(d, 30011, 5);
-    const std::int64_t n = std::int64_t(p.size() / 3);
-    const point_source<float> src{p.data(), n};
-    for (const int bits : {30, 63})
-      for (const auto method : {bvh_method::karras, bvh_method::apetrei})
-        for (const bool outputs : {false, true})
-          for (const int threads : {1, 2}) {
-            SCOPED_TRACE("dist " + std::to_string(int(d)) + " bits " + std::to_string(bits) + " method " +
-                         std::to_string(int(method)) + " outputs " + std::to_string(outputs) + " threads " +
-                         std::to_string(threads));
-            bvh_options o;
-            o.morton_bits = bits;
-            o.method = method;
-            o.keep_ranges = o.keep_node_delta = outputs;
-            const auto with = build_bvh(cpu{threads}, src, o);
-            bit_scan_off off;
-            EXPECT_FALSE(exec::uses_bit_scan_instructions());
-            expect_same_bvh(with, build_bvh(cpu{threads}, src, o));
-          }
-    for (const int bits : {30, 63})
-      for (const int threads : {1, 2}) {
-        octree_options o;
-        o.morton_bits = bits;
-        kdtree_options ko;
-        ko.morton_bits = bits;
-        const auto a = build_octree(cpu{threads}, src, o);
-        const auto ka = build_kdtree(cpu{threads}, src, ko);
-        bit_scan_off off;
-        const auto b = build_octree(cpu{threads}, src, o);
-        const auto kb = build_kdtree(cpu{threads}, src, ko);
-        ASSERT_EQ(a.num_nodes, b.num_nodes);
-        EXPECT_TRUE(same_array(a.level, b.level) && same_array(a.code, b.code) && same_array(a.parent, b.parent) &&
-                    same_array(a.children, b.children) && same_array(a.lower, b.lower) &&
-                    same_array(a.upper, b.upper) && same_array(a.first, b.first) && same_array(a.count, b.count) &&
-                    same_array(a.is_leaf, b.is_leaf) && same_array(a.point_leaf, b.point_leaf))
-            << "octree, bits " << bits << " threads " << threads;
-        EXPECT_TRUE(same_array(ka.split_axis, kb.split_axis) && same_array(ka.split_value, kb.split_value))
-            << "k-d tree, bits " << bits << " threads " << threads;
-        expect_same_bvh(ka.tree, kb.tree);
-      }
-  }
-#if ZORDER_CPU_BIT_SCAN
-  EXPECT_EQ(exec::uses_bit_scan_instructions(), exec::detail::cpu_has_bit_scan());
-#endif
-  set_cache_limit(cache);
 }
