@@ -8,7 +8,6 @@
 // builders, not from here. Not part of the library's public API.
 #pragma once
 
-#include <algorithm>
 #include <cstdint>
 
 #include "runner.hpp"
@@ -32,16 +31,14 @@ template <int Bits, class Runner>
 void radix_tree(Runner& run, const zorder::morton_code_t<Bits>* codes, std::int64_t n, index_t* children,
                 index_t* parent) {
   parent[0] = -1;
-  const std::int64_t na = n - 1 + 2 * zorder::adjacent_pad, nb = zorder::scan_blocks(na);
-  zorder::buffer<std::uint8_t> adj{static_cast<std::size_t>(na)};
-  zorder::buffer<std::uint8_t> minima{static_cast<std::size_t>(nb + 2 * zorder::block_min_pad)};
+  const std::int64_t na = n - 1 + 2 * zorder::adjacent_pad, nm = zorder::block_min_bytes(na);
+  zorder::buffer<std::uint8_t> adj{static_cast<std::size_t>(na)}, minima{static_cast<std::size_t>(nm)};
   std::uint8_t* base = adj.data();
-  std::uint8_t* bm = minima.data() + zorder::block_min_pad;
-  std::fill(minima.data(), bm, std::uint8_t(0));
-  std::fill(bm + nb, bm + nb + zorder::block_min_pad, std::uint8_t(0));
+  std::uint8_t* mb = minima.data();
   run.kernel(na, [=](std::int64_t q) { zorder::detail::adjacent_prefix_byte<Bits>(q, codes, n, base); });
-  run.kernel(nb, [=](std::int64_t b) { zorder::detail::adjacent_block_min(b, base, na, bm); });
+  run.kernel(nm, [=](std::int64_t q) { zorder::detail::adjacent_block_min(q, base, na, mb); });
   const std::uint8_t* a = base + zorder::adjacent_pad;
+  const std::uint8_t* bm = mb + zorder::block_min_pad;
   run.kernel(n - 1, [=](std::int64_t i) { zorder::build_radix_node_scan<Bits>(i, a, bm, codes, n, children, parent); });
 }
 

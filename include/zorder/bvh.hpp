@@ -440,12 +440,10 @@ adjacent_bytes<typename exec::traits<Exec>::memory::template array<std::uint8_t>
     exec::for_each(
         exec, na, ZORDER_LAMBDA(std::int64_t q) { adjacent_prefix_byte<Bits>(q, k, n, base); }, exec::bit_scan);
     if (block_minima) {
-      const std::int64_t nb = scan_blocks(na);
-      minima = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(nb + 2 * block_min_pad));
+      const std::int64_t nm = block_min_bytes(na);
+      minima = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(nm));
       std::uint8_t* bm = minima.data();
-      std::memset(bm, 0, block_min_pad);
-      std::memset(bm + block_min_pad + nb, 0, block_min_pad);
-      exec::for_each(exec, nb, [=](std::int64_t b) { adjacent_block_min(b, base, na, bm + block_min_pad); });
+      exec::for_each(exec, nm, [=](std::int64_t q) { adjacent_block_min(q, base, na, bm); });
     }
   }
   (void)block_minima;

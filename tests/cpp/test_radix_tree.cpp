@@ -56,13 +56,13 @@ full_tree<Bits> build_full(const std::vector<morton_code_t<Bits>>& k, int thread
   index_t* l = t.last.data();
   std::int32_t* d = t.delta.data();
   const auto* kp = k.data();
-  const std::int64_t na = n - 1 + 2 * adjacent_pad, nb = scan_blocks(na);
-  std::vector<std::uint8_t> base(std::size_t(na), 0xee);
+  const std::int64_t na = n - 1 + 2 * adjacent_pad, nm = block_min_bytes(na);
+  std::vector<std::uint8_t> base(std::size_t(na), 0xee), minima(std::size_t(nm), 0xee);
   std::uint8_t* b = base.data();
+  std::uint8_t* mb = minima.data();
   exec::for_each(cpu{threads}, na, [=](std::int64_t q) { detail::adjacent_prefix_byte<Bits>(q, kp, n, b); });
-  std::vector<std::uint8_t> minima(std::size_t(nb + 2 * block_min_pad), 0);  // zero padding
-  std::uint8_t* bm = minima.data() + block_min_pad;
-  exec::for_each(cpu{threads}, nb, [=](std::int64_t q) { detail::adjacent_block_min(q, b, na, bm); });
+  exec::for_each(cpu{threads}, nm, [=](std::int64_t q) { detail::adjacent_block_min(q, b, na, mb); });
+  const std::uint8_t* bm = mb + block_min_pad;
   const std::uint8_t* adj = b + adjacent_pad;
   exec::for_each(cpu{threads}, n - 1, [=](std::int64_t i) {
     if (scan)
@@ -109,10 +109,15 @@ TEST(RadixTreeScan, HelpersAgreeWithLoops) {
     for (std::int64_t k = 0; k < len; ++k)
       base[std::size_t(adjacent_pad + k)] =
           std::uint8_t(rng() % 50 == 0 ? 1 + rng() % 96 : lowest + rng() % std::uint32_t(97 - lowest));
-    std::vector<std::uint8_t> minima(std::size_t(nb + 2 * block_min_pad), 0);
-    std::uint8_t* bm = minima.data() + block_min_pad;
-    for (std::int64_t q = 0; q < nb; ++q) {
-      detail::adjacent_block_min(q, base.data(), na, bm);
+    std::vector<std::uint8_t> minima(std::size_t(block_min_bytes(na)), 0xee);  // every byte written
+    for (std::int64_t q = 0; q < block_min_bytes(na); ++q)
+      detail::adjacent_block_min(q, base.data(), na, minima.data());
+    const std::uint8_t* bm = minima.data() + block_min_pad;
+    for (std::int64_t q = -block_min_pad; q < nb + block_min_pad; ++q) {
+      if (q < 0 || q >= nb) {
+        ASSERT_EQ(bm[q], 0) << "padding " << q;
+        continue;
+      }
       const std::int64_t e = std::min(na, (q + 1) * scan_block);
       ASSERT_EQ(bm[q], *std::min_element(base.begin() + q * scan_block, base.begin() + e));
     }

@@ -187,8 +187,10 @@ inline constexpr int adjacent_pad = scan_window;  // zero bytes before adj[0] an
 inline constexpr int scan_block_log = 8;
 inline constexpr std::int64_t scan_block = std::int64_t(1) << scan_block_log;  // bytes per block
 inline constexpr int block_min_pad = 16;
-// Blocks of a padded byte array of na bytes.
+// Blocks of a padded byte array of na bytes, and the bytes of their padded
+// array of minima.
 ZORDER_HD std::int64_t scan_blocks(std::int64_t na) { return (na + scan_block - 1) >> scan_block_log; }
+ZORDER_HD std::int64_t block_min_bytes(std::int64_t na) { return scan_blocks(na) + 2 * block_min_pad; }
 
 namespace detail {
 
@@ -223,11 +225,17 @@ ZORDER_HD void adjacent_prefix_byte(std::int64_t k, const morton_code_t<Bits>* c
   base[k] = (i >= 0 && i < n - 1) ? std::uint8_t(prefix_length_select<Bits>(codes, i, i + 1) + 1) : std::uint8_t(0);
 }
 
-// Element function, b in [0, scan_blocks(na)): the minimum of block b of the
-// padded byte array base[0, na) into bm[b] (bm: block_min_pad bytes past the
-// start of an array of scan_blocks(na) + 2 * block_min_pad bytes whose
-// padding is zero). Host code: only the SSE2 scans read the minima.
-inline void adjacent_block_min(std::int64_t b, const std::uint8_t* base, std::int64_t na, std::uint8_t* bm) {
+// Element function, q in [0, block_min_bytes(na)): byte q of the padded
+// array of block minima, i.e. the minimum of block q - block_min_pad of the
+// padded byte array base[0, na), and 0 in the padding (as
+// adjacent_prefix_byte pads its own array). The scans take bm_base +
+// block_min_pad. Host code: only the SSE2 scans read the minima.
+inline void adjacent_block_min(std::int64_t q, const std::uint8_t* base, std::int64_t na, std::uint8_t* bm_base) {
+  const std::int64_t b = q - block_min_pad;
+  if (b < 0 || b >= scan_blocks(na)) {
+    bm_base[q] = 0;
+    return;
+  }
   const std::int64_t s = b << scan_block_log, e = s + scan_block < na ? s + scan_block : na;
   std::uint8_t m = 0xff;
 #if ZORDER_HOST_SSE2
@@ -245,22 +253,24 @@ inline void adjacent_block_min(std::int64_t b, const std::uint8_t* base, std::in
   {
     for (std::int64_t c = s; c < e; ++c) m = base[c] < m ? base[c] : m;
   }
-  bm[b] = m;
+  bm_base[q] = m;
 }
 
 #if ZORDER_HOST_SSE2
 // The SSE2 scans (16 bytes per compare; bytes hold 0..96, delta + 1 <= 63 +
 // 32 + 1, so signed compares are exact), for a range of any length: they stop
 // at the zero padding at the latest (every threshold is >= 0).
+// Bit k set where p[k] <= t, for the 16 bytes from p (tt: t in every byte).
+inline unsigned at_most_mask(const std::uint8_t* p, __m128i tt) {
+  return ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p)), tt))) &
+         0xffffu;
+}
 // The first y >= x with base[y] <= t, through the block minima bm for the
 // whole blocks on the way: at most a block's bytes, then the blocks' bytes,
 // then the bytes of the block that holds y. It exists (the zero padding).
 inline std::int64_t first_at_most(const std::uint8_t* base, const std::uint8_t* bm, std::int64_t x, int t) {
   const __m128i tt = _mm_set1_epi8(char(t));
-  auto le = [&](const std::uint8_t* p) {
-    return ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p)), tt))) &
-           0xffffu;
-  };
+  auto le = [tt](const std::uint8_t* p) { return at_most_mask(p, tt); };
   const std::int64_t e = (x | (scan_block - 1)) + 1;  // the end of x's block
   for (std::int64_t c = x; c < e; c += 16)
     if (const unsigned m = le(base + c)) return c + __builtin_ctz(m);
@@ -276,10 +286,7 @@ inline std::int64_t first_at_most(const std::uint8_t* base, const std::uint8_t* 
 // The last y <= x with base[y] <= t, the same way downwards.
 inline std::int64_t last_at_most(const std::uint8_t* base, const std::uint8_t* bm, std::int64_t x, int t) {
   const __m128i tt = _mm_set1_epi8(char(t));
-  auto le = [&](const std::uint8_t* p) {
-    return ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p)), tt))) &
-           0xffffu;
-  };
+  auto le = [tt](const std::uint8_t* p) { return at_most_mask(p, tt); };
   const std::int64_t s = x & ~(scan_block - 1);  // the start of x's block
   for (std::int64_t c = x - 15; c + 15 >= s; c -= 16)
     if (const unsigned m = le(base + c)) return c + 31 - __builtin_clz(m);
@@ -336,12 +343,8 @@ ZORDER_HD void build_radix_node_scan(std::int64_t i, const std::uint8_t* adj, co
   // side, without a branch on the direction (it is a coin toss per node, so
   // a branch would mispredict half the time): scan both sides, select.
   const __m128i t = _mm_set1_epi8(char(a_prev < a_next ? a_prev : a_next));  // the far side's length
-  const unsigned m_up =
-      ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(adj + i)), t))) &
-      0xffffu;
-  const unsigned m_dn =
-      ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(adj + i - 16)), t))) &
-      0xffffu;
+  const unsigned m_up = detail::at_most_mask(adj + i, t);
+  const unsigned m_dn = detail::at_most_mask(adj + i - 16, t);
   const int l_up = __builtin_ctz(m_up | 0x10000u);               // 16: none <= t in the 16 bytes
   const int l_dn = __builtin_clz((m_dn << 16) | 0x8000u);        // bytes above the highest <= t; 16: none
   // Masks, not ?:, which GCC turned back into a branch on the direction.
