@@ -120,6 +120,20 @@ std::pair<std::vector<double>, std::vector<double>> shifted_points_and_queries(d
   return {p, q};
 }
 
+// The cases of the packed-walk tests: every distribution, sizes around the
+// bucket threshold (a root bucket at n <= 16, one record at 17), with and
+// without a LiDAR-like offset; f(n, points, nq queries) under a trace.
+template <class F>
+void for_each_packed_case(unsigned seed, std::int64_t nq, unsigned qseed, F f) {
+  for (dist d : all_dists)
+    for (std::int64_t n : {1, 2, 15, 16, 17, 18, 33, 1000, 4000})
+      for (double offset : {0.0, 6.5e6}) {
+        SCOPED_TRACE(std::string(name(d)) + " n=" + std::to_string(n) + " offset=" + std::to_string(offset));
+        const auto pq = shifted_points_and_queries(d, n, seed + unsigned(n), nq, qseed, offset);
+        f(n, pq.first, pq.second);
+      }
+}
+
 template <class T>
 std::vector<T> cast(const std::vector<double>& v) {
   return std::vector<T>(v.begin(), v.end());
@@ -900,25 +914,21 @@ TEST(QueryKnn, BoxLeavesUseTheDistanceToTheBox) {
 // coordinate offsets (LiDAR-like: where float boxes would be coarse), float
 // and double, 1 and 2 threads over enough queries to run in parallel.
 TEST(QueryKnn, PackedTreeMatchesUnpackedBitForBit) {
-  for (dist d : all_dists)
-    for (std::int64_t n : {1, 2, 15, 16, 17, 18, 33, 1000, 4000})
-      for (double offset : {0.0, 6.5e6}) {
-        SCOPED_TRACE(std::string(name(d)) + " n=" + std::to_string(n) + " offset=" + std::to_string(offset));
-        const auto [p, q] = shifted_points_and_queries(d, n, 77u + unsigned(n), 2500, 5u, offset);
-        const auto pf = cast<float>(p);
-        const auto qf = cast<float>(q);
-        const auto plain_d = build(p), packed_d = build(p, 1, 63, true);
-        const auto plain_f = build(pf), packed_f = build(pf, 1, 63, true);
-        for (std::int64_t k : {1, 8, 40}) {  // 40: the heap form of the candidates
-          const auto want_d = knn(cpu{1}, plain_d, q.data(), 2500, k);
-          EXPECT_TRUE(same(want_d, knn(cpu{2}, packed_d, q.data(), 2500, k)));
-          const auto want_f = knn(cpu{1}, plain_f, qf.data(), 2500, k);
-          EXPECT_TRUE(same(want_f, knn(cpu{k == 8 ? 1 : 2}, packed_f, qf.data(), 2500, k)));
-        }
-        // and a distance bound that cuts through the buckets
-        const auto want = knn(cpu{1}, plain_d, q.data(), 2500, 8, 0.05);
-        EXPECT_TRUE(same(want, knn(cpu{2}, packed_d, q.data(), 2500, 8, 0.05)));
-      }
+  for_each_packed_case(77u, 2500, 5u, [](std::int64_t, const std::vector<double>& p, const std::vector<double>& q) {
+    const auto pf = cast<float>(p);
+    const auto qf = cast<float>(q);
+    const auto plain_d = build(p), packed_d = build(p, 1, 63, true);
+    const auto plain_f = build(pf), packed_f = build(pf, 1, 63, true);
+    for (std::int64_t k : {1, 8, 40}) {  // 40: the heap form of the candidates
+      const auto want_d = knn(cpu{1}, plain_d, q.data(), 2500, k);
+      EXPECT_TRUE(same(want_d, knn(cpu{2}, packed_d, q.data(), 2500, k)));
+      const auto want_f = knn(cpu{1}, plain_f, qf.data(), 2500, k);
+      EXPECT_TRUE(same(want_f, knn(cpu{k == 8 ? 1 : 2}, packed_f, qf.data(), 2500, k)));
+    }
+    // and a distance bound that cuts through the buckets
+    const auto want = knn(cpu{1}, plain_d, q.data(), 2500, 8, 0.05);
+    EXPECT_TRUE(same(want, knn(cpu{2}, packed_d, q.data(), 2500, 8, 0.05)));
+  });
 }
 
 // The CPU's radius queries on a tree with node ranges walk the packed
@@ -929,11 +939,8 @@ TEST(QueryKnn, PackedTreeMatchesUnpackedBitForBit) {
 // and none, per-query radii, float and double, coordinates far from the
 // origin, and 1 vs 2 threads; and brute force's.
 TEST(QueryRadius, PackedOnePassMatchesNodeWalkAndTwoPasses) {
-  for (dist d : all_dists)
-    for (std::int64_t n : {1, 2, 15, 16, 17, 18, 33, 1000, 4000})
-      for (double offset : {0.0, 6.5e6}) {
-        SCOPED_TRACE(std::string(name(d)) + " n=" + std::to_string(n) + " offset=" + std::to_string(offset));
-        const auto [p, q] = shifted_points_and_queries(d, n, 31u + unsigned(n), 700, 6u, offset);
+  for_each_packed_case(
+      31u, 700, 6u, [](std::int64_t n, const std::vector<double>& p, const std::vector<double>& q) {
         std::vector<double> rs(700);
         for (std::size_t i = 0; i < rs.size(); ++i) rs[i] = 0.05 * double(i % 7) * (i % 3 == 0 ? 10 : 1);
         auto check = [&](const auto& pts, const auto& qs) {
@@ -959,7 +966,7 @@ TEST(QueryRadius, PackedOnePassMatchesNodeWalkAndTwoPasses) {
         };
         check(p, q);
         check(cast<float>(p), cast<float>(q));
-      }
+      });
 }
 
 // knn_search_packed keeps the candidates of k <= knn_small_max in an unsorted
