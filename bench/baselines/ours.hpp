@@ -12,7 +12,6 @@
 
 #include "runner.hpp"
 #include "zorder/buffer.hpp"
-#include "zorder/detail/agglomerative.hpp"
 #include "zorder/detail/boxes.hpp"
 #include "zorder/detail/octree.hpp"
 #include "zorder/detail/radix_tree.hpp"
@@ -63,28 +62,6 @@ void boxes(simulated_cores& sim, const Source& prims, std::int64_t n, const inde
   });
 }
 
-// A bottom-up pass over n leaves with flagged shared counters, as
-// zorder::exec::for_each_bottom_up_flagged runs it: on real threads that very
-// function; simulated, as boxes() above (zero the counters, flag each group
-// boundary serially, one task per leaf).
-template <class Flag, class F>
-void bottom_up(const real_runner& run, std::int64_t n, std::uint32_t* visits, Flag flag, F f) {
-  zorder::exec::for_each_bottom_up_flagged(run.exec, n, visits, flag, f, zorder::exec::bit_scan);
-}
-template <class Flag, class F>
-void bottom_up(simulated_cores& sim, std::int64_t n, std::uint32_t* visits, Flag flag, F f) {
-  sim.kernel(n - 1, [=](std::int64_t i) { visits[i] = 0; });
-  const int p = sim.groups();
-  sim.serial([&] {
-    for (int t = 1; t < p; ++t) {
-      std::int64_t b, e;
-      zorder::exec::chunk(n, p, t, b, e);
-      if (b > 0 && b < n) flag(b, visits);
-    }
-  });
-  sim.kernel(n, [=](std::int64_t i) { f(i, zorder::exec::cpu_visit{}); });
-}
-
 // The octree after the sort: dedup (steps 3-4) through dedup_run, then radix
 // (step 5 with the counts of step 6) and conv (the scan of step 6, step 7)
 // through run, as in build_octree_bits.
@@ -111,47 +88,32 @@ zorder::octree<T> octree(DedupRunner& dedup_run, Runner& run, const zorder::mort
   dedup_run.kernel(n, [=](std::int64_t i) { zorder::compact_unique<Bits>(i, k, fl, ps, L, cc, cf); });
   cf[m] = index_t(n);
 
-  const std::int64_t nr = 2 * m - 1;
-  buffer<index_t> rfirst(static_cast<std::size_t>(m - 1)), rlast(static_cast<std::size_t>(m - 1));
-  buffer<index_t> rsplit(static_cast<std::size_t>(m - 1));
-  buffer<std::int32_t> rdelta(static_cast<std::size_t>(m - 1));
-  buffer<index_t> cnt(static_cast<std::size_t>(nr));
-  buffer<std::uint32_t> visits(static_cast<std::size_t>(m - 1));
-  buffer<index_t> ends(static_cast<std::size_t>(2 * (m - 1)));
-  index_t* rf = rfirst.data();
-  index_t* rl = rlast.data();
-  index_t* rs = rsplit.data();
-  std::int32_t* rd = rdelta.data();
-  index_t* cn = cnt.data();
-  std::uint32_t* vis = visits.data();
-  index_t* end = ends.data();
-  const std::int64_t na = m - 1 + 2 * zorder::adjacent_pad;  // the adjacent prefix bytes, as octree.hpp on the CPU
-  buffer<std::uint8_t> adj_buf{static_cast<std::size_t>(na)};
+  // radix (the cells' adjacent prefix bytes and their block minima, the
+  // nodes per cell, their prefix sum) and conv (every node, every point's
+  // leaf), as build_octree_bits runs them on the CPU.
+  const std::int64_t na = m - 1 + 2 * zorder::adjacent_pad, nm = zorder::block_min_bytes(na);
+  buffer<std::uint8_t> adj_buf{static_cast<std::size_t>(na)}, minima{static_cast<std::size_t>(nm)};
   std::uint8_t* base = adj_buf.data();
+  std::uint8_t* mb = minima.data();
   run.kernel(na, [=](std::int64_t q) { zorder::detail::adjacent_prefix_byte<Bits>(q, cc, m, base); });
+  run.kernel(nm, [=](std::int64_t q) { zorder::detail::adjacent_block_min(q, base, na, mb); });
   const std::uint8_t* adj = base + zorder::adjacent_pad;
-  bottom_up(
-      run, m, vis,
-      [=](std::int64_t b, std::uint32_t* v) {
-        zorder::flag_shared_splits<Bits>(b, cc, m, v, zorder::exec::shared_visit_bit);
-      },
-      [=](std::int64_t i, auto visit) {
-        zorder::octree_radix_leaf<Bits>(i, cc, m, L, vis, end, rf, rl, rs, rd, cn, visit, adj);
-      });
-
-  buffer<std::int64_t> off(static_cast<std::size_t>(nr));
+  buffer<index_t> nodes(static_cast<std::size_t>(m));
+  buffer<std::int64_t> off(static_cast<std::size_t>(m + 1));
+  index_t* nc = nodes.data();
   std::int64_t* of = off.data();
-  const std::int64_t M = run.scan(cn, of, nr);
+  run.kernel(m, [=](std::int64_t u) { nc[u] = zorder::octree_cell_nodes(u, adj, L); });
+  const std::int64_t M = run.scan(nc, of, m);
+  of[m] = M;
+
   t.allocate_nodes(M);
   t.point_leaf = buffer<index_t>(static_cast<std::size_t>(n));
-  const zorder::octree_radix_view<Bits> view{m, cc, cf, rf, rl, rs, rd, cn, of};
+  const zorder::octree_cells<Bits> cells{m, cc, cf, adj, mb + zorder::block_min_pad, of};
   const zorder::octree_out<T> out{t.level.data(), t.code.data(), t.parent.data(), t.children.data(), t.first.data(),
                                   t.count.data(),  t.lower.data(), t.upper.data(), t.is_leaf.data()};
-  run.kernel((m + 63) / 64, [=](std::int64_t k) {  // exec::for_each_block(m, 64)
-    zorder::emit_octree_edges<Bits, T>(64 * k, 64 * k + 64 < m ? 64 * k + 64 : m, view, dom, L, out);
-  });
+  run.kernel(m, [=](std::int64_t u) { zorder::emit_octree_cell<Bits, T>(u, cells, dom, L, out); });
   index_t* pl = t.point_leaf.data();
-  run.kernel(n, [=](std::int64_t i) { zorder::octree_point_leaf(i, m, fl, ps, ord, cn, of, pl); });
+  run.kernel(n, [=](std::int64_t i) { zorder::octree_point_leaf(i, fl, ps, ord, of, pl); });
   return t;
 }
 

@@ -1,18 +1,19 @@
 // zorder — octree construction (Karras 2012, section 4, the seven steps):
 // Morton codes -> sort -> flag duplicates -> compact -> radix tree over the
-// unique codes -> count octree nodes per radix edge and allocate them with one
-// prefix sum -> link each node to its parent. Every step is one data-parallel
-// pass of an element function (include/zorder/detail/octree.hpp); nothing
-// walks the tree level by level. The radix tree is built bottom-up (Apetrei
-// 2014, one task per unique cell, as the BVH's default builder) and counts the
-// octree nodes of its edges as it goes; the last pass writes each node whole
-// (its children row gathered from below), so nothing is preset or scattered
-// twice.
+// unique codes -> count the octree nodes and allocate them with one prefix
+// sum -> write each node, linked to its parent and children. Every step is
+// one data-parallel pass of an element function
+// (include/zorder/detail/octree.hpp); nothing walks the tree level by level.
+// The radix tree over the unique cells stays implicit in their adjacent
+// prefix lengths (one byte per cell, with block minima on the CPU): the
+// octree's counts, ranges and links are range searches over those bytes,
+// and the counts are taken per cell (the paper's per-edge counts summed
+// along each path down the tree's left side), so one task writes all the
+// nodes a cell starts, each whole, once.
 //
 // The node set is exactly every cell at levels 0..max_level that holds at
-// least one point. Node 0 is the root; the nodes of a chain between two radix
-// tree branch points are consecutive, and chains follow the radix tree's
-// depth-first layout, so subtrees are contiguous in memory.
+// least one point. The nodes are in preorder: node 0 is the root, and every
+// subtree is a contiguous block of nodes starting at its root.
 #pragma once
 
 #include <chrono>
@@ -86,7 +87,6 @@ namespace detail {
 template <int Bits, class T, class Exec, class Source, class Tree, class Clock>
 void build_octree_bits(const Exec& exec, const Source& prims, Tree& t, Clock& clock) {
   using code_t = morton_code_t<Bits>;
-  using visit_t = typename exec::traits<Exec>::visit;
   const std::int64_t n = t.n;
   const int L = t.max_level;
 
@@ -110,66 +110,36 @@ void build_octree_bits(const Exec& exec, const Source& prims, Tree& t, Clock& cl
   exec::fill(exec, cf + m, 1, index_t(n));
   t.timings.dedup = ms_since(clock);
 
-  // (5) radix tree over the unique codes, keeping ranges, splits and prefix
-  // lengths, and (6) the octree nodes per radix edge, in the same task.
-  const std::int64_t nr = 2 * m - 1;  // radix nodes
-  auto rfirst = exec::make_array<index_t>(exec, static_cast<std::size_t>(m - 1));
-  auto rlast = exec::make_array<index_t>(exec, static_cast<std::size_t>(m - 1));
-  auto rsplit = exec::make_array<index_t>(exec, static_cast<std::size_t>(m - 1));
-  auto rdelta = exec::make_array<std::int32_t>(exec, static_cast<std::size_t>(m - 1));
-  auto cnt = exec::make_array<index_t>(exec, static_cast<std::size_t>(nr));
-  index_t* rf = rfirst.data();
-  index_t* rl = rlast.data();
-  index_t* rs = rsplit.data();
-  std::int32_t* rd = rdelta.data();
-  index_t* cn = cnt.data();
-  {
-    auto visits = exec::make_array<std::uint32_t>(exec, static_cast<std::size_t>(m - 1));  // scratch, freed before the nodes
-    auto ends = exec::make_array<index_t>(exec, static_cast<std::size_t>(2 * (m - 1)));
-    std::uint32_t* vis = visits.data();
-    index_t* end = ends.data();
-    const auto adj_buf = adjacent_prefix_bytes<Bits>(exec, cc, m);
-    const std::uint8_t* adj = adj_buf.bytes();
-    exec::for_each_bottom_up_flagged(
-        exec, m, vis,
-        [=](std::int64_t b, std::uint32_t* v) { flag_shared_splits<Bits>(b, cc, m, v, exec::shared_visit_bit); },
-        ZORDER_LAMBDA(std::int64_t i, visit_t visit) {
-          octree_radix_leaf<Bits>(i, cc, m, L, vis, end, rf, rl, rs, rd, cn, visit, adj);
-        },
-        exec::bit_scan);
-  }
-  t.timings.build = ms_since(clock);
-
-  // (6) allocate the nodes by a prefix sum over the edges.
-  auto off = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(nr));
+  // (5) the radix tree over the unique cells, implicit in their adjacent
+  // prefix lengths (with the block minima that the CPU's scans use), and (6)
+  // the octree nodes each cell starts, allocated by one prefix sum.
+  const auto adj_buf = adjacent_prefix_bytes<Bits>(exec, cc, m, true, true);
+  auto nodes = exec::make_array<index_t>(exec, static_cast<std::size_t>(m));
+  auto off = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(m + 1));
+  index_t* nc = nodes.data();
   std::int64_t* of = off.data();
-  const std::int64_t M = exec::exclusive_scan(exec, cn, of, nr);
+  const std::uint8_t* adj = adj_buf.bytes();
+  exec::for_each(exec, m, ZORDER_LAMBDA(std::int64_t u) { nc[u] = octree_cell_nodes(u, adj, L); });
+  const std::int64_t M = exec::exclusive_scan(exec, nc, of, m);
+  exec::fill(exec, of + m, 1, M);
+  t.timings.build = ms_since(clock);
   if (M >= std::int64_t(1) << 31)
     throw std::invalid_argument("points: the octree would have " + std::to_string(M) +
                                 " nodes, more than int32 node numbers allow; lower max_level");
   exec::traits<Exec>::check_memory(exec, octree_node_bytes(n, M, sizeof(T)), "points", "the nodes of an octree", n);
 
-  // (7) emit the nodes of every edge, linked, and each point's leaf.
+  // (7) write every node whole, linked, cell by cell, and each point's leaf.
   t.allocate_nodes(exec, M);
   t.point_leaf = exec::make_array<index_t>(exec, static_cast<std::size_t>(n));
-  std::int8_t* olev = t.level.data();
-  std::uint64_t* ocode = t.code.data();
-  index_t* opar = t.parent.data();
-  index_t* och = t.children.data();
-  index_t* ofirst = t.first.data();
-  index_t* ocount = t.count.data();
-  T* olo = t.lower.data();
-  T* ohi = t.upper.data();
-  std::uint8_t* oleaf = t.is_leaf.data();
   index_t* pl = t.point_leaf.data();
   const index_t* ord = t.order.data();
   const morton_domain<T> dom = t.domain;
-  const octree_radix_view<Bits> view{m, cc, cf, rf, rl, rs, rd, cn, of};
-  const octree_out<T> out{olev, ocode, opar, och, ofirst, ocount, olo, ohi, oleaf};
-  exec::for_each_block(exec, m, 64, ZORDER_LAMBDA(std::int64_t b, std::int64_t e) {
-    emit_octree_edges<Bits, T>(b, e, view, dom, L, out);
-  });
-  exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) { octree_point_leaf(i, m, fl, ps, ord, cn, of, pl); });
+  const octree_cells<Bits> cells{m, cc, cf, adj, adj_buf.block_min(), of};
+  const octree_out<T> out{t.level.data(), t.code.data(), t.parent.data(), t.children.data(), t.first.data(),
+                          t.count.data(),  t.lower.data(), t.upper.data(), t.is_leaf.data()};
+  exec::for_each(exec, m, ZORDER_LAMBDA(std::int64_t u) { emit_octree_cell<Bits, T>(u, cells, dom, L, out); },
+                 exec::bit_scan);
+  exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) { octree_point_leaf(i, fl, ps, ord, of, pl); });
   t.timings.convert = ms_since(clock);
 }
 

@@ -34,8 +34,8 @@ class Octree:
     - ``timings``: milliseconds for ``bounds``, ``morton``, ``sort``, ``dedup``,
       ``build`` (radix tree), ``convert``, ``total`` (the paper's Table 2).
 
-    Node 0 is the root; the nodes of each radix-tree edge are consecutive, so
-    the layout follows the radix tree's depth-first order.
+    The nodes are in preorder: node 0 is the root, and every subtree is a
+    contiguous block of nodes starting at its root.
     """
 
     __slots__ = ("_core",)

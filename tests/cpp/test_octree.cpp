@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <map>
 #include <set>
 #include <stdexcept>
@@ -86,6 +87,25 @@ void check_octree(const std::vector<T>& pts, int max_level, int threads) {
       ASSERT_EQ(o.lower[3 * v + a], lo[a] + side * (T(q) / cells));
       ASSERT_EQ(o.upper[3 * v + a], lo[a] + side * (T(q + 1) / cells));
     }
+  }
+  // Preorder: each node's children (in octant order, which is code order)
+  // follow it, each right after the previous child's subtree.
+  std::vector<std::int64_t> size(static_cast<std::size_t>(o.num_nodes), 1);
+  for (std::int64_t v = o.num_nodes - 1; v >= 0; --v)
+    for (int c = 0; c < 8; ++c)
+      if (const index_t ch = o.children[8 * v + c]; ch >= 0) {
+        ASSERT_GT(ch, v);
+        size[std::size_t(v)] += size[std::size_t(ch)];
+      }
+  ASSERT_EQ(size[0], o.num_nodes);
+  for (std::int64_t v = 0; v < o.num_nodes; ++v) {
+    std::int64_t next = v + 1;
+    for (int c = 0; c < 8; ++c)
+      if (const index_t ch = o.children[8 * v + c]; ch >= 0) {
+        ASSERT_EQ(ch, next);
+        next += size[std::size_t(ch)];
+      }
+    ASSERT_EQ(next, v + size[std::size_t(v)]);
   }
   // Every point's leaf holds it.
   std::vector<std::int64_t> rank(static_cast<std::size_t>(n));
@@ -168,6 +188,79 @@ TEST(Octree, BadMaxLevel) {
       FAIL() << "accepted max_level " << level;
     } catch (const std::invalid_argument& e) {
       EXPECT_NE(std::string(e.what()).find("max_level"), std::string::npos);
+    }
+  }
+}
+
+namespace {
+
+// Steps 3-7 by hand, in the form the GPU runs (and CPUs without SSE2):
+// scan_window-byte scans, then binary searches on the codes, scalar cell
+// boxes, no block minima. Every array must equal the library's (the SSE2
+// scans through the block minima).
+template <class T, int Bits>
+void check_scalar_form(const std::vector<T>& pts, int max_level) {
+  const std::int64_t n = std::int64_t(pts.size() / 3);
+  octree_options opt;
+  opt.morton_bits = Bits;
+  opt.max_level = max_level;
+  const auto o = build_octree(cpu{1}, point_source<T>{pts.data(), n}, opt);
+  const int L = o.max_level;
+  bvh_options bo;
+  bo.morton_bits = Bits;
+  const auto b = build_bvh(cpu{1}, point_source<T>{pts.data(), n}, bo);
+  using code_t = morton_code_t<Bits>;
+  const code_t* k = Bits == 30 ? reinterpret_cast<const code_t*>(b.morton30.data())
+                               : reinterpret_cast<const code_t*>(b.morton63.data());
+  std::vector<std::int32_t> flag(std::size_t(n), 0);
+  std::vector<index_t> pos(std::size_t(n), 0);
+  for (std::int64_t i = 0; i < n; ++i) flag[std::size_t(i)] = flag_unique<Bits>(i, k, L);
+  std::int64_t m = 0;
+  for (std::int64_t i = 0; i < n; ++i) pos[std::size_t(i)] = index_t(m), m += flag[std::size_t(i)];
+  std::vector<code_t> cc(static_cast<std::size_t>(m));
+  std::vector<index_t> cf(static_cast<std::size_t>(m + 1));
+  for (std::int64_t i = 0; i < n; ++i) compact_unique<Bits>(i, k, flag.data(), pos.data(), L, cc.data(), cf.data());
+  cf[std::size_t(m)] = index_t(n);
+  std::vector<std::uint8_t> base(std::size_t(m - 1 + 2 * adjacent_pad));
+  for (std::int64_t q = 0; q < std::int64_t(base.size()); ++q)
+    detail::adjacent_prefix_byte<Bits>(q, cc.data(), m, base.data());
+  const std::uint8_t* adj = base.data() + adjacent_pad;
+  std::vector<std::int64_t> off(std::size_t(m + 1), 0);
+  for (std::int64_t u = 0; u < m; ++u) off[std::size_t(u + 1)] = off[std::size_t(u)] + octree_cell_nodes(u, adj, L);
+  const std::int64_t M = off[std::size_t(m)];
+  ASSERT_EQ(M, o.num_nodes);
+  octree<T> s;
+  s.allocate_nodes(M);
+  const octree_cells<Bits> cells{m, cc.data(), cf.data(), adj, nullptr, off.data()};
+  const octree_out<T> out{s.level.data(), s.code.data(), s.parent.data(), s.children.data(), s.first.data(),
+                          s.count.data(), s.lower.data(), s.upper.data(), s.is_leaf.data()};
+  for (std::int64_t u = 0; u < m; ++u) emit_octree_cell<Bits, T, false>(u, cells, o.domain, L, out);
+  auto same = [](const auto& x, const auto& y) {
+    return x.size() == y.size() && std::equal(x.begin(), x.end(), y.begin());
+  };
+  EXPECT_TRUE(same(s.level, o.level));
+  EXPECT_TRUE(same(s.code, o.code));
+  EXPECT_TRUE(same(s.parent, o.parent));
+  EXPECT_TRUE(same(s.children, o.children));
+  EXPECT_TRUE(same(s.first, o.first));
+  EXPECT_TRUE(same(s.count, o.count));
+  EXPECT_TRUE(same(s.is_leaf, o.is_leaf));
+  EXPECT_EQ(0, std::memcmp(s.lower.data(), o.lower.data(), sizeof(T) * 3 * std::size_t(M)));
+  EXPECT_EQ(0, std::memcmp(s.upper.data(), o.upper.data(), sizeof(T) * 3 * std::size_t(M)));
+}
+
+}  // namespace
+
+TEST(Octree, ScalarFormOfTheGpuEqualsTheSse2Scans) {
+  // Long runs of cells (far more than scan_window) take the binary
+  // searches: 20000 clustered points, and a grid, at full depth and shallower.
+  for (auto d : {ref::dist::uniform, ref::dist::clustered, ref::dist::grid, ref::dist::all_equal}) {
+    SCOPED_TRACE(int(d));
+    const auto pf = ref::make_points<float>(d, 20000, 11);
+    const auto pd = ref::make_points<double>(d, 3001, 12);
+    for (int L : {-1, 3, 6}) {
+      check_scalar_form<float, 30>(pf, L);
+      check_scalar_form<double, 63>(pd, L < 0 ? -1 : 2 * L);
     }
   }
 }

@@ -59,13 +59,16 @@ __global__ void trees(const zorder::morton_code_t<Bits>* codes, std::int64_t n, 
   if (i >= n) return;
   flag[i] = zorder::flag_unique<Bits>(i, codes, 5);
   zorder::compact_unique<Bits>(i, codes, flag, pos, 5, cell_code, cell_first);
-  zorder::octree_radix_leaf<Bits>(i, cell_code, n, 5, visits, ends, range, range, range, delta, count);
+  (void)visits;
+  (void)ends;
+  const std::uint8_t* adj = reinterpret_cast<const std::uint8_t*>(axis);
+  count[i] = zorder::octree_cell_nodes(i, adj, 5);
   if (i < n - 1) zorder::kd_split<Bits, T>(i, codes, delta, dom, axis, value);
-  const zorder::octree_radix_view<Bits> v{n, cell_code, cell_first, range, range, range, delta, count, offset};
+  const zorder::octree_cells<Bits> v{n, cell_code, cell_first, adj, nullptr, offset};
   const zorder::octree_out<T> out{axis,  reinterpret_cast<std::uint64_t*>(flag), range, range, range, range,
                                   value, value, reinterpret_cast<std::uint8_t*>(axis)};
-  zorder::emit_octree_edges<Bits, T>(64 * i, 64 * i + 64 < n ? 64 * i + 64 : n, v, dom, 5, out);
-  zorder::octree_point_leaf(i, n, flag, pos, pos, count, offset, range);
+  zorder::emit_octree_cell<Bits, T>(i, v, dom, 5, out);
+  zorder::octree_point_leaf(i, flag, pos, pos, offset, range);
 }
 
 template <class T>

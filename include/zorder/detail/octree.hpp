@@ -8,19 +8,32 @@
 //   (1) Morton codes, (2) sort                      -- shared with the BVH
 //   (3) flag duplicates: adjacent equal codes        -- flag_unique()
 //   (4) compact them with a prefix sum               -- compact_unique()
-//   (5) radix tree over the unique codes, bottom-up,
-//   (6) with the octree nodes per edge; prefix sum   -- octree_radix_leaf()
-//   (7) write and link the nodes of each edge        -- emit_octree_edges(),
+//   (5) radix tree over the unique codes             -- adjacent_prefix_byte()
+//   (6) octree nodes per cell; prefix sum            -- octree_cell_nodes()
+//   (7) write and link the nodes of each cell,       -- emit_octree_cell(),
 //       and each point's leaf                           octree_point_leaf()
 // Each is an element function over one index, called by a data-parallel pass.
 //
-// Radix nodes are numbered as in the BVH: internal 0..m-2, leaf m-1+u for
-// unique cell u (for m = 1 the single leaf is radix node 0). The octree nodes
-// of one edge are numbered consecutively from the shallowest; edges are laid
-// out in radix-node order, so the octree root is node 0.
+// The radix tree is not stored: its internal node with split u-1 has prefix
+// length delta(u-1, u), one byte per pair of adjacent cells, and everything
+// the octree needs of it is a range search over those bytes (Figure 4's, as
+// the BVH's CPU builder answers it: build_radix_node_scan). Step 6 sums the
+// paper's per-edge counts along each path down the left side of the tree:
+// the edges above leaf u whose child ranges start at u hold exactly the
+// octree nodes whose first cell is u — levels floor(delta(u-1, u)/3) + 1 ..
+// max_level, one chain ending in u's leaf. Numbering the chains by one
+// prefix sum over the cells puts the octree in preorder (node 0 is the root,
+// every subtree a contiguous block after its root). Step 7 writes each node
+// whole: its point range from its run of cells, its children from the runs
+// of the next level inside it, its parent from where its own level's run
+// begins. Measured on the dragon (871K triangle centroids, 30-bit codes, one
+// thread, AMD EPYC): radix 8.1 -> 1.7 ms and conv 30.5 -> ~24 ms against
+// the materialised bottom-up radix tree with per-edge chains it replaces,
+// and faster than the Zhou et al. baseline (docs/benchmarks.md).
 #pragma once
 
 #include <cstdint>
+#include <cstring>
 
 #include "zorder/config.hpp"
 #include "zorder/detail/boxes.hpp"  // atomic_visit
@@ -103,68 +116,20 @@ ZORDER_HD void octree_cell_box(std::uint64_t prefix, int level, const morton_dom
                    T(detail::compact_bits(prefix)), inv, dom, l, u);
 }
 
-// Steps 5 and 6 bottom-up (Apetrei 2014, detail/agglomerative.hpp): task i of
-// m walks from leaf i towards the root and builds every internal node it is
-// the second to reach: its range, split and prefix length (Figure 4's, by
-// Karras index) and the octree node count of the edge above it, known once
-// the node's own direction is (a node's parent prefix length is the larger
-// of the two across its range's ends; a leaf's, of its two neighbours').
-// `visits` holds m-1 counters (zero, but for a backend's flag bit), `ends`
-// 2(m-1) scratch slots, both by split position.
-// `adj`, where given (base + adjacent_pad of the adjacent_prefix_byte array
-// over the cells), supplies the prefix lengths in place of the codes.
-template <int Bits, class Visit = atomic_visit>
-ZORDER_HD void octree_radix_leaf(std::int64_t i, const morton_code_t<Bits>* cell_code, std::int64_t m,
-                                 int max_level, std::uint32_t* visits, index_t* ends, index_t* range_first,
-                                 index_t* range_last, index_t* split, std::int32_t* node_delta, index_t* count,
-                                 Visit visit = {}, const std::uint8_t* adj = nullptr) {
-  const detail::prefix_length<Bits> delta{cell_code, m};
-  // The prefix lengths across a range's first and last key: from the adjacent
-  // prefix bytes where the backend builds them (as Apetrei's BVH pass), else
-  // from the codes.
-  auto across_first = [&](std::int64_t l) { return adj ? int(adj[l - 1]) - 1 : delta(l, l - 1); };
-  auto across_last = [&](std::int64_t r) { return adj ? int(adj[r]) - 1 : delta(r, r + 1); };
-  std::int64_t l = i, r = i;
-  int dl = across_first(l), dr = across_last(r);
-  count[m - 1 + i] = index_t(max_level - detail::floor_div3(m == 1 ? -3 : (dr > dl ? dr : dl)));
-  while (l > 0 || r < m - 1) {
-    const bool left = dr > dl;  // the parent splits at r (we are its left child), else at l-1
-    const std::int64_t g = left ? r : l - 1;
-    const int dg = left ? dr : dl;  // the parent's prefix length
-    ends[2 * g + (left ? 0 : 1)] = index_t(left ? l : r);
-    if (visit(&visits[g], left) == 0) return;
-    // The sibling's far end, and the prefix length across it (selects, not a
-    // branch: the side is a coin toss per step).
-    const std::int64_t other = ends[2 * g + (left ? 1 : 0)];
-    const int d_other = left ? across_last(other) : across_first(other);
-    r = left ? other : r;
-    dr = left ? d_other : dr;
-    l = left ? l : other;
-    dl = left ? dl : d_other;
-    const bool pleft = dr > dl;
-    const std::int64_t p = pleft ? r : l;  // Karras's index; 0 for the root
-    range_first[p] = index_t(l);
-    range_last[p] = index_t(r);
-    split[p] = index_t(g);
-    node_delta[p] = dg;
-    const int dp = p == 0 ? -3 : (pleft ? dr : dl);
-    count[p] = index_t(detail::floor_div3(dg) - detail::floor_div3(dp));
-  }
-}
-
-// The radix tree over the unique cells as steps 6-7 read it (radix nodes
-// numbered internal 0..m-2, leaf m-1+u), and the node arrays they write.
+// Steps 5-7 read the unique cells through this view. The radix tree over
+// them is implicit in their adjacent prefix lengths (radix_tree.hpp): its
+// internal node with split u-1 has prefix length delta(u-1, u), and the
+// octree node of level j holding cell x covers the run of cells around x
+// whose adjacent lengths stay >= 3j — Figure 4's range search, answered here
+// by the byte scans of the BVH's CPU builder (build_radix_node_scan).
 template <int Bits>
-struct octree_radix_view {
+struct octree_cells {
   std::int64_t m;
-  const morton_code_t<Bits>* cell_code;  // (m,)
-  const index_t* cell_first;             // (m+1,) first sorted point of each cell, then n
-  const index_t* range_first;            // (m-1,) per internal node
-  const index_t* range_last;
-  const index_t* split;
-  const std::int32_t* node_delta;
-  const index_t* count;        // (2m-1,) octree nodes per radix edge
-  const std::int64_t* offset;  // (2m-1,) exclusive prefix sum of count
+  const morton_code_t<Bits>* code;  // (m,) sorted, distinct, truncated to max_level
+  const index_t* first;             // (m+1,) first sorted point of each cell, then n
+  const std::uint8_t* adj;          // adj[u] = delta(u, u+1) + 1, zero padded (adjacent_prefix_byte)
+  const std::uint8_t* block_min;    // the padded bytes' block minima (host SSE2 scans; else unused)
+  const std::int64_t* offset;       // (m+1,) each cell's first node, then M (step 6)
 };
 
 template <class T>
@@ -182,127 +147,244 @@ struct octree_out {
 
 namespace detail {
 
-// The c nodes of one radix edge, levels top .. top+c-1, numbered from o0, all
-// over the same point range: each is its predecessor's only child (the last
-// one's row stays -1 for the caller to fill). The top node's parent is the
-// caller's (-1 for the root, node 0).
-template <int Bits, class T>
-ZORDER_HD void emit_octree_chain(std::int64_t o0, int top, int c, std::uint64_t key, index_t pfirst, index_t pcount,
-                                 const morton_domain<T>& dom, int max_level, const octree_out<T>& out) {
-  if (o0 == 0) out.parent[0] = -1;
-  // The top node's cell coordinates; below it one more bit per axis a level.
-  std::uint64_t prefix = top == 0 ? 0 : key >> (Bits - 3 * top);
-  std::uint32_t cx = std::uint32_t(compact_bits(prefix >> 2)), cy = std::uint32_t(compact_bits(prefix >> 1)),
-                cz = std::uint32_t(compact_bits(prefix));
-  T inv = T(1) / T(std::uint64_t(1) << top);
-  for (int j = 0; j < c; ++j) {
-    const std::int64_t o = o0 + j;
-    const int level = top + j;
-    out.level[o] = std::int8_t(level);
-    out.code[o] = prefix;
-    if (j > 0) out.parent[o] = index_t(o - 1);
-    out.first[o] = pfirst;
-    out.count[o] = pcount;
-    out.is_leaf[o] = level == max_level;
-    // cell coordinates < 2^21: exact through int32
-    cell_box(T(std::int32_t(cx)), T(std::int32_t(cy)), T(std::int32_t(cz)), inv, dom, out.lower + 3 * o,
-             out.upper + 3 * o);
-    index_t* row = out.children + 8 * o;
-    for (int k = 0; k < 8; ++k) row[k] = -1;
-    if (j + 1 < c) {
-      const std::uint64_t next = key >> (Bits - 3 * (level + 1));
-      row[next & 7] = index_t(o + 1);
-      cx = 2 * cx + std::uint32_t((next >> 2) & 1);
-      cy = 2 * cy + std::uint32_t((next >> 1) & 1);
-      cz = 2 * cz + std::uint32_t(next & 1);
-      inv *= T(0.5);
-      prefix = next;
-    }
+// The cells of the level-j node holding cell x form a run [run_first,
+// run_last]: where the adjacent length first drops to <= 3j bytes (delta <
+// 3j) on either side. With SSE2 through the block minima for runs of any
+// length; without it (the GPU) by scan_window bytes, then a binary search
+// on the codes' 3j-bit prefixes. Both stop at the zero padding.
+// 2^-k, exactly, for 0 <= k <= 63 (a normal number in float and double).
+template <class T>
+ZORDER_HD T exp2_neg(int k) {
+  T r;
+  if constexpr (sizeof(T) == 4) {
+    const std::uint32_t b = std::uint32_t(127 - k) << 23;
+    std::memcpy(&r, &b, 4);
+  } else {
+    const std::uint64_t b = std::uint64_t(1023 - k) << 52;
+    std::memcpy(&r, &b, 8);
   }
+  return r;
 }
 
-// Attach the radix child covering cells [xl, xh] (radix node x if internal)
-// to octree node o at `level`: the top node of its edge if that edge has
-// nodes, else (an internal node whose prefix stays in level's bit group) its
-// own children, recursively — at most twice, since delta grows by >= 1 per
-// edge.
-template <int Depth, int Bits, class T>
-ZORDER_HD void attach_octree_child(std::int64_t xl, std::int64_t xh, std::int64_t x, std::int64_t o, int shift,
-                                   const octree_radix_view<Bits>& v, const octree_out<T>& out) {
-  x = xl == xh ? v.m - 1 + xl : x;  // a leaf: its edge always has nodes
-  const index_t cx = v.count[x];
-  if (Depth == 2 || cx > 0) {
-    const std::int64_t ox = v.offset[x];
-    out.children[8 * o + ((std::uint64_t(v.cell_code[xl]) >> shift) & 7)] = index_t(ox);
-    out.parent[ox] = index_t(o);
-    return;
+#if ZORDER_HOST_SSE2
+// Bit q set where byte q of `bytes` is <= t.
+inline std::uint32_t at_most_mask(__m128i bytes, int t) {
+  return ~std::uint32_t(_mm_movemask_epi8(_mm_cmpgt_epi8(bytes, _mm_set1_epi8(char(t))))) & 0xffffu;
+}
+// cell_box for the cells holding one max_level cell (x, y, z), at the level
+// `up` levels above it: three lanes at once, each lane the scalar
+// formula's very operations (so the same bits).
+template <class T>
+struct cell_box_lanes;
+template <>
+struct cell_box_lanes<float> {
+  __m128 lo, side;
+  __m128i cell;
+  cell_box_lanes(const morton_domain<float>& d, std::uint32_t x, std::uint32_t y, std::uint32_t z)
+      : lo(_mm_setr_ps(d.lo.x, d.lo.y, d.lo.z, 0.f)),
+        side(_mm_set1_ps(d.side)),
+        cell(_mm_setr_epi32(int(x), int(y), int(z), 0)) {}
+  void write(int up, float inv, float* l, float* u) const {
+    const __m128 c = _mm_cvtepi32_ps(_mm_srl_epi32(cell, _mm_cvtsi32_si128(up))), s = _mm_set1_ps(inv);
+    const __m128 a = _mm_add_ps(lo, _mm_mul_ps(side, _mm_mul_ps(c, s)));
+    const __m128 b = _mm_add_ps(lo, _mm_mul_ps(side, _mm_mul_ps(_mm_add_ps(c, _mm_set1_ps(1.f)), s)));
+    _mm_storel_pi(reinterpret_cast<__m64*>(l), a);
+    _mm_store_ss(l + 2, _mm_movehl_ps(a, a));
+    _mm_storel_pi(reinterpret_cast<__m64*>(u), b);
+    _mm_store_ss(u + 2, _mm_movehl_ps(b, b));
   }
-  if constexpr (Depth < 2) {
-    const std::int64_t g = v.split[x];
-    attach_octree_child<Depth + 1, Bits, T>(xl, g, g, o, shift, v, out);
-    attach_octree_child<Depth + 1, Bits, T>(g + 1, xh, g + 1, o, shift, v, out);
+};
+template <>
+struct cell_box_lanes<double> {
+  __m128d lo_xy, lo_z, side;
+  __m128i cell;
+  cell_box_lanes(const morton_domain<double>& d, std::uint32_t x, std::uint32_t y, std::uint32_t z)
+      : lo_xy(_mm_setr_pd(d.lo.x, d.lo.y)),
+        lo_z(_mm_set_sd(d.lo.z)),
+        side(_mm_set1_pd(d.side)),
+        cell(_mm_setr_epi32(int(x), int(y), int(z), 0)) {}
+  void write(int up, double inv, double* l, double* u) const {
+    const __m128i c = _mm_srl_epi32(cell, _mm_cvtsi32_si128(up));
+    const __m128d xy = _mm_cvtepi32_pd(c), z = _mm_cvtepi32_pd(_mm_srli_si128(c, 8)), s = _mm_set1_pd(inv),
+                  one = _mm_set1_pd(1.0);
+    _mm_storeu_pd(l, _mm_add_pd(lo_xy, _mm_mul_pd(side, _mm_mul_pd(xy, s))));
+    _mm_store_sd(l + 2, _mm_add_sd(lo_z, _mm_mul_sd(side, _mm_mul_sd(z, s))));
+    _mm_storeu_pd(u, _mm_add_pd(lo_xy, _mm_mul_pd(side, _mm_mul_pd(_mm_add_pd(xy, one), s))));
+    _mm_store_sd(u + 2, _mm_add_sd(lo_z, _mm_mul_sd(side, _mm_mul_sd(_mm_add_sd(z, one), s))));
   }
+};
+#endif
+
+// The cell boxes of one max_level cell's nodes: box.write(up, 2^-level, l, u)
+// for the node `up` levels above the cell. Simd: cell_box_lanes, else
+// cell_box itself; the same bits either way.
+template <class T, bool Simd>
+struct cell_box_writer {
+  morton_domain<T> dom;
+  std::uint32_t x, y, z;
+  ZORDER_HD cell_box_writer(const morton_domain<T>& d, std::uint32_t cx, std::uint32_t cy, std::uint32_t cz)
+      : dom(d), x(cx), y(cy), z(cz) {}
+  ZORDER_HD void write(int up, T inv, T* l, T* u) const {
+    cell_box(T(std::int32_t(x >> up)), T(std::int32_t(y >> up)), T(std::int32_t(z >> up)), inv, dom, l, u);
+  }
+};
+#if ZORDER_HOST_SSE2
+template <class T>
+struct cell_box_writer<T, true> : cell_box_lanes<T> {
+  using cell_box_lanes<T>::cell_box_lanes;
+};
+#endif
+
+template <int Bits, bool Simd = bool(ZORDER_HOST_SSE2)>
+ZORDER_HD std::int64_t octree_run_last(const octree_cells<Bits>& v, std::int64_t x, int j) {
+#if ZORDER_HOST_SSE2
+  if constexpr (Simd) return first_at_most(v.adj - adjacent_pad, v.block_min, x + adjacent_pad, 3 * j) - adjacent_pad;
+#endif
+  for (int c = 0; c < scan_window; ++c)
+    if (v.adj[x + c] <= 3 * j) return x + c;
+  if (j == 0) return v.m - 1;
+  const int s = Bits - 3 * j;
+  const std::uint64_t p = std::uint64_t(v.code[x]) >> s;
+  std::int64_t in = x + scan_window, out = v.m;  // cell `in` shares the prefix, `out` (or m) does not
+  while (out - in > 1) {
+    const std::int64_t mid = in + (out - in) / 2;
+    if ((std::uint64_t(v.code[mid]) >> s) == p)
+      in = mid;
+    else
+      out = mid;
+  }
+  return in;
+}
+template <int Bits, bool Simd = bool(ZORDER_HOST_SSE2)>
+ZORDER_HD std::int64_t octree_run_first(const octree_cells<Bits>& v, std::int64_t x, int j) {
+#if ZORDER_HOST_SSE2
+  if constexpr (Simd)
+    return last_at_most(v.adj - adjacent_pad, v.block_min, x - 1 + adjacent_pad, 3 * j) - adjacent_pad + 1;
+#endif
+  for (int c = 1; c <= scan_window; ++c)
+    if (v.adj[x - c] <= 3 * j) return x - c + 1;
+  if (j == 0) return 0;
+  const int s = Bits - 3 * j;
+  const std::uint64_t p = std::uint64_t(v.code[x]) >> s;
+  std::int64_t out = -1, in = x - scan_window;  // cell `in` shares the prefix, `out` (or none) does not
+  while (in - out > 1) {
+    const std::int64_t mid = out + (in - out) / 2;
+    if ((std::uint64_t(v.code[mid]) >> s) == p)
+      in = mid;
+    else
+      out = mid;
+  }
+  return in;
 }
 
 }  // namespace detail
 
-// Step 7 for internal radix node i (0 <= i < m-1): the octree nodes of its
-// parent edge — level, code, point range, cell box, is_leaf — each written
-// whole, children included, so nothing needs presetting. Above the edge's
-// deepest node each has one child, the next; the deepest gathers its own: the
-// top nodes of the nearest non-empty edges below, and writes itself as their
-// parent (which is how every edge's top node gets its parent).
-template <int Bits, class T>
-ZORDER_HD void emit_octree_internal_edge(std::int64_t i, const octree_radix_view<Bits>& v,
-                                         const morton_domain<T>& dom, int max_level, const octree_out<T>& out) {
-  const int c = v.count[i];
-  if (c == 0) return;
-  const std::int64_t lo = v.range_first[i], hi = v.range_last[i];
-  const index_t pfirst = v.cell_first[lo];
-  const int deepest = detail::floor_div3(v.node_delta[i]);
-  const std::int64_t o = v.offset[i] + c - 1;  // the deepest node
-  detail::emit_octree_chain<Bits, T>(v.offset[i], deepest - c + 1, c, std::uint64_t(v.cell_code[lo]), pfirst,
-                                     v.cell_first[hi + 1] - pfirst, dom, max_level, out);
-  const int shift = Bits - 3 * (deepest + 1);  // the children's octant bits
-  const std::int64_t g = v.split[i];
-  detail::attach_octree_child<0, Bits, T>(lo, g, g, o, shift, v, out);
-  detail::attach_octree_child<0, Bits, T>(g + 1, hi, g + 1, o, shift, v, out);
+// Step 6, cell u: the octree nodes whose first cell is u — levels
+// floor(delta(u-1, u)/3) + 1 .. max_level (all of 0..max_level for cell 0,
+// whose padding byte reads as delta -1). They are the nodes of the radix
+// edges on the path down the left side of the radix tree to leaf u, whose
+// counts the paper's step 6 takes one edge at a time.
+ZORDER_HD index_t octree_cell_nodes(std::int64_t u, const std::uint8_t* adj, int max_level) {
+  return index_t(max_level - detail::floor_div3(int(adj[u - 1]) - 1));
 }
 
-// Step 7 for the edge above radix leaf u (0 <= u < m): its nodes down to the
-// leaf cell at max_level, which has no children.
-template <int Bits, class T>
-ZORDER_HD void emit_octree_leaf_edge(std::int64_t u, const octree_radix_view<Bits>& v, const morton_domain<T>& dom,
-                                     int max_level, const octree_out<T>& out) {
-  const std::int64_t r = v.m - 1 + u;
-  const int c = v.count[r];
-  const index_t pfirst = v.cell_first[u];
-  detail::emit_octree_chain<Bits, T>(v.offset[r], max_level - c + 1, c, std::uint64_t(v.cell_code[u]), pfirst,
-                                     v.cell_first[u + 1] - pfirst, dom, max_level, out);
+// Step 7 for cell u: its nodes, offset[u] .. offset[u+1]-1, from its
+// shallowest (level k0) to its leaf (max_level), each written whole: level,
+// code, parent, the children row, point range, cell box, is_leaf. A node's
+// children are the runs of the next level inside its run (the first is the
+// next node of the same cell); the shallowest node's parent is the node one
+// level up, which the first cell of that level's run holds. After the
+// exclusive scan `offset` of octree_cell_nodes this is the octree's preorder:
+// every subtree is a contiguous block of nodes after its root.
+template <int Bits, class T, bool Simd = bool(ZORDER_HOST_SSE2)>
+ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& cells, const morton_domain<T>& dom,
+                                int max_level, const octree_out<T>& arrays) {
+  // Local copies: the byte stores (level, is_leaf) may alias anything, so
+  // through the references every pointer would be reloaded after each.
+  const octree_cells<Bits> v = cells;
+  const octree_out<T> out = arrays;
+  const int L = max_level;
+  const std::int64_t o0 = v.offset[u];
+  const int k0 = L + 1 - int(v.offset[u + 1] - o0);
+  const std::uint64_t key = v.code[u];
+  const std::uint64_t cell = key >> (Bits - 3 * L);
+  const std::uint32_t cx = std::uint32_t(detail::compact_bits(cell >> 2)),
+                      cy = std::uint32_t(detail::compact_bits(cell >> 1)), cz = std::uint32_t(detail::compact_bits(cell));
+  const index_t pfirst = v.first[u];
+  index_t parent = -1;
+  if (u > 0) {
+    std::int64_t s = -1;
+#if ZORDER_HOST_SSE2
+    if constexpr (Simd) {  // most runs start within the 16 cells before u
+      const std::uint32_t before =
+          detail::at_most_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(v.adj + u - 16)), 3 * (k0 - 1));
+      if (before) s = u - 15 + (31 - __builtin_clz(before));
+    }
+#endif
+    if (s < 0) s = detail::octree_run_first<Bits, Simd>(v, u, k0 - 1);
+    parent = index_t(v.offset[s + 1] - 1 - (L - (k0 - 1)));  // counted back from s's leaf
+  }
+  const detail::cell_box_writer<T, Simd> box(dom, cx, cy, cz);
+  const index_t pcount = v.first[u + 1] - pfirst;
+  // The nodes above the leaf (none for most cells).
+  for (int k = k0; k < L; ++k) {
+    const std::int64_t o = o0 + (k - k0);
+    std::int64_t last = -1;
+    std::uint32_t kids = 0;  // bit q: a child run starts at cell u + q + 1 (short runs)
+#if ZORDER_HOST_SSE2
+    if constexpr (Simd) {
+      // Where the run ends within the 16 bytes from u (most nodes), its end
+      // and its children's first cells come out of two compares.
+      const __m128i near = _mm_loadu_si128(reinterpret_cast<const __m128i*>(v.adj + u));
+      if (const std::uint32_t ends = detail::at_most_mask(near, 3 * k)) {
+        const int e = __builtin_ctz(ends);
+        last = u + e;
+        kids = detail::at_most_mask(near, 3 * k + 3) & ((1u << e) - 1);
+      }
+    }
+#endif
+    const bool short_run = last >= 0;
+    if (!short_run) last = detail::octree_run_last<Bits, Simd>(v, u, k);
+    out.level[o] = std::int8_t(k);
+    out.code[o] = key >> (Bits - 3 * k);
+    out.parent[o] = k == k0 ? parent : index_t(o - 1);
+    out.first[o] = pfirst;
+    out.count[o] = v.first[last + 1] - pfirst;
+    out.is_leaf[o] = 0;
+    box.write(L - k, detail::exp2_neg<T>(k), out.lower + 3 * o, out.upper + 3 * o);
+    index_t* row = out.children + 8 * o;
+    for (int q = 0; q < 8; ++q) row[q] = -1;
+    const int shift = Bits - 3 * (k + 1);
+    row[(key >> shift) & 7] = index_t(o + 1);
+    if (short_run) {
+      for (; kids; kids &= kids - 1) {
+        const std::int64_t c = u + 1 + detail::ctz(std::uint64_t(kids));
+        row[(std::uint64_t(v.code[c]) >> shift) & 7] = index_t(v.offset[c]);
+      }
+    } else {
+      for (std::int64_t c = detail::octree_run_last<Bits, Simd>(v, u, k + 1) + 1; c <= last;
+           c = detail::octree_run_last<Bits, Simd>(v, c, k + 1) + 1)
+        row[(std::uint64_t(v.code[c]) >> shift) & 7] = index_t(v.offset[c]);
+    }
+  }
+  // The leaf: cell u itself, no children.
+  const std::int64_t o = o0 + (L - k0);
+  out.level[o] = std::int8_t(L);
+  out.code[o] = cell;
+  out.parent[o] = k0 == L ? parent : index_t(o - 1);
+  out.first[o] = pfirst;
+  out.count[o] = pcount;
+  out.is_leaf[o] = 1;
+  box.write(0, detail::exp2_neg<T>(L), out.lower + 3 * o, out.upper + 3 * o);
+  index_t* row = out.children + 8 * o;
+  for (int q = 0; q < 8; ++q) row[q] = -1;
 }
 
-// Step 7 for the cells [b, e) of a block of at most 64: the edges above
-// internal nodes b..min(e, m-1)-1, then above leaves b..e-1. About half the
-// internal edges have no nodes, at random, so their tests are gathered into a
-// bit mask first and only the set bits visited (a branch per edge cost ~4 ms
-// of ~29 on the dragon, 30-bit codes, one thread).
-template <int Bits, class T>
-ZORDER_HD void emit_octree_edges(std::int64_t b, std::int64_t e, const octree_radix_view<Bits>& v,
-                                 const morton_domain<T>& dom, int max_level, const octree_out<T>& out) {
-  const std::int64_t ei = e < v.m - 1 ? e : v.m - 1;
-  std::uint64_t edges = 0;
-  for (std::int64_t i = b; i < ei; ++i) edges |= std::uint64_t(v.count[i] > 0) << (i - b);
-  for (; edges; edges &= edges - 1) emit_octree_internal_edge<Bits, T>(b + detail::ctz(edges), v, dom, max_level, out);
-  for (std::int64_t u = b; u < e; ++u) emit_octree_leaf_edge<Bits, T>(u, v, dom, max_level, out);
-}
-
-// Each point's leaf, by sorted point i: the deepest node of its cell's leaf
-// edge (flag and pos: steps 3-4).
-ZORDER_HD void octree_point_leaf(std::int64_t i, std::int64_t m, const std::int32_t* flag, const index_t* pos,
-                                 const index_t* order, const index_t* count, const std::int64_t* offset,
-                                 index_t* point_leaf) {
-  const std::int64_t r = m - 1 + pos[i] + flag[i] - 1;  // the radix leaf of sorted point i's cell
-  point_leaf[order[i]] = index_t(offset[r] + count[r] - 1);
+// Each point's leaf, by sorted point i: the last node of its cell (flag and
+// pos: steps 3-4).
+ZORDER_HD void octree_point_leaf(std::int64_t i, const std::int32_t* flag, const index_t* pos, const index_t* order,
+                                 const std::int64_t* offset, index_t* point_leaf) {
+  point_leaf[order[i]] = index_t(offset[pos[i] + flag[i]] - 1);
 }
 
 }  // namespace zorder
