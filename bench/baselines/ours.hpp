@@ -88,27 +88,27 @@ zorder::octree<T> octree(DedupRunner& dedup_run, Runner& run, const zorder::mort
   dedup_run.kernel(n, [=](std::int64_t i) { zorder::compact_unique<Bits>(i, k, fl, ps, L, cc, cf); });
   cf[m] = index_t(n);
 
-  // radix (the cells' adjacent prefix bytes and their block minima, the
+  // radix (the cells' parting-level bytes and their block minima, the
   // nodes per cell, their prefix sum) and conv (every node, every point's
   // leaf), as build_octree_bits runs them on the CPU.
   const std::int64_t na = m - 1 + 2 * zorder::adjacent_pad, nm = zorder::block_min_bytes(na);
-  buffer<std::uint8_t> adj_buf{static_cast<std::size_t>(na)}, minima{static_cast<std::size_t>(nm)};
-  std::uint8_t* base = adj_buf.data();
+  buffer<std::uint8_t> part_buf{static_cast<std::size_t>(na)}, minima{static_cast<std::size_t>(nm)};
+  std::uint8_t* base = part_buf.data();
   std::uint8_t* mb = minima.data();
-  run.kernel(na, [=](std::int64_t q) { zorder::detail::adjacent_prefix_byte<Bits>(q, cc, m, base); });
+  run.kernel(na, [=](std::int64_t q) { zorder::octree_part_byte<Bits>(q, cc, m, base); });
   run.kernel(nm, [=](std::int64_t q) { zorder::detail::adjacent_block_min(q, base, na, mb); });
-  const std::uint8_t* adj = base + zorder::adjacent_pad;
+  const std::uint8_t* part = base + zorder::adjacent_pad;
   buffer<index_t> nodes(static_cast<std::size_t>(m));
   buffer<std::int64_t> off(static_cast<std::size_t>(m + 1));
   index_t* nc = nodes.data();
   std::int64_t* of = off.data();
-  run.kernel(m, [=](std::int64_t u) { nc[u] = zorder::octree_cell_nodes(u, adj, L); });
+  run.kernel(m, [=](std::int64_t u) { nc[u] = zorder::octree_cell_nodes(u, part, L); });
   const std::int64_t M = run.scan(nc, of, m);
   of[m] = M;
 
   t.allocate_nodes(M);
   t.point_leaf = buffer<index_t>(static_cast<std::size_t>(n));
-  const zorder::octree_cells<Bits> cells{m, cc, cf, adj, mb + zorder::block_min_pad, of};
+  const zorder::octree_cells<Bits> cells{m, cc, cf, part, mb + zorder::block_min_pad, of};
   const zorder::octree_out<T> out{t.level.data(), t.code.data(), t.parent.data(), t.children.data(), t.first.data(),
                                   t.count.data(),  t.lower.data(), t.upper.data(), t.is_leaf.data()};
   run.kernel(m, [=](std::int64_t u) { zorder::emit_octree_cell<Bits, T>(u, cells, dom, L, out); });

@@ -422,9 +422,7 @@ struct scans_radix_tree<Exec, std::void_t<decltype(exec::traits<Exec>::scan_radi
 // bytes() is adj as the element functions take it (the first byte past the
 // padding), or nullptr on other backends, whose storage stays empty.
 // With `block_minima` (the scanning radix tree's long ranges) also the
-// minimum of each scan_block bytes (adjacent_block_min): block_min(). With
-// `every_backend` the bytes are built on every backend (the octree's cells
-// read them everywhere; the minima stay with the backends that scan).
+// minimum of each scan_block bytes (adjacent_block_min): block_min().
 template <class Array>
 struct adjacent_bytes {
   Array storage, minima;
@@ -433,18 +431,14 @@ struct adjacent_bytes {
 };
 template <int Bits, class Exec>
 adjacent_bytes<typename exec::traits<Exec>::memory::template array<std::uint8_t>> adjacent_prefix_bytes(
-    const Exec& exec, const morton_code_t<Bits>* k, std::int64_t n, bool block_minima = false,
-    bool every_backend = false) {
-  const std::int64_t na = scans_radix_tree<Exec>::value || every_backend ? n - 1 + 2 * adjacent_pad : 0;
+    const Exec& exec, const morton_code_t<Bits>* k, std::int64_t n, bool block_minima = false) {
+  const std::int64_t na = scans_radix_tree<Exec>::value ? n - 1 + 2 * adjacent_pad : 0;
   auto adj = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(na));
   auto minima = exec::make_array<std::uint8_t>(exec, 0);
-  if (na > 0) {
+  if constexpr (scans_radix_tree<Exec>::value) {
     std::uint8_t* base = adj.data();
     exec::for_each(
         exec, na, ZORDER_LAMBDA(std::int64_t q) { adjacent_prefix_byte<Bits>(q, k, n, base); }, exec::bit_scan);
-  }
-  if constexpr (scans_radix_tree<Exec>::value) {
-    std::uint8_t* base = adj.data();
     if (block_minima) {
       const std::int64_t nm = block_min_bytes(na);
       minima = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(nm));

@@ -4,8 +4,8 @@
 // sum -> write each node, linked to its parent and children. Every step is
 // one data-parallel pass of an element function
 // (include/zorder/detail/octree.hpp); nothing walks the tree level by level.
-// The radix tree over the unique cells stays implicit in their adjacent
-// prefix lengths (one byte per cell, with block minima on the CPU): the
+// The radix tree over the unique cells stays implicit in the levels at which
+// adjacent cells part (one byte per cell, with block minima on the CPU): the
 // octree's counts, ranges and links are range searches over those bytes,
 // and the counts are taken per cell (the paper's per-edge counts summed
 // along each path down the tree's left side), so one task writes all the
@@ -110,16 +110,27 @@ void build_octree_bits(const Exec& exec, const Source& prims, Tree& t, Clock& cl
   exec::fill(exec, cf + m, 1, index_t(n));
   t.timings.dedup = ms_since(clock);
 
-  // (5) the radix tree over the unique cells, implicit in their adjacent
-  // prefix lengths (with the block minima that the CPU's scans use), and (6)
-  // the octree nodes each cell starts, allocated by one prefix sum.
-  const auto adj_buf = adjacent_prefix_bytes<Bits>(exec, cc, m, true, true);
+  // (5) the radix tree over the unique cells, implicit in the levels at
+  // which adjacent cells part (one byte each, with the block minima that the
+  // CPU's scans use), and (6) the octree nodes each cell starts, allocated by
+  // one prefix sum.
+  const std::int64_t na = m - 1 + 2 * adjacent_pad;
+  auto part_buf = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(na));
+  auto minima = exec::make_array<std::uint8_t>(exec, 0);
+  std::uint8_t* part_base = part_buf.data();
+  exec::for_each(
+      exec, na, ZORDER_LAMBDA(std::int64_t q) { octree_part_byte<Bits>(q, cc, m, part_base); }, exec::bit_scan);
+  if constexpr (scans_radix_tree<Exec>::value) {
+    minima = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(block_min_bytes(na)));
+    std::uint8_t* bm = minima.data();
+    exec::for_each(exec, block_min_bytes(na), [=](std::int64_t q) { adjacent_block_min(q, part_base, na, bm); });
+  }
+  const std::uint8_t* part = part_base + adjacent_pad;
   auto nodes = exec::make_array<index_t>(exec, static_cast<std::size_t>(m));
   auto off = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(m + 1));
   index_t* nc = nodes.data();
   std::int64_t* of = off.data();
-  const std::uint8_t* adj = adj_buf.bytes();
-  exec::for_each(exec, m, ZORDER_LAMBDA(std::int64_t u) { nc[u] = octree_cell_nodes(u, adj, L); });
+  exec::for_each(exec, m, ZORDER_LAMBDA(std::int64_t u) { nc[u] = octree_cell_nodes(u, part, L); });
   const std::int64_t M = exec::exclusive_scan(exec, nc, of, m);
   exec::fill(exec, of + m, 1, M);
   t.timings.build = ms_since(clock);
@@ -134,7 +145,7 @@ void build_octree_bits(const Exec& exec, const Source& prims, Tree& t, Clock& cl
   index_t* pl = t.point_leaf.data();
   const index_t* ord = t.order.data();
   const morton_domain<T> dom = t.domain;
-  const octree_cells<Bits> cells{m, cc, cf, adj, adj_buf.block_min(), of};
+  const octree_cells<Bits> cells{m, cc, cf, part, minima.size() ? minima.data() + block_min_pad : nullptr, of};
   const octree_out<T> out{t.level.data(), t.code.data(), t.parent.data(), t.children.data(), t.first.data(),
                           t.count.data(),  t.lower.data(), t.upper.data(), t.is_leaf.data()};
   exec::for_each(exec, m, ZORDER_LAMBDA(std::int64_t u) { emit_octree_cell<Bits, T>(u, cells, dom, L, out); },

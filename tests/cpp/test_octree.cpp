@@ -223,15 +223,15 @@ void check_scalar_form(const std::vector<T>& pts, int max_level) {
   cf[std::size_t(m)] = index_t(n);
   std::vector<std::uint8_t> base(std::size_t(m - 1 + 2 * adjacent_pad));
   for (std::int64_t q = 0; q < std::int64_t(base.size()); ++q)
-    detail::adjacent_prefix_byte<Bits>(q, cc.data(), m, base.data());
-  const std::uint8_t* adj = base.data() + adjacent_pad;
+    octree_part_byte<Bits>(q, cc.data(), m, base.data());
+  const std::uint8_t* part = base.data() + adjacent_pad;
   std::vector<std::int64_t> off(std::size_t(m + 1), 0);
-  for (std::int64_t u = 0; u < m; ++u) off[std::size_t(u + 1)] = off[std::size_t(u)] + octree_cell_nodes(u, adj, L);
+  for (std::int64_t u = 0; u < m; ++u) off[std::size_t(u + 1)] = off[std::size_t(u)] + octree_cell_nodes(u, part, L);
   const std::int64_t M = off[std::size_t(m)];
   ASSERT_EQ(M, o.num_nodes);
   octree<T> s;
   s.allocate_nodes(M);
-  const octree_cells<Bits> cells{m, cc.data(), cf.data(), adj, nullptr, off.data()};
+  const octree_cells<Bits> cells{m, cc.data(), cf.data(), part, nullptr, off.data()};
   const octree_out<T> out{s.level.data(), s.code.data(), s.parent.data(), s.children.data(), s.first.data(),
                           s.count.data(), s.lower.data(), s.upper.data(), s.is_leaf.data()};
   for (std::int64_t u = 0; u < m; ++u) emit_octree_cell<Bits, T, false>(u, cells, o.domain, L, out);

@@ -61,6 +61,7 @@ __global__ void trees(const zorder::morton_code_t<Bits>* codes, std::int64_t n, 
   zorder::compact_unique<Bits>(i, codes, flag, pos, 5, cell_code, cell_first);
   (void)visits;
   (void)ends;
+  zorder::octree_part_byte<Bits>(i, cell_code, n, reinterpret_cast<std::uint8_t*>(axis));
   const std::uint8_t* adj = reinterpret_cast<const std::uint8_t*>(axis);
   count[i] = zorder::octree_cell_nodes(i, adj, 5);
   if (i < n - 1) zorder::kd_split<Bits, T>(i, codes, delta, dom, axis, value);

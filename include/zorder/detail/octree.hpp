@@ -116,18 +116,31 @@ ZORDER_HD void octree_cell_box(std::uint64_t prefix, int level, const morton_dom
                    T(detail::compact_bits(prefix)), inv, dom, l, u);
 }
 
-// Steps 5-7 read the unique cells through this view. The radix tree over
-// them is implicit in their adjacent prefix lengths (radix_tree.hpp): its
-// internal node with split u-1 has prefix length delta(u-1, u), and the
-// octree node of level j holding cell x covers the run of cells around x
-// whose adjacent lengths stay >= 3j — Figure 4's range search, answered here
-// by the byte scans of the BVH's CPU builder (build_radix_node_scan).
+// Step 5, byte k of the padded array (adjacent_pad zero bytes each side) of
+// the m unique cells: for u = k - adjacent_pad in [0, m-1), the level at
+// which cells u and u+1 part, floor(delta(u, u+1) / 3) + 1 in 1..max_level
+// (they share the nodes of every shallower level). The radix tree over the
+// cells is these bytes: its internal node with split u has prefix length
+// delta(u, u+1), and the level-j node holding cell x is the run of cells
+// around x whose parting levels stay above j — Figure 4's range search,
+// answered by the byte scans of the BVH's CPU builder
+// (build_radix_node_scan) over the same kind of array.
+template <int Bits>
+ZORDER_HD void octree_part_byte(std::int64_t k, const morton_code_t<Bits>* cell_code, std::int64_t m,
+                                std::uint8_t* base) {
+  const std::int64_t u = k - adjacent_pad;
+  base[k] = (u >= 0 && u < m - 1)
+                ? std::uint8_t(detail::floor_div3(detail::prefix_length_select<Bits>(cell_code, u, u + 1)) + 1)
+                : std::uint8_t(0);
+}
+
+// Steps 6-7 read the unique cells through this view.
 template <int Bits>
 struct octree_cells {
   std::int64_t m;
   const morton_code_t<Bits>* code;  // (m,) sorted, distinct, truncated to max_level
   const index_t* first;             // (m+1,) first sorted point of each cell, then n
-  const std::uint8_t* adj;          // adj[u] = delta(u, u+1) + 1, zero padded (adjacent_prefix_byte)
+  const std::uint8_t* part;         // part[u]: the level where cells u, u+1 part (octree_part_byte), zero padded
   const std::uint8_t* block_min;    // the padded bytes' block minima (host SSE2 scans; else unused)
   const std::int64_t* offset;       // (m+1,) each cell's first node, then M (step 6)
 };
@@ -148,8 +161,8 @@ struct octree_out {
 namespace detail {
 
 // The cells of the level-j node holding cell x form a run [run_first,
-// run_last]: where the adjacent length first drops to <= 3j bytes (delta <
-// 3j) on either side. With SSE2 through the block minima for runs of any
+// run_last], up to where the parting level first drops to <= j on either
+// side. With SSE2 through the block minima for runs of any
 // length; without it (the GPU) by scan_window bytes, then a binary search
 // on the codes' 3j-bit prefixes. Both stop at the zero padding.
 // 2^-k, exactly, for 0 <= k <= 63 (a normal number in float and double).
@@ -238,10 +251,10 @@ struct cell_box_writer<T, true> : cell_box_lanes<T> {
 template <int Bits, bool Simd = bool(ZORDER_HOST_SSE2)>
 ZORDER_HD std::int64_t octree_run_last(const octree_cells<Bits>& v, std::int64_t x, int j) {
 #if ZORDER_HOST_SSE2
-  if constexpr (Simd) return first_at_most(v.adj - adjacent_pad, v.block_min, x + adjacent_pad, 3 * j) - adjacent_pad;
+  if constexpr (Simd) return first_at_most(v.part - adjacent_pad, v.block_min, x + adjacent_pad, j) - adjacent_pad;
 #endif
   for (int c = 0; c < scan_window; ++c)
-    if (v.adj[x + c] <= 3 * j) return x + c;
+    if (v.part[x + c] <= j) return x + c;
   if (j == 0) return v.m - 1;
   const int s = Bits - 3 * j;
   const std::uint64_t p = std::uint64_t(v.code[x]) >> s;
@@ -259,10 +272,10 @@ template <int Bits, bool Simd = bool(ZORDER_HOST_SSE2)>
 ZORDER_HD std::int64_t octree_run_first(const octree_cells<Bits>& v, std::int64_t x, int j) {
 #if ZORDER_HOST_SSE2
   if constexpr (Simd)
-    return last_at_most(v.adj - adjacent_pad, v.block_min, x - 1 + adjacent_pad, 3 * j) - adjacent_pad + 1;
+    return last_at_most(v.part - adjacent_pad, v.block_min, x - 1 + adjacent_pad, j) - adjacent_pad + 1;
 #endif
   for (int c = 1; c <= scan_window; ++c)
-    if (v.adj[x - c] <= 3 * j) return x - c + 1;
+    if (v.part[x - c] <= j) return x - c + 1;
   if (j == 0) return 0;
   const int s = Bits - 3 * j;
   const std::uint64_t p = std::uint64_t(v.code[x]) >> s;
@@ -280,12 +293,12 @@ ZORDER_HD std::int64_t octree_run_first(const octree_cells<Bits>& v, std::int64_
 }  // namespace detail
 
 // Step 6, cell u: the octree nodes whose first cell is u — levels
-// floor(delta(u-1, u)/3) + 1 .. max_level (all of 0..max_level for cell 0,
-// whose padding byte reads as delta -1). They are the nodes of the radix
+// part[u-1] .. max_level, where u parts from u-1 (all of 0..max_level for
+// cell 0, whose padding byte reads 0). They are the nodes of the radix
 // edges on the path down the left side of the radix tree to leaf u, whose
 // counts the paper's step 6 takes one edge at a time.
-ZORDER_HD index_t octree_cell_nodes(std::int64_t u, const std::uint8_t* adj, int max_level) {
-  return index_t(max_level - detail::floor_div3(int(adj[u - 1]) - 1));
+ZORDER_HD index_t octree_cell_nodes(std::int64_t u, const std::uint8_t* part, int max_level) {
+  return index_t(max_level + 1 - int(part[u - 1]));
 }
 
 // Step 7 for cell u: its nodes, offset[u] .. offset[u+1]-1, from its
@@ -317,7 +330,7 @@ ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& cells,
 #if ZORDER_HOST_SSE2
     if constexpr (Simd) {  // most runs start within the 16 cells before u
       const std::uint32_t before =
-          detail::at_most_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(v.adj + u - 16)), 3 * (k0 - 1));
+          detail::at_most_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(v.part + u - 16)), k0 - 1);
       if (before) s = u - 15 + (31 - __builtin_clz(before));
     }
 #endif
@@ -327,20 +340,26 @@ ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& cells,
   const detail::cell_box_writer<T, Simd> box(dom, cx, cy, cz);
   const index_t pcount = v.first[u + 1] - pfirst;
   // The nodes above the leaf (none for most cells).
+#if ZORDER_HOST_SSE2
+  // Where a node's run ends within the 16 cells from u (most nodes), its end
+  // and its children's first cells come out of the compares of the 16 bytes
+  // from u with its level and the next (the next node's first compare).
+  const __m128i near = _mm_loadu_si128(reinterpret_cast<const __m128i*>(v.part + u));
+  std::uint32_t parts_here = Simd ? detail::at_most_mask(near, k0) : 0;  // bit q: cells u+q, u+q+1 part by level k
+#endif
   for (int k = k0; k < L; ++k) {
     const std::int64_t o = o0 + (k - k0);
     std::int64_t last = -1;
     std::uint32_t kids = 0;  // bit q: a child run starts at cell u + q + 1 (short runs)
 #if ZORDER_HOST_SSE2
     if constexpr (Simd) {
-      // Where the run ends within the 16 bytes from u (most nodes), its end
-      // and its children's first cells come out of two compares.
-      const __m128i near = _mm_loadu_si128(reinterpret_cast<const __m128i*>(v.adj + u));
-      if (const std::uint32_t ends = detail::at_most_mask(near, 3 * k)) {
-        const int e = __builtin_ctz(ends);
+      const std::uint32_t parts_below = detail::at_most_mask(near, k + 1);
+      if (parts_here) {
+        const int e = __builtin_ctz(parts_here);
         last = u + e;
-        kids = detail::at_most_mask(near, 3 * k + 3) & ((1u << e) - 1);
+        kids = parts_below & ((1u << e) - 1);
       }
+      parts_here = parts_below;
     }
 #endif
     const bool short_run = last >= 0;
