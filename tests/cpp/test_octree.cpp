@@ -120,6 +120,29 @@ void check_octree(const std::vector<T>& pts, int max_level, int threads) {
 
 }  // namespace
 
+namespace {
+
+// Every node array of two octrees, element for element (the cell boxes bit
+// for bit).
+template <class T>
+void expect_same_nodes(const octree<T>& a, const octree<T>& b) {
+  ASSERT_EQ(a.num_nodes, b.num_nodes);
+  auto same = [](const auto& x, const auto& y) {
+    return x.size() == y.size() && std::equal(x.begin(), x.end(), y.begin());
+  };
+  EXPECT_TRUE(same(a.children, b.children));
+  EXPECT_TRUE(same(a.parent, b.parent));
+  EXPECT_TRUE(same(a.code, b.code));
+  EXPECT_TRUE(same(a.level, b.level));
+  EXPECT_TRUE(same(a.first, b.first));
+  EXPECT_TRUE(same(a.count, b.count));
+  EXPECT_TRUE(same(a.is_leaf, b.is_leaf));
+  EXPECT_EQ(0, std::memcmp(a.lower.data(), b.lower.data(), sizeof(T) * 3 * std::size_t(a.num_nodes)));
+  EXPECT_EQ(0, std::memcmp(a.upper.data(), b.upper.data(), sizeof(T) * 3 * std::size_t(a.num_nodes)));
+}
+
+}  // namespace
+
 class OctreeOracle : public ::testing::TestWithParam<std::tuple<ref::dist, std::int64_t>> {};
 
 TEST_P(OctreeOracle, NodeSetLinksBoxesRangesForEveryMaxLevel) {
@@ -145,10 +168,10 @@ INSTANTIATE_TEST_SUITE_P(Inputs, OctreeOracle,
                                             ::testing::Values<std::int64_t>(1, 2, 3, 100, 4097)));
 
 TEST(Octree, IdenticalForEveryThreadCount) {
-  // The bottom-up radix pass shares counters between threads only along flagged
-  // paths, and the emit pass writes parents across blocks: every array must
-  // come out the same for any thread count, at full depth and with many
-  // points per cell (max_level 6), with 30- and 63-bit codes.
+  // Every array must come out the same for any thread count (the passes
+  // split the cells between threads; a node's links reach across the
+  // split), at full depth and with many points per cell (max_level 6), with
+  // 30- and 63-bit codes.
   const auto p = ref::make_points<float>(ref::dist::clustered, 100000, 8);
   const point_source<float> src{p.data(), 100000};
   for (int bits : {30, 63})
@@ -159,20 +182,10 @@ TEST(Octree, IdenticalForEveryThreadCount) {
       const auto a = build_octree(cpu{1}, src, o);
       for (int threads : {2, 3, 4}) {
         const auto b = build_octree(cpu{threads}, src, o);
-        ASSERT_EQ(a.num_nodes, b.num_nodes);
-        auto same = [](const auto& x, const auto& y) {
-          return x.size() == y.size() && std::equal(x.begin(), x.end(), y.begin());
-        };
-        EXPECT_TRUE(same(a.children, b.children)) << bits << " " << max_level << " " << threads;
-        EXPECT_TRUE(same(a.parent, b.parent));
-        EXPECT_TRUE(same(a.code, b.code));
-        EXPECT_TRUE(same(a.level, b.level));
-        EXPECT_TRUE(same(a.first, b.first));
-        EXPECT_TRUE(same(a.count, b.count));
-        EXPECT_TRUE(same(a.is_leaf, b.is_leaf));
-        EXPECT_TRUE(same(a.point_leaf, b.point_leaf));
-        EXPECT_TRUE(same(a.lower, b.lower));
-        EXPECT_TRUE(same(a.upper, b.upper));
+        SCOPED_TRACE(std::to_string(bits) + " bits, max_level " + std::to_string(max_level) + ", " +
+                     std::to_string(threads) + " threads");
+        expect_same_nodes(a, b);
+        EXPECT_TRUE(std::equal(a.point_leaf.begin(), a.point_leaf.end(), b.point_leaf.begin()));
       }
     }
 }
@@ -235,18 +248,7 @@ void check_scalar_form(const std::vector<T>& pts, int max_level) {
   const octree_out<T> out{s.level.data(), s.code.data(), s.parent.data(), s.children.data(), s.first.data(),
                           s.count.data(), s.lower.data(), s.upper.data(), s.is_leaf.data()};
   for (std::int64_t u = 0; u < m; ++u) emit_octree_cell<Bits, T, false>(u, cells, o.domain, L, out);
-  auto same = [](const auto& x, const auto& y) {
-    return x.size() == y.size() && std::equal(x.begin(), x.end(), y.begin());
-  };
-  EXPECT_TRUE(same(s.level, o.level));
-  EXPECT_TRUE(same(s.code, o.code));
-  EXPECT_TRUE(same(s.parent, o.parent));
-  EXPECT_TRUE(same(s.children, o.children));
-  EXPECT_TRUE(same(s.first, o.first));
-  EXPECT_TRUE(same(s.count, o.count));
-  EXPECT_TRUE(same(s.is_leaf, o.is_leaf));
-  EXPECT_EQ(0, std::memcmp(s.lower.data(), o.lower.data(), sizeof(T) * 3 * std::size_t(M)));
-  EXPECT_EQ(0, std::memcmp(s.upper.data(), o.upper.data(), sizeof(T) * 3 * std::size_t(M)));
+  expect_same_nodes(s, o);
 }
 
 }  // namespace

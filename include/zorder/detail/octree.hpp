@@ -27,8 +27,8 @@
 // whole: its point range from its run of cells, its children from the runs
 // of the next level inside it, its parent from where its own level's run
 // begins. Measured on the dragon (871K triangle centroids, 30-bit codes, one
-// thread, AMD EPYC): radix 8.1 -> 1.7 ms and conv 30.5 -> ~24 ms against
-// the materialised bottom-up radix tree with per-edge chains it replaces,
+// thread, AMD EPYC): radix 8.3 -> 1.8 ms and conv 31.0 -> 24.2 ms against
+// the materialised bottom-up radix tree with per-edge chains it replaced,
 // and faster than the Zhou et al. baseline (docs/benchmarks.md).
 #pragma once
 
@@ -160,11 +160,6 @@ struct octree_out {
 
 namespace detail {
 
-// The cells of the level-j node holding cell x form a run [run_first,
-// run_last], up to where the parting level first drops to <= j on either
-// side. With SSE2 through the block minima for runs of any
-// length; without it (the GPU) by scan_window bytes, then a binary search
-// on the codes' 3j-bit prefixes. Both stop at the zero padding.
 // 2^-k, exactly, for 0 <= k <= 63 (a normal number in float and double).
 template <class T>
 ZORDER_HD T exp2_neg(int k) {
@@ -248,6 +243,12 @@ struct cell_box_writer<T, true> : cell_box_lanes<T> {
 };
 #endif
 
+// The cells of the level-j node holding cell x form a run [run_first,
+// run_last], up to where the parting level first drops to <= j on either
+// side. With SSE2 through the block minima, for runs of any length; without
+// it (the GPU; Simd = false on the CPU in the tests) by scan_window bytes,
+// then a binary search on the codes' 3j-bit prefixes. Both stop at the zero
+// padding.
 template <int Bits, bool Simd = bool(ZORDER_HOST_SSE2)>
 ZORDER_HD std::int64_t octree_run_last(const octree_cells<Bits>& v, std::int64_t x, int j) {
 #if ZORDER_HOST_SSE2
