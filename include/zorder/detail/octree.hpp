@@ -8,16 +8,17 @@
 //   (1) Morton codes, (2) sort                      -- shared with the BVH
 //   (3) flag duplicates: adjacent equal codes        -- flag_unique()
 //   (4) compact them with a prefix sum               -- compact_unique()
-//   (5) radix tree over the unique codes             -- adjacent_prefix_byte()
+//   (5) radix tree over the unique codes, implicit   -- octree_part_byte()
 //   (6) octree nodes per cell; prefix sum            -- octree_cell_nodes()
 //   (7) write and link the nodes of each cell,       -- emit_octree_cell(),
 //       and each point's leaf                           octree_point_leaf()
 // Each is an element function over one index, called by a data-parallel pass.
 //
 // The radix tree is not stored: its internal node with split u-1 has prefix
-// length delta(u-1, u), one byte per pair of adjacent cells, and everything
-// the octree needs of it is a range search over those bytes (Figure 4's, as
-// the BVH's CPU builder answers it: build_radix_node_scan). Step 6 sums the
+// length delta(u-1, u), kept as one byte per pair of adjacent cells (the
+// level at which they part, floor(delta/3) + 1), and everything the octree
+// needs of it is a range search over those bytes (Figure 4's, as the BVH's
+// CPU builder answers it: build_radix_node_scan). Step 6 sums the
 // paper's per-edge counts along each path down the left side of the tree:
 // the edges above leaf u whose child ranges start at u hold exactly the
 // octree nodes whose first cell is u — levels floor(delta(u-1, u)/3) + 1 ..
@@ -28,15 +29,15 @@
 // of the next level inside it, its parent from where its own level's run
 // begins. Measured on the dragon (871K triangle centroids, 30-bit codes, one
 // thread, AMD EPYC): radix 8.3 -> 1.8 ms and conv 31.0 -> 24.2 ms against
-// the materialised bottom-up radix tree with per-edge chains it replaced,
-// and faster than the Zhou et al. baseline (docs/benchmarks.md).
+// the materialised bottom-up radix tree with per-edge chains it replaced;
+// level with the Zhou et al. baseline there, faster on the other meshes
+// (docs/benchmarks.md).
 #pragma once
 
 #include <cstdint>
 #include <cstring>
 
 #include "zorder/config.hpp"
-#include "zorder/detail/boxes.hpp"  // atomic_visit
 #include "zorder/detail/morton.hpp"
 #include "zorder/detail/radix_tree.hpp"
 #include "zorder/types.hpp"
