@@ -423,6 +423,24 @@ struct scans_radix_tree<Exec, std::void_t<decltype(exec::traits<Exec>::scan_radi
 // padding), or nullptr on other backends, whose storage stays empty.
 // With `block_minima` (the scanning radix tree's long ranges) also the
 // minimum of each scan_block bytes (adjacent_block_min): block_min().
+// The block minima of a padded byte array of na bytes (adjacent_block_min),
+// on the backends whose scans read them; empty elsewhere.
+template <class Exec>
+typename exec::traits<Exec>::memory::template array<std::uint8_t> block_minima_of(const Exec& exec,
+                                                                                  const std::uint8_t* base,
+                                                                                  std::int64_t na) {
+  auto minima = exec::make_array<std::uint8_t>(exec, 0);
+  if constexpr (scans_radix_tree<Exec>::value) {
+    const std::int64_t nm = block_min_bytes(na);
+    minima = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(nm));
+    std::uint8_t* bm = minima.data();
+    exec::for_each(exec, nm, [=](std::int64_t q) { adjacent_block_min(q, base, na, bm); });
+  }
+  (void)base;
+  (void)na;
+  return minima;
+}
+
 template <class Array>
 struct adjacent_bytes {
   Array storage, minima;
@@ -439,12 +457,7 @@ adjacent_bytes<typename exec::traits<Exec>::memory::template array<std::uint8_t>
     std::uint8_t* base = adj.data();
     exec::for_each(
         exec, na, ZORDER_LAMBDA(std::int64_t q) { adjacent_prefix_byte<Bits>(q, k, n, base); }, exec::bit_scan);
-    if (block_minima) {
-      const std::int64_t nm = block_min_bytes(na);
-      minima = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(nm));
-      std::uint8_t* bm = minima.data();
-      exec::for_each(exec, nm, [=](std::int64_t q) { adjacent_block_min(q, base, na, bm); });
-    }
+    if (block_minima) minima = block_minima_of(exec, base, na);
   }
   (void)block_minima;
   return {std::move(adj), std::move(minima)};

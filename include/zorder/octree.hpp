@@ -115,17 +115,13 @@ void build_octree_bits(const Exec& exec, const Source& prims, Tree& t, Clock& cl
   // CPU's scans use), and (6) the octree nodes each cell starts, allocated by
   // one prefix sum.
   const std::int64_t na = m - 1 + 2 * adjacent_pad;
-  auto part_buf = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(na));
-  auto minima = exec::make_array<std::uint8_t>(exec, 0);
-  std::uint8_t* part_base = part_buf.data();
+  using bytes_t = typename exec::traits<Exec>::memory::template array<std::uint8_t>;
+  adjacent_bytes<bytes_t> parts{exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(na)), {}};
+  std::uint8_t* part_base = parts.storage.data();
   exec::for_each(
       exec, na, ZORDER_LAMBDA(std::int64_t q) { octree_part_byte<Bits>(q, cc, m, part_base); }, exec::bit_scan);
-  if constexpr (scans_radix_tree<Exec>::value) {
-    minima = exec::make_array<std::uint8_t>(exec, static_cast<std::size_t>(block_min_bytes(na)));
-    std::uint8_t* bm = minima.data();
-    exec::for_each(exec, block_min_bytes(na), [=](std::int64_t q) { adjacent_block_min(q, part_base, na, bm); });
-  }
-  const std::uint8_t* part = part_base + adjacent_pad;
+  parts.minima = block_minima_of(exec, part_base, na);
+  const std::uint8_t* part = parts.bytes();
   auto nodes = exec::make_array<index_t>(exec, static_cast<std::size_t>(m));
   auto off = exec::make_array<std::int64_t>(exec, static_cast<std::size_t>(m + 1));
   index_t* nc = nodes.data();
@@ -145,7 +141,7 @@ void build_octree_bits(const Exec& exec, const Source& prims, Tree& t, Clock& cl
   index_t* pl = t.point_leaf.data();
   const index_t* ord = t.order.data();
   const morton_domain<T> dom = t.domain;
-  const octree_cells<Bits> cells{m, cc, cf, part, minima.size() ? minima.data() + block_min_pad : nullptr, of};
+  const octree_cells<Bits> cells{m, cc, cf, part, parts.block_min(), of};
   const octree_out<T> out{t.level.data(), t.code.data(), t.parent.data(), t.children.data(), t.first.data(),
                           t.count.data(),  t.lower.data(), t.upper.data(), t.is_leaf.data()};
   exec::for_each(exec, m, ZORDER_LAMBDA(std::int64_t u) { emit_octree_cell<Bits, T>(u, cells, dom, L, out); },

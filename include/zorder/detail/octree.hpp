@@ -91,6 +91,20 @@ namespace detail {
 // the root edge also counts level 0).
 ZORDER_HD int floor_div3(int x) { return (x + 3) / 3 - 1; }
 
+// 2^-k, exactly, for 0 <= k <= 63 (a normal number in float and double).
+template <class T>
+ZORDER_HD T exp2_neg(int k) {
+  T r;
+  if constexpr (sizeof(T) == 4) {
+    const std::uint32_t b = std::uint32_t(127 - k) << 23;
+    std::memcpy(&r, &b, 4);
+  } else {
+    const std::uint64_t b = std::uint64_t(1023 - k) << 52;
+    std::memcpy(&r, &b, 8);
+  }
+  return r;
+}
+
 // The box of cell (cx, cy, cz) at a level, given inv = 1 / 2^level:
 // lo + side * (cell / 2^level) on each axis. The fraction is exact (a power of
 // two scaling; multiplying by the exact inverse gives the quotient's very
@@ -109,12 +123,11 @@ ZORDER_HD void cell_box(T cx, T cy, T cz, T inv, const morton_domain<T>& dom, T*
 }  // namespace detail
 
 // Element function: the cell box of the octree node with Morton prefix
-// `prefix` at `level` (detail::cell_box).
+// `prefix` at `level` (detail::cell_box, with the exact 2^-level).
 template <class T>
 ZORDER_HD void octree_cell_box(std::uint64_t prefix, int level, const morton_domain<T>& dom, T* l, T* u) {
-  const T inv = T(1) / T(std::uint64_t(1) << level);
   detail::cell_box(T(detail::compact_bits(prefix >> 2)), T(detail::compact_bits(prefix >> 1)),
-                   T(detail::compact_bits(prefix)), inv, dom, l, u);
+                   T(detail::compact_bits(prefix)), detail::exp2_neg<T>(level), dom, l, u);
 }
 
 // Step 5, byte k of the padded array (adjacent_pad zero bytes each side) of
@@ -161,25 +174,8 @@ struct octree_out {
 
 namespace detail {
 
-// 2^-k, exactly, for 0 <= k <= 63 (a normal number in float and double).
-template <class T>
-ZORDER_HD T exp2_neg(int k) {
-  T r;
-  if constexpr (sizeof(T) == 4) {
-    const std::uint32_t b = std::uint32_t(127 - k) << 23;
-    std::memcpy(&r, &b, 4);
-  } else {
-    const std::uint64_t b = std::uint64_t(1023 - k) << 52;
-    std::memcpy(&r, &b, 8);
-  }
-  return r;
-}
 
 #if ZORDER_HOST_SSE2
-// Bit q set where byte q of `bytes` is <= t.
-inline std::uint32_t at_most_mask(__m128i bytes, int t) {
-  return ~std::uint32_t(_mm_movemask_epi8(_mm_cmpgt_epi8(bytes, _mm_set1_epi8(char(t))))) & 0xffffu;
-}
 // cell_box for the cells holding one max_level cell (x, y, z), at the level
 // `up` levels above it: three lanes at once, each lane the scalar
 // formula's very operations (so the same bits).
@@ -250,6 +246,24 @@ struct cell_box_writer<T, true> : cell_box_lanes<T> {
 // it (the GPU; Simd = false on the CPU in the tests) by scan_window bytes,
 // then a binary search on the codes' 3j-bit prefixes. Both stop at the zero
 // padding.
+// The binary search both run ends fall back to: between cell `in`, which
+// shares cell x's 3j-bit prefix, and cell `out` (either side of it; m or -1
+// for past the ends), which does not, the last cell from `in` towards `out`
+// that still shares it.
+template <int Bits>
+ZORDER_HD std::int64_t octree_run_edge(const octree_cells<Bits>& v, std::int64_t x, int j, std::int64_t in,
+                                       std::int64_t out) {
+  const int s = Bits - 3 * j;
+  const std::uint64_t p = std::uint64_t(v.code[x]) >> s;
+  while (out - in > 1 || in - out > 1) {
+    const std::int64_t mid = in + (out - in) / 2;
+    if ((std::uint64_t(v.code[mid]) >> s) == p)
+      in = mid;
+    else
+      out = mid;
+  }
+  return in;
+}
 template <int Bits, bool Simd = bool(ZORDER_HOST_SSE2)>
 ZORDER_HD std::int64_t octree_run_last(const octree_cells<Bits>& v, std::int64_t x, int j) {
 #if ZORDER_HOST_SSE2
@@ -258,17 +272,7 @@ ZORDER_HD std::int64_t octree_run_last(const octree_cells<Bits>& v, std::int64_t
   for (int c = 0; c < scan_window; ++c)
     if (v.part[x + c] <= j) return x + c;
   if (j == 0) return v.m - 1;
-  const int s = Bits - 3 * j;
-  const std::uint64_t p = std::uint64_t(v.code[x]) >> s;
-  std::int64_t in = x + scan_window, out = v.m;  // cell `in` shares the prefix, `out` (or m) does not
-  while (out - in > 1) {
-    const std::int64_t mid = in + (out - in) / 2;
-    if ((std::uint64_t(v.code[mid]) >> s) == p)
-      in = mid;
-    else
-      out = mid;
-  }
-  return in;
+  return octree_run_edge(v, x, j, x + scan_window, v.m);
 }
 template <int Bits, bool Simd = bool(ZORDER_HOST_SSE2)>
 ZORDER_HD std::int64_t octree_run_first(const octree_cells<Bits>& v, std::int64_t x, int j) {
@@ -279,17 +283,7 @@ ZORDER_HD std::int64_t octree_run_first(const octree_cells<Bits>& v, std::int64_
   for (int c = 1; c <= scan_window; ++c)
     if (v.part[x - c] <= j) return x - c + 1;
   if (j == 0) return 0;
-  const int s = Bits - 3 * j;
-  const std::uint64_t p = std::uint64_t(v.code[x]) >> s;
-  std::int64_t out = -1, in = x - scan_window;  // cell `in` shares the prefix, `out` (or none) does not
-  while (in - out > 1) {
-    const std::int64_t mid = out + (in - out) / 2;
-    if ((std::uint64_t(v.code[mid]) >> s) == p)
-      in = mid;
-    else
-      out = mid;
-  }
-  return in;
+  return octree_run_edge(v, x, j, x - scan_window, -1);
 }
 
 }  // namespace detail
@@ -312,12 +306,8 @@ ZORDER_HD index_t octree_cell_nodes(std::int64_t u, const std::uint8_t* part, in
 // exclusive scan `offset` of octree_cell_nodes this is the octree's preorder:
 // every subtree is a contiguous block of nodes after its root.
 template <int Bits, class T, bool Simd = bool(ZORDER_HOST_SSE2)>
-ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& cells, const morton_domain<T>& dom,
-                                int max_level, const octree_out<T>& arrays) {
-  // Local copies: the byte stores (level, is_leaf) may alias anything, so
-  // through the references every pointer would be reloaded after each.
-  const octree_cells<Bits> v = cells;
-  const octree_out<T> out = arrays;
+ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& v, const morton_domain<T>& dom,
+                                int max_level, const octree_out<T>& out) {
   const int L = max_level;
   const std::int64_t o0 = v.offset[u];
   const int k0 = L + 1 - int(v.offset[u + 1] - o0);
@@ -332,7 +322,7 @@ ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& cells,
 #if ZORDER_HOST_SSE2
     if constexpr (Simd) {  // most runs start within the 16 cells before u
       const std::uint32_t before =
-          detail::at_most_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(v.part + u - 16)), k0 - 1);
+          detail::at_most_mask(v.part + u - 16, _mm_set1_epi8(char(k0 - 1)));
       if (before) s = u - 15 + (31 - __builtin_clz(before));
     }
 #endif
@@ -347,7 +337,7 @@ ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& cells,
   // and its children's first cells come out of the compares of the 16 bytes
   // from u with its level and the next (the next node's first compare).
   const __m128i near = _mm_loadu_si128(reinterpret_cast<const __m128i*>(v.part + u));
-  std::uint32_t parts_here = Simd ? detail::at_most_mask(near, k0) : 0;  // bit q: cells u+q, u+q+1 part by level k
+  std::uint32_t parts_here = Simd ? detail::at_most_mask(near, _mm_set1_epi8(char(k0))) : 0;  // bit q: cells u+q, u+q+1 part by level k
 #endif
   for (int k = k0; k < L; ++k) {
     const std::int64_t o = o0 + (k - k0);
@@ -355,7 +345,7 @@ ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& cells,
     std::uint32_t kids = 0;  // bit q: a child run starts at cell u + q + 1 (short runs)
 #if ZORDER_HOST_SSE2
     if constexpr (Simd) {
-      const std::uint32_t parts_below = detail::at_most_mask(near, k + 1);
+      const std::uint32_t parts_below = detail::at_most_mask(near, _mm_set1_epi8(char(k + 1)));
       if (parts_here) {
         const int e = __builtin_ctz(parts_here);
         last = u + e;

@@ -260,10 +260,12 @@ inline void adjacent_block_min(std::int64_t q, const std::uint8_t* base, std::in
 // The SSE2 scans (16 bytes per compare; bytes hold 0..96, delta + 1 <= 63 +
 // 32 + 1, so signed compares are exact), for a range of any length: they stop
 // at the zero padding at the latest (every threshold is >= 0).
-// Bit k set where p[k] <= t, for the 16 bytes from p (tt: t in every byte).
+// Bit k set where byte k <= t, for 16 bytes (loaded from p; tt: t in every byte).
+inline unsigned at_most_mask(__m128i bytes, __m128i tt) {
+  return ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(bytes, tt))) & 0xffffu;
+}
 inline unsigned at_most_mask(const std::uint8_t* p, __m128i tt) {
-  return ~unsigned(_mm_movemask_epi8(_mm_cmpgt_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p)), tt))) &
-         0xffffu;
+  return at_most_mask(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p)), tt);
 }
 // The first y >= x with base[y] <= t, through the block minima bm for the
 // whole blocks on the way: at most a block's bytes, then the blocks' bytes,
