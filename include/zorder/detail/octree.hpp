@@ -122,14 +122,6 @@ ZORDER_HD void cell_box(T cx, T cy, T cz, T inv, const morton_domain<T>& dom, T*
 
 }  // namespace detail
 
-// Element function: the cell box of the octree node with Morton prefix
-// `prefix` at `level` (detail::cell_box, with the exact 2^-level).
-template <class T>
-ZORDER_HD void octree_cell_box(std::uint64_t prefix, int level, const morton_domain<T>& dom, T* l, T* u) {
-  detail::cell_box(T(detail::compact_bits(prefix >> 2)), T(detail::compact_bits(prefix >> 1)),
-                   T(detail::compact_bits(prefix)), detail::exp2_neg<T>(level), dom, l, u);
-}
-
 // Step 5, byte k of the padded array (adjacent_pad zero bytes each side) of
 // the m unique cells: for u = k - adjacent_pad in [0, m-1), the level at
 // which cells u and u+1 part, floor(delta(u, u+1) / 3) + 1 in 1..max_level
@@ -176,6 +168,36 @@ namespace detail {
 
 
 #if ZORDER_HOST_SSE2
+// The coordinates (x, y, z, 0) of a cell from its Morton code (prefix):
+// compact_bits of cell >> 2, >> 1 and >> 0, all three in the lanes of one
+// register. The three scalar calls were a fifth of the instructions of the
+// octree's emit pass; in lanes the dragon's emit (30-bit, one thread) went
+// from 22.5 to 20.7-21.0 ms. Codes of up to 30 bits take 32-bit lanes,
+// longer ones two registers of 64-bit lanes.
+template <int Bits>
+inline __m128i cell_coordinate_lanes(std::uint64_t cell) {
+  if constexpr (Bits <= 30) {
+    const std::uint32_t c = std::uint32_t(cell);
+    __m128i v = _mm_and_si128(_mm_setr_epi32(int(c >> 2), int(c >> 1), int(c), 0), _mm_set1_epi32(0x09249249));
+    v = _mm_and_si128(_mm_xor_si128(v, _mm_srli_epi32(v, 2)), _mm_set1_epi32(0x030c30c3));
+    v = _mm_and_si128(_mm_xor_si128(v, _mm_srli_epi32(v, 4)), _mm_set1_epi32(0x0300f00f));
+    v = _mm_and_si128(_mm_xor_si128(v, _mm_srli_epi32(v, 8)), _mm_set1_epi32(0x030000ff));
+    return _mm_and_si128(_mm_xor_si128(v, _mm_srli_epi32(v, 16)), _mm_set1_epi32(0x000003ff));
+  } else {
+    const auto compact = [](__m128i v) {
+      v = _mm_and_si128(v, _mm_set1_epi64x(0x1249249249249249ll));
+      v = _mm_and_si128(_mm_xor_si128(v, _mm_srli_epi64(v, 2)), _mm_set1_epi64x(0x10c30c30c30c30c3ll));
+      v = _mm_and_si128(_mm_xor_si128(v, _mm_srli_epi64(v, 4)), _mm_set1_epi64x(0x100f00f00f00f00fll));
+      v = _mm_and_si128(_mm_xor_si128(v, _mm_srli_epi64(v, 8)), _mm_set1_epi64x(0x001f0000ff0000ffll));
+      v = _mm_and_si128(_mm_xor_si128(v, _mm_srli_epi64(v, 16)), _mm_set1_epi64x(0x001f00000000ffffll));
+      return _mm_and_si128(_mm_xor_si128(v, _mm_srli_epi64(v, 32)), _mm_set1_epi64x(0x00000000001fffffll));
+    };
+    const __m128i xy = compact(_mm_set_epi64x(std::int64_t(cell >> 1), std::int64_t(cell >> 2)));
+    const __m128i z = compact(_mm_set_epi64x(0, std::int64_t(cell)));
+    return _mm_unpacklo_epi64(_mm_shuffle_epi32(xy, _MM_SHUFFLE(3, 3, 2, 0)), z);  // (x, y, z, 0)
+  }
+}
+
 // cell_box for the cells holding one max_level cell (x, y, z), at the level
 // `up` levels above it: three lanes at once, each lane the scalar
 // formula's very operations (so the same bits).
@@ -184,11 +206,9 @@ struct cell_box_lanes;
 template <>
 struct cell_box_lanes<float> {
   __m128 lo, side;
-  __m128i cell;
-  cell_box_lanes(const morton_domain<float>& d, std::uint32_t x, std::uint32_t y, std::uint32_t z)
-      : lo(_mm_setr_ps(d.lo.x, d.lo.y, d.lo.z, 0.f)),
-        side(_mm_set1_ps(d.side)),
-        cell(_mm_setr_epi32(int(x), int(y), int(z), 0)) {}
+  __m128i cell;  // (x, y, z, 0): cell_coordinate_lanes
+  cell_box_lanes(const morton_domain<float>& d, __m128i xyz)
+      : lo(_mm_setr_ps(d.lo.x, d.lo.y, d.lo.z, 0.f)), side(_mm_set1_ps(d.side)), cell(xyz) {}
   void write(int up, float inv, float* l, float* u) const {
     const __m128 c = _mm_cvtepi32_ps(_mm_srl_epi32(cell, _mm_cvtsi32_si128(up))), s = _mm_set1_ps(inv);
     const __m128 a = _mm_add_ps(lo, _mm_mul_ps(side, _mm_mul_ps(c, s)));
@@ -203,11 +223,8 @@ template <>
 struct cell_box_lanes<double> {
   __m128d lo_xy, lo_z, side;
   __m128i cell;
-  cell_box_lanes(const morton_domain<double>& d, std::uint32_t x, std::uint32_t y, std::uint32_t z)
-      : lo_xy(_mm_setr_pd(d.lo.x, d.lo.y)),
-        lo_z(_mm_set_sd(d.lo.z)),
-        side(_mm_set1_pd(d.side)),
-        cell(_mm_setr_epi32(int(x), int(y), int(z), 0)) {}
+  cell_box_lanes(const morton_domain<double>& d, __m128i xyz)
+      : lo_xy(_mm_setr_pd(d.lo.x, d.lo.y)), lo_z(_mm_set_sd(d.lo.z)), side(_mm_set1_pd(d.side)), cell(xyz) {}
   void write(int up, double inv, double* l, double* u) const {
     const __m128i c = _mm_srl_epi32(cell, _mm_cvtsi32_si128(up));
     const __m128d xy = _mm_cvtepi32_pd(c), z = _mm_cvtepi32_pd(_mm_srli_si128(c, 8)), s = _mm_set1_pd(inv),
@@ -220,23 +237,28 @@ struct cell_box_lanes<double> {
 };
 #endif
 
-// The cell boxes of one max_level cell's nodes: box.write(up, 2^-level, l, u)
-// for the node `up` levels above the cell. Simd: cell_box_lanes, else
-// cell_box itself; the same bits either way.
-template <class T, bool Simd>
+// The cell boxes of one max_level cell's nodes, from the cell's code (its
+// 3*max_level bits): box.write(up, 2^-level, l, u) for the node `up` levels
+// above the cell. Simd: cell_box_lanes, else cell_box itself; the same bits
+// either way.
+template <class T, int Bits, bool Simd>
 struct cell_box_writer {
   morton_domain<T> dom;
   std::uint32_t x, y, z;
-  ZORDER_HD cell_box_writer(const morton_domain<T>& d, std::uint32_t cx, std::uint32_t cy, std::uint32_t cz)
-      : dom(d), x(cx), y(cy), z(cz) {}
+  ZORDER_HD cell_box_writer(const morton_domain<T>& d, std::uint64_t cell)
+      : dom(d),
+        x(std::uint32_t(compact_bits(cell >> 2))),
+        y(std::uint32_t(compact_bits(cell >> 1))),
+        z(std::uint32_t(compact_bits(cell))) {}
   ZORDER_HD void write(int up, T inv, T* l, T* u) const {
     cell_box(T(std::int32_t(x >> up)), T(std::int32_t(y >> up)), T(std::int32_t(z >> up)), inv, dom, l, u);
   }
 };
 #if ZORDER_HOST_SSE2
-template <class T>
-struct cell_box_writer<T, true> : cell_box_lanes<T> {
-  using cell_box_lanes<T>::cell_box_lanes;
+template <class T, int Bits>
+struct cell_box_writer<T, Bits, true> : cell_box_lanes<T> {
+  cell_box_writer(const morton_domain<T>& d, std::uint64_t cell)
+      : cell_box_lanes<T>(d, cell_coordinate_lanes<Bits>(cell)) {}
 };
 #endif
 
@@ -288,6 +310,19 @@ ZORDER_HD std::int64_t octree_run_first(const octree_cells<Bits>& v, std::int64_
 
 }  // namespace detail
 
+// Element function: the cell box of the octree node with Morton prefix
+// `prefix` at `level` (detail::cell_box, with the exact 2^-level; on the
+// host the coordinates in SIMD lanes, as emit_octree_cell takes them: the
+// same bits).
+template <class T>
+ZORDER_HD void octree_cell_box(std::uint64_t prefix, int level, const morton_domain<T>& dom, T* l, T* u) {
+  constexpr bool simd = bool(ZORDER_HOST_SSE2);
+  if (level <= 10)
+    detail::cell_box_writer<T, 30, simd>(dom, prefix).write(0, detail::exp2_neg<T>(level), l, u);
+  else
+    detail::cell_box_writer<T, 63, simd>(dom, prefix).write(0, detail::exp2_neg<T>(level), l, u);
+}
+
 // Step 6, cell u: the octree nodes whose first cell is u — levels
 // part[u-1] .. max_level, where u parts from u-1 (all of 0..max_level for
 // cell 0, whose padding byte reads 0). They are the nodes of the radix
@@ -313,8 +348,6 @@ ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& v, con
   const int k0 = L + 1 - int(v.offset[u + 1] - o0);
   const std::uint64_t key = v.code[u];
   const std::uint64_t cell = key >> (Bits - 3 * L);
-  const std::uint32_t cx = std::uint32_t(detail::compact_bits(cell >> 2)),
-                      cy = std::uint32_t(detail::compact_bits(cell >> 1)), cz = std::uint32_t(detail::compact_bits(cell));
   const index_t pfirst = v.first[u];
   index_t parent = -1;
   if (u > 0) {
@@ -329,7 +362,7 @@ ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& v, con
     if (s < 0) s = detail::octree_run_first<Bits, Simd>(v, u, k0 - 1);
     parent = index_t(v.offset[s + 1] - 1 - (L - (k0 - 1)));  // counted back from s's leaf
   }
-  const detail::cell_box_writer<T, Simd> box(dom, cx, cy, cz);
+  const detail::cell_box_writer<T, Bits, Simd> box(dom, cell);
   const index_t pcount = v.first[u + 1] - pfirst;
   // The nodes above the leaf (none for most cells).
 #if ZORDER_HOST_SSE2
