@@ -111,7 +111,8 @@ zorder::octree<T> octree(DedupRunner& dedup_run, Runner& run, const zorder::mort
   const zorder::octree_cells<Bits> cells{m, cc, cf, part, mb + zorder::block_min_pad, of};
   const zorder::octree_out<T> out{t.level.data(), t.code.data(), t.parent.data(), t.children.data(), t.first.data(),
                                   t.count.data(),  t.lower.data(), t.upper.data(), t.is_leaf.data()};
-  run.kernel(m, [=](std::int64_t u) { zorder::emit_octree_cell<Bits, T>(u, cells, dom, L, out); });
+  run.blocks(m, zorder::octree_emit_block_size(m, run.threads()),
+             [=](std::int64_t b, std::int64_t e) { zorder::emit_octree_block<Bits, T>(b, e, cells, dom, L, out); });
   index_t* pl = t.point_leaf.data();
   run.kernel(n, [=](std::int64_t i) { zorder::octree_point_leaf(i, fl, ps, ord, of, pl); });
   return t;

@@ -42,6 +42,12 @@ struct real_runner {
   void kernel(std::int64_t n, F f) const {
     zorder::exec::for_each(exec, n, f, zorder::exec::bit_scan);
   }
+  // f(b, e) for the consecutive blocks of `block` indices of [0, n).
+  template <class F>
+  void blocks(std::int64_t n, std::int64_t block, F f) const {
+    zorder::exec::for_each_block(exec, n, block, f, zorder::exec::bit_scan);
+  }
+  int threads() const { return zorder::exec::thread_count(exec); }
   template <class In, class Out>
   Out scan(const In* in, Out* out, std::int64_t n) const {
     return zorder::exec::exclusive_scan(exec, in, out, n);
@@ -67,6 +73,18 @@ class simulated_cores {
       zorder::exec::detail::run_range(b, e, f, zorder::exec::bit_scan);
     });
   }
+
+  // f(b, e) for consecutive blocks of at most `block` indices, each group's
+  // range of [0, n) cut into blocks (as the threads of for_each_block cut
+  // theirs).
+  template <class F>
+  void blocks(std::int64_t n, std::int64_t block, F f) {
+    ranges(n, [&](int, std::int64_t b, std::int64_t e) {
+      for (std::int64_t x = b; x < e; x += block)
+        zorder::exec::detail::run_block(x, std::min(e, x + block), f, zorder::exec::bit_scan);
+    });
+  }
+  int threads() const { return groups_; }
 
   // body(g, b, e) once per non-empty group g = [b, e); its time into slot g.
   template <class Body>

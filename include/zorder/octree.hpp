@@ -9,7 +9,9 @@
 // octree's counts, ranges and links are range searches over those bytes,
 // and the counts are taken per cell (the paper's per-edge counts summed
 // along each path down the tree's left side), so one task writes all the
-// nodes a cell starts, each whole, once.
+// nodes a cell starts, each whole, once. On the CPU one task takes a block
+// of up to 4096 consecutive cells and carries each level's current node from cell
+// to cell instead of searching for it (emit_octree_block, the same arrays).
 //
 // The node set is exactly every cell at levels 0..max_level that holds at
 // least one point. The nodes are in preorder: node 0 is the root, and every
@@ -20,6 +22,7 @@
 #include <cstdint>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
 
 #include "zorder/buffer.hpp"
 #include "zorder/bvh.hpp"
@@ -135,7 +138,8 @@ void build_octree_bits(const Exec& exec, const Source& prims, Tree& t, Clock& cl
                                 " nodes, more than int32 node numbers allow; lower max_level");
   exec::traits<Exec>::check_memory(exec, octree_node_bytes(n, M, sizeof(T)), "points", "the nodes of an octree", n);
 
-  // (7) write every node whole, linked, cell by cell, and each point's leaf.
+  // (7) write every node whole, linked, cell by cell (on the CPU block by
+  // block, each block's cells in order), and each point's leaf.
   t.allocate_nodes(exec, M);
   t.point_leaf = exec::make_array<index_t>(exec, static_cast<std::size_t>(n));
   index_t* pl = t.point_leaf.data();
@@ -144,8 +148,13 @@ void build_octree_bits(const Exec& exec, const Source& prims, Tree& t, Clock& cl
   const octree_cells<Bits> cells{m, cc, cf, part, parts.block_min(), of};
   const octree_out<T> out{t.level.data(), t.code.data(), t.parent.data(), t.children.data(), t.first.data(),
                           t.count.data(),  t.lower.data(), t.upper.data(), t.is_leaf.data()};
-  exec::for_each(exec, m, ZORDER_LAMBDA(std::int64_t u) { emit_octree_cell<Bits, T>(u, cells, dom, L, out); },
-                 exec::bit_scan);
+  if constexpr (std::is_same_v<Exec, cpu>)
+    exec::for_each_block(
+        exec, m, octree_emit_block_size(m, exec::thread_count(exec)),
+        [=](std::int64_t b, std::int64_t e) { emit_octree_block<Bits, T>(b, e, cells, dom, L, out); }, exec::bit_scan);
+  else
+    exec::for_each(exec, m, ZORDER_LAMBDA(std::int64_t u) { emit_octree_cell<Bits, T>(u, cells, dom, L, out); },
+                   exec::bit_scan);
   exec::for_each(exec, n, ZORDER_LAMBDA(std::int64_t i) { octree_point_leaf(i, fl, ps, ord, of, pl); });
   t.timings.convert = ms_since(clock);
 }

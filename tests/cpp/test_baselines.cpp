@@ -230,8 +230,10 @@ void check_zhou(const std::vector<double>& pts, int max_level, bool with_referen
                        "zhou simulated");
     if (testing::Test::HasFatalFailure()) return;
     const auto o = baselines::ours::octree<Bits, double>(sim, sim, k, b.order.data(), n, ours.domain, L);
-    ASSERT_TRUE(same_bits(o.parent, ours.parent) && same_bits(o.children, ours.children) &&
-                same_bits(o.lower, ours.lower) && same_bits(o.point_leaf, ours.point_leaf));
+    ASSERT_TRUE(same_bits(o.level, ours.level) && same_bits(o.code, ours.code) && same_bits(o.parent, ours.parent) &&
+                same_bits(o.children, ours.children) && same_bits(o.lower, ours.lower) &&
+                same_bits(o.upper, ours.upper) && same_bits(o.first, ours.first) && same_bits(o.count, ours.count) &&
+                same_bits(o.is_leaf, ours.is_leaf) && same_bits(o.point_leaf, ours.point_leaf));
   }
 }
 

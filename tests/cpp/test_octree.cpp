@@ -249,6 +249,29 @@ void check_scalar_form(const std::vector<T>& pts, int max_level) {
                           s.count.data(), s.lower.data(), s.upper.data(), s.is_leaf.data()};
   for (std::int64_t u = 0; u < m; ++u) emit_octree_cell<Bits, T, false>(u, cells, o.domain, L, out);
   expect_same_nodes(s, o);
+
+  // The CPU's block form (emit_octree_block) over blocks of any size, run
+  // last block first (a block writes only its own nodes' entries, so the
+  // order of the blocks must not matter), both forms of its searches.
+  std::vector<std::uint8_t> minima(std::size_t(block_min_bytes(std::int64_t(base.size()))));
+  for (std::int64_t q = 0; q < std::int64_t(minima.size()); ++q)
+    detail::adjacent_block_min(q, base.data(), std::int64_t(base.size()), minima.data());
+  const octree_cells<Bits> with_minima{m, cc.data(), cf.data(), part, minima.data() + block_min_pad, off.data()};
+  for (std::int64_t block : {std::int64_t(1), std::int64_t(2), std::int64_t(7), std::int64_t(300), m}) {
+    SCOPED_TRACE(block);
+    for (int simd = 0; simd < 2; ++simd) {
+      std::memset(s.children.data(), 0x5a, sizeof(index_t) * std::size_t(8 * M));
+      std::memset(s.count.data(), 0x5a, sizeof(index_t) * std::size_t(M));
+      for (std::int64_t b = (m - 1) / block * block; b >= 0; b -= block) {
+        const std::int64_t e = std::min(m, b + block);
+        if (simd)
+          emit_octree_block<Bits, T, bool(ZORDER_HOST_SSE2)>(b, e, with_minima, o.domain, L, out);
+        else
+          emit_octree_block<Bits, T, false>(b, e, cells, o.domain, L, out);
+      }
+      expect_same_nodes(s, o);
+    }
+  }
 }
 
 }  // namespace
@@ -263,6 +286,7 @@ TEST(Octree, ScalarFormOfTheGpuEqualsTheSse2Scans) {
     for (int L : {-1, 3, 6}) {
       check_scalar_form<float, 30>(pf, L);
       check_scalar_form<double, 63>(pd, L < 0 ? -1 : 2 * L);
+      check_scalar_form<float, 63>(pf, L < 0 ? -1 : 3 * L);
     }
   }
 }

@@ -10,9 +10,11 @@
 //   (4) compact them with a prefix sum               -- compact_unique()
 //   (5) radix tree over the unique codes, implicit   -- octree_part_byte()
 //   (6) octree nodes per cell; prefix sum            -- octree_cell_nodes()
-//   (7) write and link the nodes of each cell,       -- emit_octree_cell(),
+//   (7) write and link the nodes of each cell,       -- emit_octree_cell()
+//       (the CPU: of each block of cells)               (emit_octree_block()),
 //       and each point's leaf                           octree_point_leaf()
-// Each is an element function over one index, called by a data-parallel pass.
+// Each is an element function over one index (step 7 on the CPU: over one
+// block of consecutive cells), called by a data-parallel pass.
 //
 // The radix tree is not stored: its internal node with split u-1 has prefix
 // length delta(u-1, u), kept as one byte per pair of adjacent cells (the
@@ -27,10 +29,14 @@
 // every subtree a contiguous block after its root). Step 7 writes each node
 // whole: its point range from its run of cells, its children from the runs
 // of the next level inside it, its parent from where its own level's run
-// begins. Measured on the dragon (871K triangle centroids, 30-bit codes, one
-// thread, AMD EPYC): radix 8.3 -> 1.8 ms and conv 31.0 -> 24.2 ms against
-// the materialised bottom-up radix tree with per-edge chains it replaced;
-// level with the Zhou et al. baseline there, faster on the other meshes
+// begins. On the GPU each cell's thread finds these by searches over the
+// bytes; on the CPU a task takes a block of consecutive cells and carries,
+// from cell to cell, the node it is in at each level, so that the searches
+// are left only at the block's two ends (emit_octree_block: the same
+// arrays). Measured on the dragon (871K triangle centroids, 30-bit codes,
+// one thread, AMD EPYC): radix 8.3 -> 1.8 ms and conv 31.0 -> 24.2 ms
+// against the materialised bottom-up radix tree with per-edge chains, then
+// conv 22.2 -> 15.7 ms with the blocks (63-bit codes: 98 -> 68 ms)
 // (docs/benchmarks.md).
 #pragma once
 
@@ -308,6 +314,34 @@ ZORDER_HD std::int64_t octree_run_first(const octree_cells<Bits>& v, std::int64_
   return octree_run_edge(v, x, j, x - scan_window, -1);
 }
 
+// The parent of cell u's shallowest node (level k0 >= 1): the level k0-1
+// node holding u, which the first cell s of that level's run holds, counted
+// back from s's leaf.
+template <int Bits, bool Simd = bool(ZORDER_HOST_SSE2)>
+ZORDER_HD index_t octree_top_parent(const octree_cells<Bits>& v, std::int64_t u, int k0, int L) {
+  std::int64_t s = -1;
+#if ZORDER_HOST_SSE2
+  if constexpr (Simd) {  // most runs start within the 16 cells before u
+    const std::uint32_t before = at_most_mask(v.part + u - 16, _mm_set1_epi8(char(k0 - 1)));
+    if (before) s = u - 15 + (31 - __builtin_clz(before));
+  }
+#endif
+  if (s < 0) s = octree_run_first<Bits, Simd>(v, u, k0 - 1);
+  return index_t(v.offset[s + 1] - 1 - (L - (k0 - 1)));
+}
+
+// The children row of a level-k node whose run ends at cell `last`: the
+// level-(k+1) runs starting after the one that holds cell x, up to `last`
+// (each run's first cell holds the child: its shallowest node).
+template <int Bits, bool Simd = bool(ZORDER_HOST_SSE2)>
+ZORDER_HD void octree_gather_children(const octree_cells<Bits>& v, std::int64_t x, int k, std::int64_t last,
+                                      index_t* row) {
+  const int shift = Bits - 3 * (k + 1);
+  for (std::int64_t c = octree_run_last<Bits, Simd>(v, x, k + 1) + 1; c <= last;
+       c = octree_run_last<Bits, Simd>(v, c, k + 1) + 1)
+    row[(std::uint64_t(v.code[c]) >> shift) & 7] = index_t(v.offset[c]);
+}
+
 }  // namespace detail
 
 // Element function: the cell box of the octree node with Morton prefix
@@ -349,19 +383,7 @@ ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& v, con
   const std::uint64_t key = v.code[u];
   const std::uint64_t cell = key >> (Bits - 3 * L);
   const index_t pfirst = v.first[u];
-  index_t parent = -1;
-  if (u > 0) {
-    std::int64_t s = -1;
-#if ZORDER_HOST_SSE2
-    if constexpr (Simd) {  // most runs start within the 16 cells before u
-      const std::uint32_t before =
-          detail::at_most_mask(v.part + u - 16, _mm_set1_epi8(char(k0 - 1)));
-      if (before) s = u - 15 + (31 - __builtin_clz(before));
-    }
-#endif
-    if (s < 0) s = detail::octree_run_first<Bits, Simd>(v, u, k0 - 1);
-    parent = index_t(v.offset[s + 1] - 1 - (L - (k0 - 1)));  // counted back from s's leaf
-  }
+  const index_t parent = u > 0 ? detail::octree_top_parent<Bits, Simd>(v, u, k0, L) : index_t(-1);
   const detail::cell_box_writer<T, Bits, Simd> box(dom, cell);
   const index_t pcount = v.first[u + 1] - pfirst;
   // The nodes above the leaf (none for most cells).
@@ -406,9 +428,7 @@ ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& v, con
         row[(std::uint64_t(v.code[c]) >> shift) & 7] = index_t(v.offset[c]);
       }
     } else {
-      for (std::int64_t c = detail::octree_run_last<Bits, Simd>(v, u, k + 1) + 1; c <= last;
-           c = detail::octree_run_last<Bits, Simd>(v, c, k + 1) + 1)
-        row[(std::uint64_t(v.code[c]) >> shift) & 7] = index_t(v.offset[c]);
+      detail::octree_gather_children<Bits, Simd>(v, u, k, last, row);
     }
   }
   // The leaf: cell u itself, no children.
@@ -422,6 +442,88 @@ ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& v, con
   box.write(0, detail::exp2_neg<T>(L), out.lower + 3 * o, out.upper + 3 * o);
   index_t* row = out.children + 8 * o;
   for (int q = 0; q < 8; ++q) row[q] = -1;
+}
+
+// Step 7 on the CPU: cells [b, e) by one task, in order, writing what
+// emit_octree_cell writes for each of them (the same bits; tested), with
+// its searches replaced by what the task carries from cell to cell: path[j],
+// the level-j node holding the previous cell (-1 where not yet known).
+//  * A shallowest node's parent is path[k0-1], searched (octree_top_parent)
+//    only where unknown, i.e. where the node began before b.
+//  * A node writes itself into its parent's children row if the parent is
+//    the block's own (its row was written earlier by this task); children
+//    in later blocks are gathered by the parent's task at its block's end.
+//  * An upper node's count is written when it closes, at the first later
+//    cell of the block outside it; the nodes still open at the block's end
+//    (at most one per level) find their run's end by the search there.
+// Blocks write disjoint entries (their own nodes' only) and read only the
+// cells, so they run in any order. Without the per-cell searches and their
+// branchy loops the pass takes 15.7 ms on the dragon where emit_octree_cell
+// takes 22.2 (30-bit, one thread; 63-bit: 68 against 98 ms;
+// docs/benchmarks.md). The GPU, whose threads take one cell each, runs
+// emit_octree_cell.
+template <int Bits, class T, bool Simd = bool(ZORDER_HOST_SSE2)>
+void emit_octree_block(std::int64_t b, std::int64_t e, const octree_cells<Bits>& v, const morton_domain<T>& dom,
+                       int max_level, const octree_out<T>& out) {
+  const int L = max_level;
+  index_t path[morton_traits<63>::axis_bits + 1], path_first[morton_traits<63>::axis_bits + 1];
+  for (int j = 0; j <= L; ++j) path[j] = -1;
+  const index_t own = index_t(v.offset[b]);  // the block's first node
+  for (std::int64_t u = b; u < e; ++u) {
+    const std::int64_t o0 = v.offset[u];
+    const int k0 = L + 1 - int(v.offset[u + 1] - o0);
+    const std::uint64_t key = v.code[u];
+    const index_t pfirst = v.first[u];
+    index_t parent = -1;
+    if (u > 0) {
+      parent = path[k0 - 1];
+      if (parent < 0) parent = path[k0 - 1] = detail::octree_top_parent<Bits, Simd>(v, u, k0, L);
+      if (parent >= own) out.children[8 * std::int64_t(parent) + std::int64_t((key >> (Bits - 3 * k0)) & 7)] = index_t(o0);
+    }
+    const detail::cell_box_writer<T, Bits, Simd> box(dom, key >> (Bits - 3 * L));
+    for (int k = k0; k < L; ++k) {
+      if (path[k] >= own) out.count[path[k]] = pfirst - path_first[k];  // the previous cell's node ends here
+      const std::int64_t o = o0 + (k - k0);
+      out.level[o] = std::int8_t(k);
+      out.code[o] = key >> (Bits - 3 * k);
+      out.parent[o] = k == k0 ? parent : index_t(o - 1);
+      out.first[o] = pfirst;
+      out.is_leaf[o] = 0;
+      box.write(L - k, detail::exp2_neg<T>(k), out.lower + 3 * o, out.upper + 3 * o);
+      index_t* row = out.children + 8 * o;
+      for (int q = 0; q < 8; ++q) row[q] = -1;
+      row[(key >> (Bits - 3 * (k + 1))) & 7] = index_t(o + 1);
+      path[k] = index_t(o);
+      path_first[k] = pfirst;
+    }
+    // The leaf: cell u itself, no children.
+    const std::int64_t o = o0 + (L - k0);
+    out.level[o] = std::int8_t(L);
+    out.code[o] = key >> (Bits - 3 * L);
+    out.parent[o] = k0 == L ? parent : index_t(o - 1);
+    out.first[o] = pfirst;
+    out.count[o] = v.first[u + 1] - pfirst;
+    out.is_leaf[o] = 1;
+    box.write(0, detail::exp2_neg<T>(L), out.lower + 3 * o, out.upper + 3 * o);
+    index_t* row = out.children + 8 * o;
+    for (int q = 0; q < 8; ++q) row[q] = -1;
+  }
+  // The block's nodes still open: their runs go on past e - 1.
+  for (int j = 0; j < L; ++j) {
+    const index_t o = path[j];
+    if (o < own) continue;
+    const std::int64_t last = detail::octree_run_last<Bits, Simd>(v, e - 1, j);
+    out.count[o] = v.first[last + 1] - path_first[j];
+    detail::octree_gather_children<Bits, Simd>(v, e - 1, j, last, out.children + 8 * std::int64_t(o));
+  }
+}
+
+// Cells per CPU task of emit_octree_block: 4096, fewer where that would give
+// a thread less than four blocks (never fewer than 256: each block ends in
+// up to max_level searches).
+inline std::int64_t octree_emit_block_size(std::int64_t m, int threads) {
+  const std::int64_t b = m / (4 * std::int64_t(threads > 0 ? threads : 1));
+  return b < 256 ? 256 : b > 4096 ? 4096 : b;
 }
 
 // Each point's leaf, by sorted point i: the last node of its cell (flag and

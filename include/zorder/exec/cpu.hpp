@@ -175,6 +175,33 @@ void for_each(const cpu& c, std::int64_t n, F f, bit_scan_t) {
 }
 
 namespace detail {
+#if ZORDER_CPU_BIT_SCAN
+template <class F>
+__attribute__((target("lzcnt,bmi"), flatten)) void run_block_bit_scan(std::int64_t b, std::int64_t e, const F& f) {
+  const F task = f;
+  task(b, e);
+}
+#endif
+// f(b, e) on the calling thread, the LZCNT/TZCNT copy where used.
+template <class F>
+void run_block(std::int64_t b, std::int64_t e, const F& f, bit_scan_t) {
+#if ZORDER_CPU_BIT_SCAN
+  if (uses_bit_scan_instructions()) return run_block_bit_scan(b, e, f);
+#endif
+  const F task = f;
+  task(b, e);
+}
+}  // namespace detail
+
+// for_each_block, with the block tasks compiled for LZCNT/TZCNT where the
+// CPU has them.
+template <class F>
+void for_each_block(const cpu& c, std::int64_t n, std::int64_t block, F f, bit_scan_t) {
+  if (!uses_bit_scan_instructions()) return for_each_block(c, n, block, f);
+  for_each_block(c, n, block, [f](std::int64_t b, std::int64_t e) { detail::run_block(b, e, f, bit_scan); });
+}
+
+namespace detail {
 
 // An exception must not leave an OpenMP region (the process would
 // terminate): tasks that allocate as they go (the broad phase's per-thread
