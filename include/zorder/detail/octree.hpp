@@ -357,6 +357,25 @@ ZORDER_HD void octree_cell_box(std::uint64_t prefix, int level, const morton_dom
     detail::cell_box_writer<T, 63, simd>(dom, prefix).write(0, detail::exp2_neg<T>(level), l, u);
 }
 
+namespace detail {
+// Node o, cell `key`'s node at level k (parent given): all but its count and
+// the children rows' entries beyond the next node of the same cell, which
+// is its child where k < max_level.
+template <int Bits, class T, class Box>
+ZORDER_HD void write_octree_node(const octree_out<T>& out, std::int64_t o, int k, int max_level, std::uint64_t key,
+                                 index_t parent, index_t first, const Box& box) {
+  out.level[o] = std::int8_t(k);
+  out.code[o] = key >> (Bits - 3 * k);
+  out.parent[o] = parent;
+  out.first[o] = first;
+  out.is_leaf[o] = std::uint8_t(k == max_level);
+  box.write(max_level - k, exp2_neg<T>(k), out.lower + 3 * o, out.upper + 3 * o);
+  index_t* row = out.children + 8 * o;
+  for (int q = 0; q < 8; ++q) row[q] = -1;
+  if (k < max_level) row[(key >> (Bits - 3 * (k + 1))) & 7] = index_t(o + 1);
+}
+}  // namespace detail
+
 // Step 6, cell u: the octree nodes whose first cell is u — levels
 // part[u-1] .. max_level, where u parts from u-1 (all of 0..max_level for
 // cell 0, whose padding byte reads 0). They are the nodes of the radix
@@ -411,17 +430,10 @@ ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& v, con
 #endif
     const bool short_run = last >= 0;
     if (!short_run) last = detail::octree_run_last<Bits, Simd>(v, u, k);
-    out.level[o] = std::int8_t(k);
-    out.code[o] = key >> (Bits - 3 * k);
-    out.parent[o] = k == k0 ? parent : index_t(o - 1);
-    out.first[o] = pfirst;
+    detail::write_octree_node<Bits, T>(out, o, k, L, key, k == k0 ? parent : index_t(o - 1), pfirst, box);
     out.count[o] = v.first[last + 1] - pfirst;
-    out.is_leaf[o] = 0;
-    box.write(L - k, detail::exp2_neg<T>(k), out.lower + 3 * o, out.upper + 3 * o);
     index_t* row = out.children + 8 * o;
-    for (int q = 0; q < 8; ++q) row[q] = -1;
     const int shift = Bits - 3 * (k + 1);
-    row[(key >> shift) & 7] = index_t(o + 1);
     if (short_run) {
       for (; kids; kids &= kids - 1) {
         const std::int64_t c = u + 1 + detail::ctz(std::uint64_t(kids));
@@ -433,15 +445,8 @@ ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& v, con
   }
   // The leaf: cell u itself, no children.
   const std::int64_t o = o0 + (L - k0);
-  out.level[o] = std::int8_t(L);
-  out.code[o] = cell;
-  out.parent[o] = k0 == L ? parent : index_t(o - 1);
-  out.first[o] = pfirst;
+  detail::write_octree_node<Bits, T>(out, o, L, L, key, k0 == L ? parent : index_t(o - 1), pfirst, box);
   out.count[o] = pcount;
-  out.is_leaf[o] = 1;
-  box.write(0, detail::exp2_neg<T>(L), out.lower + 3 * o, out.upper + 3 * o);
-  index_t* row = out.children + 8 * o;
-  for (int q = 0; q < 8; ++q) row[q] = -1;
 }
 
 // Step 7 on the CPU: cells [b, e) by one task, in order, writing what
@@ -484,29 +489,14 @@ void emit_octree_block(std::int64_t b, std::int64_t e, const octree_cells<Bits>&
     for (int k = k0; k < L; ++k) {
       if (path[k] >= own) out.count[path[k]] = pfirst - path_first[k];  // the previous cell's node ends here
       const std::int64_t o = o0 + (k - k0);
-      out.level[o] = std::int8_t(k);
-      out.code[o] = key >> (Bits - 3 * k);
-      out.parent[o] = k == k0 ? parent : index_t(o - 1);
-      out.first[o] = pfirst;
-      out.is_leaf[o] = 0;
-      box.write(L - k, detail::exp2_neg<T>(k), out.lower + 3 * o, out.upper + 3 * o);
-      index_t* row = out.children + 8 * o;
-      for (int q = 0; q < 8; ++q) row[q] = -1;
-      row[(key >> (Bits - 3 * (k + 1))) & 7] = index_t(o + 1);
+      detail::write_octree_node<Bits, T>(out, o, k, L, key, k == k0 ? parent : index_t(o - 1), pfirst, box);
       path[k] = index_t(o);
       path_first[k] = pfirst;
     }
     // The leaf: cell u itself, no children.
     const std::int64_t o = o0 + (L - k0);
-    out.level[o] = std::int8_t(L);
-    out.code[o] = key >> (Bits - 3 * L);
-    out.parent[o] = k0 == L ? parent : index_t(o - 1);
-    out.first[o] = pfirst;
+    detail::write_octree_node<Bits, T>(out, o, L, L, key, k0 == L ? parent : index_t(o - 1), pfirst, box);
     out.count[o] = v.first[u + 1] - pfirst;
-    out.is_leaf[o] = 1;
-    box.write(0, detail::exp2_neg<T>(L), out.lower + 3 * o, out.upper + 3 * o);
-    index_t* row = out.children + 8 * o;
-    for (int q = 0; q < 8; ++q) row[q] = -1;
   }
   // The block's nodes still open: their runs go on past e - 1.
   for (int j = 0; j < L; ++j) {
