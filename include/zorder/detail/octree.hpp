@@ -392,7 +392,8 @@ ZORDER_HD index_t octree_cell_nodes(std::int64_t u, const std::uint8_t* part, in
 // next node of the same cell); the shallowest node's parent is the node one
 // level up, which the first cell of that level's run holds. After the
 // exclusive scan `offset` of octree_cell_nodes this is the octree's preorder:
-// every subtree is a contiguous block of nodes after its root.
+// every subtree is a contiguous block of nodes after its root. The GPU's
+// form (one thread per cell); the CPU runs emit_octree_block.
 template <int Bits, class T, bool Simd = bool(ZORDER_HOST_SSE2)>
 ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& v, const morton_domain<T>& dom,
                                 int max_level, const octree_out<T>& out) {
@@ -405,43 +406,14 @@ ZORDER_HD void emit_octree_cell(std::int64_t u, const octree_cells<Bits>& v, con
   const index_t parent = u > 0 ? detail::octree_top_parent<Bits, Simd>(v, u, k0, L) : index_t(-1);
   const detail::cell_box_writer<T, Bits, Simd> box(dom, cell);
   const index_t pcount = v.first[u + 1] - pfirst;
-  // The nodes above the leaf (none for most cells).
-#if ZORDER_HOST_SSE2
-  // Where a node's run ends within the 16 cells from u (most nodes), its end
-  // and its children's first cells come out of the compares of the 16 bytes
-  // from u with its level and the next (the next node's first compare).
-  const __m128i near = _mm_loadu_si128(reinterpret_cast<const __m128i*>(v.part + u));
-  std::uint32_t parts_here = Simd ? detail::at_most_mask(near, _mm_set1_epi8(char(k0))) : 0;  // bit q: cells u+q, u+q+1 part by level k
-#endif
+  // The nodes above the leaf (none for most cells): each one's run end,
+  // then its children's runs inside it.
   for (int k = k0; k < L; ++k) {
     const std::int64_t o = o0 + (k - k0);
-    std::int64_t last = -1;
-    std::uint32_t kids = 0;  // bit q: a child run starts at cell u + q + 1 (short runs)
-#if ZORDER_HOST_SSE2
-    if constexpr (Simd) {
-      const std::uint32_t parts_below = detail::at_most_mask(near, _mm_set1_epi8(char(k + 1)));
-      if (parts_here) {
-        const int e = __builtin_ctz(parts_here);
-        last = u + e;
-        kids = parts_below & ((1u << e) - 1);
-      }
-      parts_here = parts_below;
-    }
-#endif
-    const bool short_run = last >= 0;
-    if (!short_run) last = detail::octree_run_last<Bits, Simd>(v, u, k);
+    const std::int64_t last = detail::octree_run_last<Bits, Simd>(v, u, k);
     detail::write_octree_node<Bits, T>(out, o, k, L, key, k == k0 ? parent : index_t(o - 1), pfirst, box);
     out.count[o] = v.first[last + 1] - pfirst;
-    index_t* row = out.children + 8 * o;
-    const int shift = Bits - 3 * (k + 1);
-    if (short_run) {
-      for (; kids; kids &= kids - 1) {
-        const std::int64_t c = u + 1 + detail::ctz(std::uint64_t(kids));
-        row[(std::uint64_t(v.code[c]) >> shift) & 7] = index_t(v.offset[c]);
-      }
-    } else {
-      detail::octree_gather_children<Bits, Simd>(v, u, k, last, row);
-    }
+    detail::octree_gather_children<Bits, Simd>(v, u, k, last, out.children + 8 * o);
   }
   // The leaf: cell u itself, no children.
   const std::int64_t o = o0 + (L - k0);
