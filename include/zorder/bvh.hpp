@@ -276,6 +276,9 @@ struct traits<cpu> {
   static constexpr bool scan_radix_tree = true;
   // Triangle builds keep the bounds pass's boxes (bvh.hpp, caches_boxes).
   static constexpr bool cache_boxes = true;
+  // The octree's step 7 runs block by block, each block's cells in order
+  // (octree.hpp, emit_octree_block), not one task per cell.
+  static constexpr bool octree_blocks = true;
   static void check_exec(const cpu& exec) { zorder::detail::check_threads(exec); }
   static void check_memory(const cpu&, std::uint64_t need, const char* what, const char* structure, std::int64_t n) {
     zorder::detail::check_memory(need, what, structure, n);
@@ -416,13 +419,6 @@ template <class Exec>
 struct scans_radix_tree<Exec, std::void_t<decltype(exec::traits<Exec>::scan_radix_tree)>>
     : std::bool_constant<exec::traits<Exec>::scan_radix_tree> {};
 
-// The adjacent prefix lengths of the sorted codes, one byte each with zero
-// padding (adjacent_prefix_byte, radix_tree.hpp), for backends that scan
-// them: the scanning radix tree and the bottom-up passes' direction tests.
-// bytes() is adj as the element functions take it (the first byte past the
-// padding), or nullptr on other backends, whose storage stays empty.
-// With `block_minima` (the scanning radix tree's long ranges) also the
-// minimum of each scan_block bytes (adjacent_block_min): block_min().
 // The block minima of a padded byte array of na bytes (adjacent_block_min),
 // on the backends whose scans read them; empty elsewhere.
 template <class Exec>
@@ -441,6 +437,13 @@ typename exec::traits<Exec>::memory::template array<std::uint8_t> block_minima_o
   return minima;
 }
 
+// The adjacent prefix lengths of the sorted codes, one byte each with zero
+// padding (adjacent_prefix_byte, radix_tree.hpp), for backends that scan
+// them: the scanning radix tree and the bottom-up passes' direction tests.
+// bytes() is adj as the element functions take it (the first byte past the
+// padding), or nullptr on other backends, whose storage stays empty.
+// With `block_minima` (the scanning radix tree's long ranges) also the
+// minimum of each scan_block bytes (adjacent_block_min): block_min().
 template <class Array>
 struct adjacent_bytes {
   Array storage, minima;

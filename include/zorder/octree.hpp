@@ -87,6 +87,16 @@ using octree = basic_octree<T, host_memory>;
 
 namespace detail {
 
+// Whether a backend's traits ask for step 7 block by block (emit_octree_block:
+// a task carries its path from cell to cell and searches only at its block's
+// ends) rather than one task per cell (emit_octree_cell), which is the GPU's
+// form: the same arrays either way.
+template <class Exec, class = void>
+struct emits_octree_blocks : std::false_type {};
+template <class Exec>
+struct emits_octree_blocks<Exec, std::void_t<decltype(exec::traits<Exec>::octree_blocks)>>
+    : std::bool_constant<exec::traits<Exec>::octree_blocks> {};
+
 template <int Bits, class T, class Exec, class Source, class Tree, class Clock>
 void build_octree_bits(const Exec& exec, const Source& prims, Tree& t, Clock& clock) {
   using code_t = morton_code_t<Bits>;
@@ -148,7 +158,7 @@ void build_octree_bits(const Exec& exec, const Source& prims, Tree& t, Clock& cl
   const octree_cells<Bits> cells{m, cc, cf, part, parts.block_min(), of};
   const octree_out<T> out{t.level.data(), t.code.data(), t.parent.data(), t.children.data(), t.first.data(),
                           t.count.data(),  t.lower.data(), t.upper.data(), t.is_leaf.data()};
-  if constexpr (std::is_same_v<Exec, cpu>)
+  if constexpr (emits_octree_blocks<Exec>::value)
     exec::for_each_block(
         exec, m, octree_emit_block_size(m, exec::thread_count(exec)),
         [=](std::int64_t b, std::int64_t e) { emit_octree_block<Bits, T>(b, e, cells, dom, L, out); }, exec::bit_scan);
