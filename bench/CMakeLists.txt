@@ -50,7 +50,7 @@ endif()
 add_executable(bench_paper bench_paper.cpp)
 target_link_libraries(bench_paper PRIVATE zorder::zorder)
 if(ZORDER_BUILD_TESTS)
-  add_test(NAME Bench.PaperTinyRun COMMAND bench_paper --synthetic 5000 --repeats 1 --cores 1,4 --out paper_tiny.json)
+  add_test(NAME Bench.PaperTinyRun COMMAND bench_paper --synthetic 5000 --repeats 1 --min-ms 20 --cores 1,4 --out paper_tiny.json)
 endif()
 
 # --- bench_queries: rays vs Embree 3, broad phase vs FCL, refit, kNN vs nanoflann (owner: bench_queries.cpp)

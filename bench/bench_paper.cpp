@@ -9,11 +9,18 @@
 //    launch split into N equal groups, each group timed alone on one thread,
 //    the longest group per kernel summed over the kernels of a stage.
 // Real-thread timings: threads 1 and 2 (configurable), one warm-up run, then
-// best and median of --repeats runs, ours and theirs interleaved in one
-// process; our times are the library's own stage timings (bvh_timings,
+// best and median of at least --repeats runs, ours and theirs interleaved in
+// one process; our times are the library's own stage timings (bvh_timings,
 // octree_timings). Every baseline's output is checked against ours first.
+// Rounds go on past --repeats until they have taken --min-ms (default 500 ms,
+// at most 40x --repeats rounds): a small mesh's round takes ~10 ms, so seven
+// rounds fit inside one burst of another process's load on a shared machine
+// and every sample of a 2-thread run could land in it (the bunny's 2-thread
+// Garanzha/ours read 2.2x in such a run and 3.5-3.7x in quiet ones); the
+// dragon's rounds are long enough that --repeats decides. The simulated-cores
+// loop uses the same rule per N.
 //
-// Usage: bench_paper [--raw DIR] [--meshes a,b,..] [--synthetic N] [--repeats R]
+// Usage: bench_paper [--raw DIR] [--meshes a,b,..] [--synthetic N] [--repeats R] [--min-ms T]
 //                    [--threads 1,2] [--bits 30,63] [--cores 1,2,4,..] [--out FILE.json]
 //                    [--octree-only]  (skip the BVH columns' runs: they print 0)
 // Meshes are raw stems <DIR>/<name>.vertices.f32 / .faces.i32 (bench/mesh_io.hpp;
@@ -43,6 +50,25 @@ using clk = std::chrono::steady_clock;
 using zorder::index_t;
 
 bool octree_only = false;  // --octree-only: time only the octree columns (more repeats in the same time)
+double min_ms = 500;       // --min-ms: the least time the timed rounds of one row take together
+
+// The timed rounds of one row: at least `repeats`, and more until they have
+// taken min_ms, at most 40x `repeats`. Round 0 is the warm-up (untimed).
+class rounds {
+ public:
+  explicit rounds(int repeats) : repeats_(repeats) {}
+  // Whether to run round r (r = 0, 1, ...).
+  bool more(int r) {
+    if (r == 1) t0_ = clk::now();
+    if (r <= repeats_) return true;
+    return r <= 40 * repeats_ && std::chrono::duration<double, std::milli>(clk::now() - t0_).count() < min_ms;
+  }
+  int timed(int r) const { return r - 1; }
+
+ private:
+  int repeats_;
+  clk::time_point t0_ = clk::now();
+};
 
 double ms_since(clk::time_point t0) { return std::chrono::duration<double, std::milli>(clk::now() - t0).count(); }
 
@@ -173,11 +199,12 @@ int run_mesh(const std::string& name, const bench::mesh& m, const std::vector<in
   }
 
   std::printf("thr | radix: ours  Garanzha  ratio (1-atomic/node) | boxes: ours  level-by-level  ratio |"
-              " octree: dedup  radix+conv  Zhou levels+asm  ratio (levels only)   [best of %d, ms]\n",
-              repeats);
+              " octree: dedup  radix+conv  Zhou levels+asm  ratio (levels only) | rounds   [best, ms]\n");
   for (int t : threads) {
     std::vector<double> radix, boxes, gar, gar1, gboxes, dedup, rc, zdedup, zlev, zasm;
-    for (int r = 0; r <= repeats; ++r) {
+    rounds rs(repeats);
+    int r = 0;
+    for (; rs.more(r); ++r) {
       const bool keep = r > 0;  // r == 0: warm-up
       baselines::real_runner run{zorder::cpu{t}};
       zorder::bvh<float> ours;
@@ -216,14 +243,15 @@ int run_mesh(const std::string& name, const bench::mesh& m, const std::vector<in
                s_gar1 = summarise(gar1), s_gboxes = summarise(gboxes), s_dedup = summarise(dedup),
                s_rc = summarise(rc), s_zdedup = summarise(zdedup), s_zlev = summarise(zlev),
                s_zasm = summarise(zasm);
-    std::printf("%3d | %11.2f %9.2f %6.2fx (%6.2f) | %11.2f %15.2f %6.2fx | %14.2f %11.2f %16.2f %6.2fx (%5.2fx)\n", t,
-                s_radix.best, s_gar.best, s_gar.best / s_radix.best, s_gar1.best, s_boxes.best, s_gboxes.best,
+    std::printf("%3d | %11.2f %9.2f %6.2fx (%6.2f) | %11.2f %15.2f %6.2fx | %14.2f %11.2f %16.2f %6.2fx (%5.2fx) | %6d\n",
+                t, s_radix.best, s_gar.best, s_gar.best / s_radix.best, s_gar1.best, s_boxes.best, s_gboxes.best,
                 s_gboxes.best / s_boxes.best, s_dedup.best, s_rc.best, s_zasm.best, s_zasm.best / s_rc.best,
-                s_zlev.best / s_rc.best);
+                s_zlev.best / s_rc.best, rs.timed(r));
     auto row = [&](const char* stage, const stat& s) {
       js.add("{\"mesh\":" + jstr(name) + ",\"n\":" + std::to_string(n) + ",\"bits\":" + std::to_string(Bits) +
              ",\"kind\":\"threads\",\"threads\":" + std::to_string(t) + ",\"stage\":" + jstr(stage) +
-             ",\"best_ms\":" + std::to_string(s.best) + ",\"median_ms\":" + std::to_string(s.median) + "}");
+             ",\"best_ms\":" + std::to_string(s.best) + ",\"median_ms\":" + std::to_string(s.median) +
+             ",\"rounds\":" + std::to_string(rs.timed(r)) + "}");
     };
     row("karras_radix", s_radix);
     row("karras_boxes", s_boxes);
@@ -250,7 +278,8 @@ int run_mesh(const std::string& name, const bench::mesh& m, const std::vector<in
   baselines::real_runner serial{zorder::cpu{1}};
   for (int N : cores) {
     baselines::simulated_cores s_radix(N), s_boxes(N), s_gar(N), s_gboxes(N), s_oct(N), s_zhou(N);
-    for (int r = 0; r <= repeats; ++r) {
+    rounds rs(repeats);
+    for (int r = 0; rs.more(r); ++r) {
       s_radix.begin_run();
       baselines::ours::radix_tree<Bits>(s_radix, k, n, ch.data(), par.data());
       s_boxes.begin_run();
@@ -307,6 +336,7 @@ int main(int argc, char** argv) {
     else if (a == "--meshes") meshes = parse_strings(next());
     else if (a == "--synthetic") synthetic = std::atoll(next().c_str());
     else if (a == "--repeats") repeats = std::max(1, std::atoi(next().c_str()));
+    else if (a == "--min-ms") min_ms = std::max(0.0, std::atof(next().c_str()));
     else if (a == "--threads") threads = parse_ints(next());
     else if (a == "--bits") bits = parse_ints(next());
     else if (a == "--cores") cores = parse_ints(next());
@@ -314,7 +344,7 @@ int main(int argc, char** argv) {
     else if (a == "--octree-only") octree_only = true;
     else {
       std::fprintf(stderr,
-                   "usage: %s [--raw DIR] [--meshes a,b] [--synthetic N] [--repeats R] [--threads 1,2]"
+                   "usage: %s [--raw DIR] [--meshes a,b] [--synthetic N] [--repeats R] [--min-ms T] [--threads 1,2]"
                    " [--bits 30,63] [--cores 1,2,4] [--out FILE.json] [--octree-only]\n",
                    argv[0]);
       return 2;
@@ -345,8 +375,9 @@ int main(int argc, char** argv) {
     }
   }
   const std::string load0 = loadavg();
-  std::printf("bench_paper: %s x %d threads available; load average %s; warm-up + best/median of %d\n",
-              cpu_model().c_str(), zorder::exec::thread_count(zorder::cpu{}), load0.c_str(), repeats);
+  std::printf("bench_paper: %s x %d threads available; load average %s; warm-up + best/median of >= %d rounds"
+              " and >= %.0f ms of them per row\n",
+              cpu_model().c_str(), zorder::exec::thread_count(zorder::cpu{}), load0.c_str(), repeats, min_ms);
   const double launch = launch_ms();
   std::printf("one parallel pass's fork/join on 2 threads (the CPU's kernel launch): %.4f ms\n", launch);
   json_out js;
@@ -361,7 +392,7 @@ int main(int argc, char** argv) {
   if (!out.empty()) {
     std::ofstream f(out);
     f << "{\"machine\":" << jstr(cpu_model()) << ",\"threads_available\":" << zorder::exec::thread_count(zorder::cpu{})
-      << ",\"launch_ms\":" << launch << ",\"load_start\":" << jstr(load0) << ",\"load_end\":" << jstr(load1) << ",\"repeats\":" << repeats
+      << ",\"launch_ms\":" << launch << ",\"load_start\":" << jstr(load0) << ",\"load_end\":" << jstr(load1) << ",\"repeats\":" << repeats << ",\"min_ms\":" << min_ms
       << ",\"rows\":[\n";
     for (std::size_t i = 0; i < js.rows.size(); ++i) f << "  " << js.rows[i] << (i + 1 < js.rows.size() ? ",\n" : "\n");
     f << "]}\n";
