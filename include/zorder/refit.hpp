@@ -5,8 +5,8 @@
 // The boxes are bit-identical to what the build's "boxes" stage (one task per
 // leaf, visit counters: detail/boxes.hpp propagate_boxes) computes over the
 // new primitive boxes, but the pass follows a schedule made once per topology
-// (refit_plan: the order in which nodes complete, no counters, no atomics,
-// streaming reads), so it is O(n), parallel and much cheaper than the build's
+// (refit_plan: the order in which nodes complete; no counters, no atomics, no
+// parent walks), so it is O(n), parallel and much cheaper than the build's
 // pass. Keep a plan where a tree is refitted repeatedly; refit_vertices with a
 // triangle plan also streams the faces (docs/benchmarks.md, Refit).
 // Not thread-safe with concurrent queries of the same tree: it rewrites the
@@ -39,11 +39,12 @@
 
 namespace zorder {
 
-// A refit schedule for one tree's topology (detail/boxes.hpp,
-// refit_leaf_run): the internal nodes in the order they complete when the
-// leaves are taken left to right, and per leaf how many complete at it. With
-// it a refit needs no visit counters, no parent or child reads and no atomics;
-// every read but the primitives' streams. A triangle plan also keeps the
+// A refit schedule for one tree's topology (detail/boxes.hpp, refit_leaf and
+// refit_node): per run of leaves, the internal nodes completing in it in the
+// order they complete when the leaves are taken left to right, those whose
+// left child lies in an earlier run last. With it a refit needs no visit
+// counters, no parent walks and no atomics: a run writes its leaves' boxes,
+// then its nodes' from their children's, which it has just written. A triangle plan also keeps the
 // tree's faces in leaf order (checked once, when the plan is made), so that a
 // refit to new vertex positions (refit_vertices) streams the faces too instead
 // of gathering them through tree.order.
@@ -56,9 +57,10 @@ struct refit_plan {
   std::int64_t n = 0;
   const index_t* children = nullptr;  // the tree's, to refuse another tree ...
   std::uint64_t fingerprint = 0;      // ... and a hash of some of its links (detail::topology_fingerprint)
-  buffer<std::uint8_t> merges;        // (n,): internal nodes completing at sorted leaf i
-  buffer<index_t> post;               // (n-1,): internal nodes in completion order
+  buffer<index_t> post;               // (n-1,): internal nodes in completion order, run by run
   buffer<index_t> run_post;           // (runs + 1,): first entry of post of each run of leaves
+  buffer<index_t> run_own;            // (runs,): post[run_post[r], +run_own[r]) are run r's own nodes,
+                                      // the rest of its entries the deferred ones (left child in an earlier run)
   buffer<index_t> faces;              // (n, 3) faces in leaf order: triangle plans only
   std::int64_t num_vertices = 0;      // of the faces' mesh: triangle plans only
   double ms = 0;                      // time taken to make the plan
@@ -149,29 +151,26 @@ ZORDER_HD double surface_area(const T* lo, const T* hi, std::int64_t v, double s
 }
 
 // The refit proper, leaf_box(i) being the new box of sorted leaf i: the runs
-// in parallel, then the nodes they deferred in completion order.
+// in parallel, each its leaves then its own nodes; then every run's deferred
+// nodes, run by run, each run's in completion order.
 template <class T, class LeafBox>
 void refit_with_plan(const cpu& exec, bvh<T>& tree, const refit_plan<T>& plan, const LeafBox& leaf_box) {
   const std::int64_t n = tree.n, runs = plan.runs(), step = refit_plan<T>::run_leaves;
   T* lo = tree.lower.data();
   T* hi = tree.upper.data();
-  const std::uint8_t* merges = plan.merges.data();
+  const index_t* ch = tree.children.data();
   const index_t* post = plan.post.data();
   const index_t* run_post = plan.run_post.data();
-  buffer<index_t> deferred_buf(static_cast<std::size_t>(runs * refit_stack_size));
-  buffer<int> deferred_n(static_cast<std::size_t>(runs));
-  index_t* deferred = deferred_buf.data();
-  int* dn = deferred_n.data();
+  const index_t* run_own = plan.run_own.data();
   exec::for_each_task(exec, runs, [=](std::int64_t r) {
-    dn[r] = refit_leaf_run<T>(r * step, std::min(n, (r + 1) * step), n, merges, post + run_post[r], leaf_box, lo,
-                              hi, deferred + r * refit_stack_size);
-  });
-  const index_t* ch = tree.children.data();
-  for (std::int64_t r = 0; r < runs; ++r)
-    for (int k = 0; k < dn[r]; ++k) {
-      const index_t v = deferred[r * refit_stack_size + k];
-      store_box(lo, hi, v, merge(load_box(lo, hi, ch[2 * v]), load_box(lo, hi, ch[2 * v + 1])));
+    for (std::int64_t i = r * step, e = std::min(n, (r + 1) * step); i < e; ++i) {
+      leaf_box.prefetch(i, n);
+      refit_leaf<T>(i, n, leaf_box, lo, hi);
     }
+    for (const index_t *v = post + run_post[r], *e = v + run_own[r]; v < e; ++v) refit_node<T>(*v, ch, lo, hi);
+  });
+  for (std::int64_t r = 0; r < runs; ++r)
+    for (index_t k = run_post[r] + run_own[r]; k < run_post[r + 1]; ++k) refit_node<T>(post[k], ch, lo, hi);
 }
 
 }  // namespace detail
@@ -186,31 +185,54 @@ refit_plan<T> make_refit_plan(const cpu& exec, const bvh<T>& tree) {
   plan.n = n;
   plan.children = tree.children.data();
   plan.fingerprint = detail::topology_fingerprint(tree);
-  plan.merges = buffer<std::uint8_t>(static_cast<std::size_t>(n));
   plan.post = buffer<index_t>(static_cast<std::size_t>(std::max<std::int64_t>(n - 1, 0)));
   const std::int64_t runs = plan.runs(), step = refit_plan<T>::run_leaves;
   plan.run_post = buffer<index_t>(static_cast<std::size_t>(runs + 1));
+  plan.run_own = buffer<index_t>(static_cast<std::size_t>(runs));
   const index_t* ch = tree.children.data();
   const index_t* par = tree.parent.data();
-  std::uint8_t* m = plan.merges.data();
   index_t* post = plan.post.data();
   index_t* rp = plan.run_post.data();
+  index_t* own = plan.run_own.data();
   // One walk per leaf (its chain of right-child steps) into per-run scratch,
-  // whose lengths are scanned, then the runs' lists copied into place. A run
-  // of L leaves completes at most L - 1 internal nodes of its own plus the
-  // deferred ones, at most one per level (refit_leaf_run).
-  const std::int64_t cap = step + refit_stack_size;
+  // each node kept in place if it is the run's own and set aside if deferred;
+  // the deferred ones follow the run's own. The
+  // lengths are scanned, then the runs' lists copied into place. A run of L
+  // leaves completes at most L - 1 internal nodes of its own plus the
+  // deferred ones, at most one per level (detail/boxes.hpp).
+  const std::int64_t cap = step + refit_max_deferred;
   buffer<index_t> scratch_buf(static_cast<std::size_t>(runs * cap));
   index_t* scratch = scratch_buf.data();
   exec::for_each_task(exec, runs, [=](std::int64_t r) {
     index_t* out = scratch + r * cap;
+    index_t deferred[refit_max_deferred];
     index_t s = 0;
+    int nd = 0, open = 0;
     for (std::int64_t i = r * step; i < std::min(n, (r + 1) * step); ++i) {
-      const int c = refit_chain(i, n, ch, par, out + s);
-      m[i] = std::uint8_t(c);
-      s += c;
+      // The chain lands past the own nodes kept so far and is compacted
+      // down: an own node moves to out[s], never past where it was read.
+      const index_t base = s;
+      const int c = refit_chain(i, n, ch, par, out + base);
+      // `open` counts the subtrees completed in the run whose parent has not
+      // (a stack machine's depth); a node is the run's own if its left child
+      // is one of them, and from the first one that is not, the rest of the
+      // chain is deferred too.
+      bool known = true;
+      for (int k = 0; k < c; ++k) {
+        const index_t v = out[base + k];
+        if (known && open > 0) {
+          --open;
+          out[s++] = v;
+        } else {
+          known = false;
+          deferred[nd++] = v;
+        }
+      }
+      if (known) ++open;
     }
-    rp[r] = s;
+    std::copy(deferred, deferred + nd, out + s);
+    own[r] = s;
+    rp[r] = s + nd;
   });
   rp[runs] = index_t(exec::exclusive_scan(exec, rp, rp, runs));
   exec::for_each_task(exec, runs, [=](std::int64_t r) {

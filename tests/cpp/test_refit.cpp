@@ -207,6 +207,69 @@ TEST(RefitPlan, RefitVerticesEqualsRefitOfTheMesh) {
   }
 }
 
+// The schedule itself, independently of any timing: every internal node is
+// listed once, after both its children (in its run at an earlier position,
+// or in an earlier run), in the run holding its last leaf; and a node is
+// among its run's own (merged in the parallel phase) exactly when both its
+// children are ready then: leaves of the run or own nodes of the run.
+// Deep trees (collinear, all equal) and sizes around the run length; every
+// run boundary defers at least one node. The equality tests above cannot see
+// a misfiled node on one thread, where the runs go in order.
+TEST(RefitPlan, ScheduleListsChildrenFirstAndMergesEveryReadyNodeInTheParallelPhase) {
+  const std::int64_t step = refit_plan<float>::run_leaves;
+  for (std::int64_t n : {std::int64_t(2), std::int64_t(5), step, step + 1, 4 * step + 3}) {
+    for (ref::dist d : {ref::dist::uniform, ref::dist::clustered, ref::dist::all_equal, ref::dist::collinear}) {
+      auto p = ref::make_points<float>(d, n, 5);
+      for (int threads : {1, 3}) {
+        const cpu ex{threads};
+        auto t = build_bvh(ex, point_source<float>{p.data(), n});
+        const auto plan = make_refit_plan(ex, t);
+        ASSERT_EQ(plan.run_post[0], 0);
+        ASSERT_EQ(plan.run_post[plan.runs()], n - 1);
+        std::vector<int> listed(std::size_t(n - 1), 0);
+        std::vector<std::int64_t> run_of(std::size_t(2 * n - 1), -1);  // the run that writes each node
+        std::vector<std::int64_t> at(std::size_t(2 * n - 1), -1);      // and its position there
+        std::int64_t deferred = 0;
+        for (std::int64_t r = 0; r < plan.runs(); ++r) {
+          const std::int64_t b = r * step, e = std::min(n, b + step);
+          for (std::int64_t i = b; i < e; ++i) run_of[std::size_t(n - 1 + i)] = r;
+          const index_t first = plan.run_post[r], own_end = first + plan.run_own[r], end = plan.run_post[r + 1];
+          ASSERT_LE(first, own_end);
+          ASSERT_LE(own_end, end);
+          for (index_t k = first; k < end; ++k) {
+            const index_t v = plan.post[k];
+            ASSERT_GE(v, 0);
+            ASSERT_LT(v, n - 1);
+            ++listed[std::size_t(v)];
+            const index_t l = t.children[2 * std::size_t(v)], rc = t.children[2 * std::size_t(v) + 1];
+            // Written before v: in this run at an earlier position, or by an earlier run.
+            for (index_t c : {l, rc}) {
+              ASSERT_GE(run_of[std::size_t(c)], 0) << "node " << v << " run " << r;
+              ASSERT_LE(run_of[std::size_t(c)], r);
+              if (c < n - 1 && run_of[std::size_t(c)] == r) {
+                ASSERT_LT(at[std::size_t(c)], k);
+              }
+            }
+            ASSERT_EQ(run_of[std::size_t(rc)], r) << "node " << v << " run " << r;  // v completes in the run
+            // Ready in the parallel phase: a leaf of the run or one of its own nodes.
+            auto ready = [&](index_t c) {
+              return run_of[std::size_t(c)] == r && (c >= n - 1 || at[std::size_t(c)] < own_end);
+            };
+            ASSERT_EQ(k < own_end, ready(l) && ready(rc)) << "node " << v << " run " << r;
+            deferred += k >= own_end;
+            run_of[std::size_t(v)] = r;
+            at[std::size_t(v)] = k;
+          }
+          ASSERT_LE(end - own_end, index_t(refit_max_deferred));
+        }
+        for (std::int64_t v = 0; v < n - 1; ++v) ASSERT_EQ(listed[std::size_t(v)], 1) << v;
+        // The lowest common ancestor of leaves b-1 and b of each boundary is foreign-left.
+        EXPECT_GE(deferred, plan.runs() - 1);
+      }
+    }
+  }
+}
+
 TEST(RefitPlan, RefusesAnotherTreeAndBadFaces) {
   const std::int64_t n = 500;
   auto p = ref::make_points<float>(ref::dist::uniform, n, 2);

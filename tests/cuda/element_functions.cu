@@ -30,12 +30,11 @@ __global__ void pipeline(Source prims, zorder::morton_domain<T> dom, zorder::mor
   // Apetrei's fused pass (the default builder): hierarchy and boxes at once.
   zorder::build_agglomerative_leaf<Bits, T>(i, prims, codes, n, order, visits, children, children, parent, lower,
                                             upper);
-  // Refit with a plan: the per-leaf chain, then one run of leaves.
-  const int c = zorder::refit_chain(i, n, children, parent, children);
-  zorder::refit_leaf_run<T>(i, i + 1, n, reinterpret_cast<const std::uint8_t*>(visits), children,
-                            zorder::leaf_box_via_order<Source>{prims, order}, lower, upper, children + c);
-  zorder::refit_leaf_run<T>(i, i + 1, n, reinterpret_cast<const std::uint8_t*>(visits), children,
-                            zorder::leaf_box_in_order<Source>{prims}, lower, upper, children);
+  // Refit with a plan: the per-leaf chain, a leaf's box, a node's box.
+  zorder::refit_chain(i, n, children, parent, children);
+  zorder::refit_leaf<T>(i, n, zorder::leaf_box_via_order<Source>{prims, order}, lower, upper);
+  zorder::refit_leaf<T>(i, n, zorder::leaf_box_in_order<Source>{prims}, lower, upper);
+  if (i < n - 1) zorder::refit_node<T>(zorder::index_t(i), children, lower, upper);
 }
 
 template __global__ void pipeline<30, float, zorder::triangle_source<float>>(

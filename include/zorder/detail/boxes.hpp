@@ -75,53 +75,50 @@ ZORDER_HD void propagate_boxes(std::int64_t i, const Source& prims, std::int64_t
 // propagate_boxes, bit for bit, without visit counters. The topology is
 // fixed, so the order in which internal nodes complete when the leaves are
 // taken left to right is known in advance: internal node v completes at the
-// last leaf of its range, after the nodes below it that end there. The plan
-// lists the internal nodes in that (post-)order (`post`) and, per leaf, how
-// many complete at it (`merges`: the length of the chain of right-child steps
-// above the leaf). A run over leaves [b, e) is then a stack machine: push each
-// leaf's box; each completing node pops its left child's box and merges it
-// with the right one in hand (child order, as propagate_boxes). Every read
-// but the leaf's own primitive streams.
+// last leaf of its range, after the nodes below it that end there (the chain
+// of right-child steps above that leaf: refit_chain). The plan cuts the leaves
+// into runs and lists, per run, the internal nodes completing in it in that
+// order. A run writes its leaves' boxes (refit_leaf), then its nodes' boxes
+// (refit_node: the union of the two children's stored boxes in child order,
+// as propagate_boxes merges them), so every child is written before its
+// parent: it is a leaf of the run or a node earlier in the list.
 //
-// A node whose left child completed before b (in another run) is not known
-// here: it and the nodes above it that complete in this run are returned in
-// `deferred` (in completion order), for the caller to merge from their
-// children's stored boxes after every run. They all contain leaves b-1 and b,
-// so they lie on one root path: at most one per level.
+// Except the nodes whose left child completed in an earlier run: they contain
+// leaves b-1 and b, so they lie on one root path (at most one per level). The
+// plan lists them last in their run (make_refit_plan), and the caller
+// merges them after every run has finished, run by run.
 //
-// Stack bound: the stack holds the boxes of completed subtrees whose parent
-// has not completed, each the left child of a distinct ancestor of the
-// current leaf, so no more than the tree's depth (<= 96 internal nodes over
-// 63-bit codes with the 32-bit index fallback; traverse.hpp's argument).
-inline constexpr int refit_stack_size = 128;
+// Two passes over the run, not one: the schedule could also drive a stack
+// machine (push each leaf's box, pop the left child's for each node
+// completing at it) that reads no child links and no stored boxes. It was
+// the first form, and it is slower: how many nodes complete at a leaf varies
+// from leaf to leaf (none at half of them, one at a quarter, ...), and the
+// branch on it missed at most leaves (cachegrind: 0.86 mispredicts per leaf).
+// Dragon, 871K triangles, refit_vertices: 10.4 -> 7.5 ms at one thread,
+// 5.5 -> 3.9 ms at two (docs/benchmarks.md, "Refit in two passes"). The
+// boxes a node reads were written moments before by the same task (a run's
+// 8192 leaves and their nodes stay in L2), and the nodes of a run, numbered
+// by their splits, sit among its leaves: its child links are one region.
+//
+// Bound on a run's deferred nodes: the tree's depth, <= 96 internal nodes
+// over 63-bit codes with the 32-bit index fallback (traverse.hpp's argument).
+inline constexpr int refit_max_deferred = 128;
 
+// Sorted leaf i's box from the leaf source (leaf_box_via_order or
+// leaf_box_in_order, below).
 template <class T, class LeafBox>
-ZORDER_HD int refit_leaf_run(std::int64_t b, std::int64_t e, std::int64_t n, const std::uint8_t* merges,
-                             const index_t* post, const LeafBox& leaf_box, T* lower, T* upper,
-                             index_t* deferred) {
-  aabb<T> stack[refit_stack_size];
-  int sp = 0, nd = 0;
-  for (std::int64_t i = b; i < e; ++i) {
-    leaf_box.prefetch(i, n);
-    aabb<T> box = leaf_box(i);
-    detail::store_box(lower, upper, n - 1 + i, box);
-    bool known = true;
-    for (int m = merges[i]; m > 0; --m) {
-      const index_t node = *post++;
-      if (known && sp > 0) {
-        box = merge(stack[--sp], box);
-        detail::store_box(lower, upper, node, box);
-      } else {  // the left child completed before b: so did everything below the stack
-        known = false;
-        deferred[nd++] = node;
-      }
-    }
-    if (known) stack[sp++] = box;
-  }
-  return nd;
+ZORDER_HD void refit_leaf(std::int64_t i, std::int64_t n, const LeafBox& leaf_box, T* lower, T* upper) {
+  detail::store_box(lower, upper, n - 1 + i, leaf_box(i));
 }
 
-// refit_leaf_run's leaf boxes: sorted leaf i's primitive read through the
+// Internal node v's box from its children's stored boxes, in child order.
+template <class T>
+ZORDER_HD void refit_node(index_t v, const index_t* children, T* lower, T* upper) {
+  const std::int64_t l = children[2 * std::int64_t(v)], r = children[2 * std::int64_t(v) + 1];
+  detail::store_box(lower, upper, v, merge(detail::load_box(lower, upper, l), detail::load_box(lower, upper, r)));
+}
+
+// refit_leaf's leaf boxes: sorted leaf i's primitive read through the
 // tree's order (any source), or a source already in leaf order (a triangle
 // plan's faces).
 template <class Source>
