@@ -147,6 +147,14 @@ struct bounds_acc {
 };
 
 #if ZORDER_CPU_SSE2
+// Vertex k of a float32 (V, 3) array as a 4-float vector (lane 3 unused):
+// one unaligned load that reads one float past the vertex, except at the
+// last vertex of the array, which is loaded as three floats.
+inline __m128 load_vertex_sse2(const float* v, std::uint32_t k, std::uint32_t last) {
+  const float* p = v + 3 * std::size_t(k);
+  return k == last ? _mm_setr_ps(p[0], p[1], p[2], 0.0f) : _mm_loadu_ps(p);
+}
+
 // The CPU's bounds pass over float32 triangles in SSE2, one triangle per step
 // with its vertices as 4-float vectors: for rows [b, e), boxes[i] =
 // checked_box(s, i) and the fold of reduce_domain's map and combine over them,
@@ -154,19 +162,15 @@ struct bounds_acc {
 // (the operand order decides which zero a tie between -0 and +0 keeps), and
 // the fold keeps reduce's order, so the domain is the scalar pass's too. A
 // face row is checked before its vertices are read; a bad row is flagged and
-// skipped, and the caller rescans for the message. The vertex loads read one
-// float past each vertex (masked out), except at the last vertex of the
-// array, which is loaded as three floats.
+// skipped, and the caller rescans for the message. The vertex loads
+// (load_vertex_sse2) read one float past each vertex, masked out.
 inline bounds_acc<float> triangle_bounds_sse2(const triangle_source<float>& s, std::int64_t b, std::int64_t e,
                                               aabb<float>* boxes) {
   const float* v = s.vertices;
   const std::uint32_t nv = std::uint32_t(s.num_vertices), last = nv - 1;
   const __m128 half = _mm_set1_ps(0.5f), zero = _mm_setzero_ps();
   const __m128 xyz = _mm_castsi128_ps(_mm_setr_epi32(-1, -1, -1, 0));
-  auto vertex = [&](std::uint32_t k) {
-    const float* p = v + 3 * std::size_t(k);
-    return k == last ? _mm_setr_ps(p[0], p[1], p[2], 0.0f) : _mm_loadu_ps(p);
-  };
+  auto vertex = [&](std::uint32_t k) { return load_vertex_sse2(v, k, last); };
   __m128 klo = _mm_set1_ps(INFINITY), khi = _mm_set1_ps(-INFINITY), poison = zero;
   std::uint32_t flags = 0;
   for (std::int64_t i = b; i < e; ++i) {

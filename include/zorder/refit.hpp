@@ -150,6 +150,42 @@ ZORDER_HD double surface_area(const T* lo, const T* hi, std::int64_t v, double s
   return 2.0 * (dx * dy + dy * dz + dz * dx);
 }
 
+#if ZORDER_CPU_SSE2
+// The two passes over float32 boxes in SSE2, one box corner per register:
+// refit_vertices' leaves (a triangle's vertices, load_vertex_sse2) and every
+// float tree's nodes. The same bits as refit_leaf and refit_node: min_(x, y)
+// is SSE's min(y, x) and max_(x, y) is max(y, x) (the operand order decides
+// which zero a tie between -0 and +0 keeps), as in triangle_bounds_sse2.
+// Measured on the dragon (refit_vertices, one process): 7.3-7.8 -> 6.6-6.8 ms
+// at one thread, 4.3-5.4 -> 3.9-4.5 at two, about half from each pass.
+inline __m128 load_corner_sse2(const float* p) {
+  return _mm_movelh_ps(_mm_castpd_ps(_mm_load_sd(reinterpret_cast<const double*>(p))), _mm_load_ss(p + 2));
+}
+inline void store_corner_sse2(float* p, __m128 c) {
+  _mm_storel_pi(reinterpret_cast<__m64*>(p), c);
+  _mm_store_ss(p + 2, _mm_movehl_ps(c, c));
+}
+inline void refit_triangle_leaves_sse2(std::int64_t b, std::int64_t e, std::int64_t n,
+                                       const triangle_source<float>& s, float* lower, float* upper) {
+  const std::uint32_t last = std::uint32_t(s.num_vertices - 1);
+  for (std::int64_t i = b; i < e; ++i) {
+    prefetch_input_leaf(s, i, n);
+    const index_t* f = s.faces + 3 * i;
+    const __m128 a = load_vertex_sse2(s.vertices, std::uint32_t(f[0]), last);
+    const __m128 bv = load_vertex_sse2(s.vertices, std::uint32_t(f[1]), last);
+    const __m128 c = load_vertex_sse2(s.vertices, std::uint32_t(f[2]), last);
+    store_corner_sse2(lower + 3 * (n - 1 + i), _mm_min_ps(_mm_min_ps(c, bv), a));  // min_(a, min_(b, c))
+    store_corner_sse2(upper + 3 * (n - 1 + i), _mm_max_ps(_mm_max_ps(c, bv), a));
+  }
+}
+inline void refit_node_sse2(index_t v, const index_t* children, float* lower, float* upper) {
+  const std::int64_t l = 3 * std::int64_t(children[2 * std::int64_t(v)]);
+  const std::int64_t r = 3 * std::int64_t(children[2 * std::int64_t(v) + 1]);
+  store_corner_sse2(lower + 3 * std::int64_t(v), _mm_min_ps(load_corner_sse2(lower + r), load_corner_sse2(lower + l)));
+  store_corner_sse2(upper + 3 * std::int64_t(v), _mm_max_ps(load_corner_sse2(upper + r), load_corner_sse2(upper + l)));
+}
+#endif
+
 // The refit proper, leaf_box(i) being the new box of sorted leaf i: the runs
 // in parallel, each its leaves then its own nodes; then every run's deferred
 // nodes, run by run, each run's in completion order.
@@ -163,11 +199,26 @@ void refit_with_plan(const cpu& exec, bvh<T>& tree, const refit_plan<T>& plan, c
   const index_t* run_post = plan.run_post.data();
   const index_t* run_own = plan.run_own.data();
   exec::for_each_task(exec, runs, [=](std::int64_t r) {
-    for (std::int64_t i = r * step, e = std::min(n, (r + 1) * step); i < e; ++i) {
-      leaf_box.prefetch(i, n);
-      refit_leaf<T>(i, n, leaf_box, lo, hi);
+    const std::int64_t b = r * step, e = std::min(n, b + step);
+    const index_t *own = post + run_post[r], *own_end = own + run_own[r];
+#if ZORDER_CPU_SSE2
+    if constexpr (std::is_same_v<LeafBox, leaf_box_in_order<triangle_source<float>>>) {
+      refit_triangle_leaves_sse2(b, e, n, leaf_box.prims, lo, hi);
+    } else
+#endif
+    {
+      for (std::int64_t i = b; i < e; ++i) {
+        leaf_box.prefetch(i, n);
+        refit_leaf<T>(i, n, leaf_box, lo, hi);
+      }
     }
-    for (const index_t *v = post + run_post[r], *e = v + run_own[r]; v < e; ++v) refit_node<T>(*v, ch, lo, hi);
+#if ZORDER_CPU_SSE2
+    if constexpr (std::is_same_v<T, float>) {
+      for (const index_t* v = own; v < own_end; ++v) refit_node_sse2(*v, ch, lo, hi);
+      return;
+    }
+#endif
+    for (const index_t* v = own; v < own_end; ++v) refit_node<T>(*v, ch, lo, hi);
   });
   for (std::int64_t r = 0; r < runs; ++r)
     for (index_t k = run_post[r] + run_own[r]; k < run_post[r + 1]; ++k) refit_node<T>(post[k], ch, lo, hi);

@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <functional>
 #include <random>
 #include <stdexcept>
@@ -85,12 +86,13 @@ TEST(Refit, QueriesStayExactAndBadInputIsRejected) {
 // of a plain refit, bit for bit: boxes, points and triangles, every
 // distribution (all_equal and collinear make deep trees), sizes around the
 // plan's run length (deferred nodes at every run boundary), 1-3 threads.
+// Bit for bit: -0.0 and +0.0 differ here.
 template <class T>
 void expect_same_boxes(const bvh<T>& a, const bvh<T>& b) {
   ASSERT_EQ(a.lower.size(), b.lower.size());
   for (std::size_t k = 0; k < a.lower.size(); ++k) {
-    ASSERT_EQ(a.lower[k], b.lower[k]) << k;
-    ASSERT_EQ(a.upper[k], b.upper[k]) << k;
+    ASSERT_EQ(0, std::memcmp(&a.lower[k], &b.lower[k], sizeof(T))) << k << ": " << a.lower[k] << " " << b.lower[k];
+    ASSERT_EQ(0, std::memcmp(&a.upper[k], &b.upper[k], sizeof(T))) << k << ": " << a.upper[k] << " " << b.upper[k];
   }
 }
 
@@ -156,6 +158,11 @@ TEST(RefitPlan, RefitVerticesEqualsRefitOfTheMesh) {
     std::vector<float> v2(v);
     std::normal_distribution<float> g(0.0f, 0.3f);
     for (auto& x : v2) x += g(rng);
+    // Signed zeros in z (two vertices in three, -0 or +0 by the index): which
+    // one a min or max keeps depends on the operand order, which must be the
+    // counters pass's in every form of the refit.
+    for (std::int64_t k = 0; k < nv; ++k)
+      if (k % 3 != 2) v2[3 * std::size_t(k) + 2] = k % 3 ? 0.0f : -0.0f;
     for (int threads : {1, 2, 3}) {
       const cpu ex{threads};
       const triangle_source<float> mesh{v.data(), f.data(), nf, nv}, moved{v2.data(), f.data(), nf, nv};
