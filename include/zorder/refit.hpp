@@ -156,8 +156,10 @@ ZORDER_HD double surface_area(const T* lo, const T* hi, std::int64_t v, double s
 // float tree's nodes. The same bits as refit_leaf and refit_node: min_(x, y)
 // is SSE's min(y, x) and max_(x, y) is max(y, x) (the operand order decides
 // which zero a tie between -0 and +0 keeps), as in triangle_bounds_sse2.
-// Measured on the dragon (refit_vertices, one process): 7.3-7.8 -> 6.6-6.8 ms
-// at one thread, 4.3-5.4 -> 3.9-4.5 at two, about half from each pass.
+// Measured on the dragon (refit_with_plan, both forms in one process):
+// 1.11-1.15x faster at one thread, 1.10-1.20x at two, about half from each
+// pass; less after a rebuild has flushed the caches (docs/benchmarks.md,
+// "Refit in two passes").
 inline __m128 load_corner_sse2(const float* p) {
   return _mm_movelh_ps(_mm_castpd_ps(_mm_load_sd(reinterpret_cast<const double*>(p))), _mm_load_ss(p + 2));
 }

@@ -94,8 +94,9 @@ ZORDER_HD void propagate_boxes(std::int64_t i, const Source& prims, std::int64_t
 // the first form, and it is slower: how many nodes complete at a leaf varies
 // from leaf to leaf (none at half of them, one at a quarter, ...), and the
 // branch on it missed at most leaves (cachegrind: 0.86 mispredicts per leaf).
-// Dragon, 871K triangles, refit_vertices: 10.4 -> 7.5 ms at one thread,
-// 5.5 -> 3.9 ms at two (docs/benchmarks.md, "Refit in two passes"). The
+// Dragon, 871K triangles, both forms in one process: 1.34-1.46x faster at
+// one thread (10.2-10.8 -> 7.3-8.1 ms), 1.26-1.46x at two
+// (docs/benchmarks.md, "Refit in two passes"). The
 // boxes a node reads were written moments before by the same task (a run's
 // 8192 leaves and their nodes stay in L2), and the nodes of a run, numbered
 // by their splits, sit among its leaves: its child links are one region.
