@@ -797,23 +797,58 @@ def make_plots(res, plots: Path) -> list[str]:
 # the markdown
 # ---------------------------------------------------------------------------
 def gpu_rows(meshes, repeats) -> dict:
-    """Table 1 on the GPU where one is usable (device='cuda', GPU time per stage
-    from CUDA events), beside the CPU build at every core; else the reason."""
-    from zorder import BVH, cuda
+    """Tables 1 and 2 on the GPU where one is usable (device='cuda', GPU time per
+    stage from CUDA events), beside the same build on the CPU at every core;
+    else the reason. BVH rows in "rows", octree rows (over the triangles' box
+    centres, as Table 2) in "octree"."""
+    from zorder import BVH, Octree, cuda
+    from zorder.__main__ import _key_points
 
     if not cuda.available():
-        return {"status": cuda.status(), "rows": []}
-    rows = []
+        return {"status": cuda.status(), "rows": [], "octree": []}
+    rows, octs = [], []
     for g in meshes:
+        pts = _key_points(g)
         for bits in (30, 63):
-            best = {}
+            best, obest = {}, {}
             for device in ("cuda", "cpu"):
                 BVH.from_triangles(g.vertices, g.faces, morton_bits=bits, method="karras", device=device)
                 t = [BVH.from_triangles(g.vertices, g.faces, morton_bits=bits, method="karras", device=device).timings
                      for _ in range(max(repeats, 5))]
                 best[device] = min(t, key=lambda x: x["total"])
+                Octree(pts, morton_bits=bits, device=device)
+                t = [dict(Octree(pts, morton_bits=bits, device=device).timings) for _ in range(max(repeats, 5))]
+                obest[device] = min(t, key=lambda x: x["total"])
             rows.append({"mesh": g.name, "bits": bits, **best})
-    return {"status": cuda.device_name(), "rows": rows}
+            octs.append({"mesh": g.name, "bits": bits, **obest})
+    return {"status": cuda.device_name(), "rows": rows, "octree": octs}
+
+
+def gpu_markdown(gpu) -> list[str]:
+    """The GPU section: Table 1 (BVH) and Table 2 (octree) rows of gpu_rows, or why there are none."""
+    L = ["## GPU (device='cuda')", ""]
+    if not gpu["rows"]:
+        return L + [f"No GPU in this run: {gpu['status']}.", ""]
+    L += [f"GPU: **{gpu['status']}**; BVH (karras, so build and boxes are separate), ms, GPU time per stage "
+          "from CUDA events, best by total; the CPU column is the same build at every core.", "",
+          "| mesh | bits | morton | sort | build | boxes | GPU total | CPU total | CPU / GPU |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for r in gpu["rows"]:
+        c, g = r["cuda"], r["cpu"]
+        L.append(f"| {r['mesh']} | {r['bits']} | {fmt(c['morton'], 3)} | {fmt(c['sort'], 3)} | {fmt(c['build'], 3)} | "
+                 f"{fmt(c['boxes'], 3)} | {fmt(c['total'], 3)} | {fmt(g['total'])} | {fmt(div(g['total'], c['total']), 1)} |")
+    L.append("")
+    if gpu.get("octree"):
+        L += ["Octree over the triangles' box centres (Table 2's stages), ms, GPU time per stage, best by total:", "",
+              "| mesh | bits | morton | sort | dedup | radix | conv | GPU total | CPU total | CPU / GPU |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in gpu["octree"]:
+            c, g = r["cuda"], r["cpu"]
+            L.append(f"| {r['mesh']} | {r['bits']} | {fmt(c['morton'], 3)} | {fmt(c['sort'], 3)} | "
+                     f"{fmt(c['dedup'], 3)} | {fmt(c['build'], 3)} | {fmt(c['convert'], 3)} | {fmt(c['total'], 3)} | "
+                     f"{fmt(g['total'])} | {fmt(div(g['total'], c['total']), 1)} |")
+        L.append("")
+    return L
 
 
 def render(res, plot_files, args, logfile) -> str:
@@ -845,19 +880,7 @@ def render(res, plot_files, args, logfile) -> str:
     if res["notes"]:
         L += ["Notes: " + "; ".join(res["notes"]), ""]
 
-    gpu = res.get("gpu") or {"status": "not measured", "rows": []}
-    L += ["## GPU (device='cuda')", ""]
-    if not gpu["rows"]:
-        L += [f"No GPU in this run: {gpu['status']}.", ""]
-    else:
-        L += [f"GPU: **{gpu['status']}**; BVH (karras, so build and boxes are separate), ms, GPU time per stage "
-              "from CUDA events, best by total; the CPU column is the same build at every core.", "",
-              "| mesh | bits | morton | sort | build | boxes | GPU total | CPU total | CPU / GPU |", "|---|---|---|---|---|---|---|---|---|"]
-        for r in gpu["rows"]:
-            c, g = r["cuda"], r["cpu"]
-            L.append(f"| {r['mesh']} | {r['bits']} | {fmt(c['morton'], 3)} | {fmt(c['sort'], 3)} | {fmt(c['build'], 3)} | "
-                     f"{fmt(c['boxes'], 3)} | {fmt(c['total'], 3)} | {fmt(g['total'])} | {fmt(div(g['total'], c['total']), 1)} |")
-        L.append("")
+    L += gpu_markdown(res.get("gpu") or {"status": "not measured", "rows": []})
 
     tg = targets(res)
     if tg:

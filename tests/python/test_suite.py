@@ -71,3 +71,29 @@ def test_write_raw_inputs(tmp_path):
     assert np.array_equal(np.fromfile(raw / "m.vertices.f32", np.float32).reshape(-1, 3), v.astype(np.float32))
     assert np.array_equal(np.fromfile(raw / "m.faces.i32", np.int32).reshape(-1, 3), f)
     assert np.array_equal(np.fromfile(raw / "c.f64", np.float64).reshape(-1, 3), p.astype(np.float64))
+
+
+def _suite_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("zorder_bench_suite", SUITE)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_gpu_section_renders_tables_1_and_2():
+    """The GPU section as a run with a GPU would write it (no GPU here: the rows are made up), and without one."""
+    suite = _suite_module()
+    bvh = {"morton": 0.1, "sort": 0.2, "build": 0.05, "boxes": 0.04, "total": 0.5}
+    oct_ = {"morton": 0.1, "sort": 0.2, "dedup": 0.03, "build": 0.06, "convert": 0.07, "total": 0.6}
+    cpu_b, cpu_o = dict(bvh, total=20.0), dict(oct_, total=30.0)
+    gpu = {"status": "NVIDIA H100", "rows": [{"mesh": "m", "bits": 30, "cuda": bvh, "cpu": cpu_b}],
+           "octree": [{"mesh": "m", "bits": 63, "cuda": oct_, "cpu": cpu_o}]}
+    md = "\n".join(suite.gpu_markdown(gpu))
+    assert "GPU: **NVIDIA H100**" in md
+    assert "| m | 30 | 0.100 | 0.200 | 0.050 | 0.040 | 0.500 | 20.00 | 40.0 |" in md
+    assert "| mesh | bits | morton | sort | dedup | radix | conv | GPU total | CPU total | CPU / GPU |" in md
+    assert "| m | 63 | 0.100 | 0.200 | 0.030 | 0.060 | 0.070 | 0.600 | 30.00 | 50.0 |" in md
+    none = "\n".join(suite.gpu_markdown({"status": "no usable CUDA device", "rows": []}))
+    assert "No GPU in this run: no usable CUDA device." in none
