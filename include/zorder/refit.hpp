@@ -160,8 +160,10 @@ ZORDER_HD double surface_area(const T* lo, const T* hi, std::int64_t v, double s
 // 1.11-1.15x faster at one thread, 1.10-1.20x at two, about half from each
 // pass; less after a rebuild has flushed the caches (docs/benchmarks.md,
 // "Refit in two passes").
+// (movq through _mm_loadl_epi64, whose pointer may be unaligned: a corner
+// sits at 12-byte steps, and _mm_load_sd's double* would claim 8.)
 inline __m128 load_corner_sse2(const float* p) {
-  return _mm_movelh_ps(_mm_castpd_ps(_mm_load_sd(reinterpret_cast<const double*>(p))), _mm_load_ss(p + 2));
+  return _mm_movelh_ps(_mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p))), _mm_load_ss(p + 2));
 }
 inline void store_corner_sse2(float* p, __m128 c) {
   _mm_storel_pi(reinterpret_cast<__m64*>(p), c);
