@@ -155,6 +155,17 @@ inline __m128 load_vertex_sse2(const float* v, std::uint32_t k, std::uint32_t la
   return k == last ? _mm_setr_ps(p[0], p[1], p[2], 0.0f) : _mm_loadu_ps(p);
 }
 
+// A triangle's box corners from its vertices, as triangle_source::box makes
+// them: min_(a, min_(b, c)) per axis, which is SSE's min(min(c, b), a)
+// (min_(x, y) is SSE's min(y, x); the operand order decides which zero a tie
+// between -0 and +0 keeps), and the same for max.
+struct corners_sse2 {
+  __m128 lo, hi;
+};
+inline corners_sse2 triangle_corners_sse2(__m128 a, __m128 b, __m128 c) {
+  return {_mm_min_ps(_mm_min_ps(c, b), a), _mm_max_ps(_mm_max_ps(c, b), a)};
+}
+
 // The CPU's bounds pass over float32 triangles in SSE2, one triangle per step
 // with its vertices as 4-float vectors: for rows [b, e), boxes[i] =
 // checked_box(s, i) and the fold of reduce_domain's map and combine over them,
@@ -182,8 +193,7 @@ inline bounds_acc<float> triangle_bounds_sse2(const triangle_source<float>& s, s
     }
     const __m128 a = vertex(f0), bv = vertex(f1), c = vertex(f2);
     poison = _mm_add_ps(poison, _mm_add_ps(_mm_add_ps(_mm_mul_ps(a, zero), _mm_mul_ps(bv, zero)), _mm_mul_ps(c, zero)));
-    const __m128 lo = _mm_min_ps(_mm_min_ps(c, bv), a);  // min_(a, min_(b, c))
-    const __m128 hi = _mm_max_ps(_mm_max_ps(c, bv), a);
+    const auto [lo, hi] = triangle_corners_sse2(a, bv, c);
     float* out = &boxes[i].lo.x;
     _mm_storeu_ps(out, lo);  // lane 3 lands on hi.x, written next
     _mm_storel_pi(reinterpret_cast<__m64*>(out + 3), hi);

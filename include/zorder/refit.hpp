@@ -44,10 +44,10 @@ namespace zorder {
 // order they complete when the leaves are taken left to right, those whose
 // left child lies in an earlier run last. With it a refit needs no visit
 // counters, no parent walks and no atomics: a run writes its leaves' boxes,
-// then its nodes' from their children's, which it has just written. A triangle plan also keeps the
-// tree's faces in leaf order (checked once, when the plan is made), so that a
-// refit to new vertex positions (refit_vertices) streams the faces too instead
-// of gathering them through tree.order.
+// then its nodes' from their children's, which it has just written. A
+// triangle plan also keeps the tree's faces in leaf order (checked once, when
+// the plan is made), so that a refit to new vertex positions (refit_vertices)
+// streams the faces too instead of gathering them through tree.order.
 //
 // A plan belongs to the topology it was made from: make a new one after a
 // rebuild (refit keeps the topology, so one plan serves every refit). Making
@@ -152,10 +152,11 @@ ZORDER_HD double surface_area(const T* lo, const T* hi, std::int64_t v, double s
 
 #if ZORDER_CPU_SSE2
 // The two passes over float32 boxes in SSE2, one box corner per register:
-// refit_vertices' leaves (a triangle's vertices, load_vertex_sse2) and every
-// float tree's nodes. The same bits as refit_leaf and refit_node: min_(x, y)
-// is SSE's min(y, x) and max_(x, y) is max(y, x) (the operand order decides
-// which zero a tie between -0 and +0 keeps), as in triangle_bounds_sse2.
+// refit_vertices' leaves (a triangle's vertices, load_vertex_sse2 and
+// triangle_corners_sse2, as the bounds pass) and every float tree's nodes.
+// The same bits as refit_leaf and refit_node: min_(x, y) is SSE's min(y, x)
+// and max_(x, y) is max(y, x) (the operand order decides which zero a tie
+// between -0 and +0 keeps).
 // Measured on the dragon (refit_with_plan, both forms in one process):
 // 1.11-1.15x faster at one thread, 1.10-1.20x at two, about half from each
 // pass; less after a rebuild has flushed the caches (docs/benchmarks.md,
@@ -175,11 +176,11 @@ inline void refit_triangle_leaves_sse2(std::int64_t b, std::int64_t e, std::int6
   for (std::int64_t i = b; i < e; ++i) {
     prefetch_input_leaf(s, i, n);
     const index_t* f = s.faces + 3 * i;
-    const __m128 a = load_vertex_sse2(s.vertices, std::uint32_t(f[0]), last);
-    const __m128 bv = load_vertex_sse2(s.vertices, std::uint32_t(f[1]), last);
-    const __m128 c = load_vertex_sse2(s.vertices, std::uint32_t(f[2]), last);
-    store_corner_sse2(lower + 3 * (n - 1 + i), _mm_min_ps(_mm_min_ps(c, bv), a));  // min_(a, min_(b, c))
-    store_corner_sse2(upper + 3 * (n - 1 + i), _mm_max_ps(_mm_max_ps(c, bv), a));
+    const corners_sse2 box = triangle_corners_sse2(load_vertex_sse2(s.vertices, std::uint32_t(f[0]), last),
+                                                   load_vertex_sse2(s.vertices, std::uint32_t(f[1]), last),
+                                                   load_vertex_sse2(s.vertices, std::uint32_t(f[2]), last));
+    store_corner_sse2(lower + 3 * (n - 1 + i), box.lo);
+    store_corner_sse2(upper + 3 * (n - 1 + i), box.hi);
   }
 }
 inline void refit_node_sse2(index_t v, const index_t* children, float* lower, float* upper) {
@@ -202,9 +203,14 @@ void refit_with_plan(const cpu& exec, bvh<T>& tree, const refit_plan<T>& plan, c
   const index_t* post = plan.post.data();
   const index_t* run_post = plan.run_post.data();
   const index_t* run_own = plan.run_own.data();
+  auto node = [=](index_t v) {
+#if ZORDER_CPU_SSE2
+    if constexpr (std::is_same_v<T, float>) return refit_node_sse2(v, ch, lo, hi);
+#endif
+    refit_node<T>(v, ch, lo, hi);
+  };
   exec::for_each_task(exec, runs, [=](std::int64_t r) {
     const std::int64_t b = r * step, e = std::min(n, b + step);
-    const index_t *own = post + run_post[r], *own_end = own + run_own[r];
 #if ZORDER_CPU_SSE2
     if constexpr (std::is_same_v<LeafBox, leaf_box_in_order<triangle_source<float>>>) {
       refit_triangle_leaves_sse2(b, e, n, leaf_box.prims, lo, hi);
@@ -216,16 +222,10 @@ void refit_with_plan(const cpu& exec, bvh<T>& tree, const refit_plan<T>& plan, c
         refit_leaf<T>(i, n, leaf_box, lo, hi);
       }
     }
-#if ZORDER_CPU_SSE2
-    if constexpr (std::is_same_v<T, float>) {
-      for (const index_t* v = own; v < own_end; ++v) refit_node_sse2(*v, ch, lo, hi);
-      return;
-    }
-#endif
-    for (const index_t* v = own; v < own_end; ++v) refit_node<T>(*v, ch, lo, hi);
+    for (const index_t *v = post + run_post[r], *end = v + run_own[r]; v < end; ++v) node(*v);
   });
   for (std::int64_t r = 0; r < runs; ++r)
-    for (index_t k = run_post[r] + run_own[r]; k < run_post[r + 1]; ++k) refit_node<T>(post[k], ch, lo, hi);
+    for (index_t k = run_post[r] + run_own[r]; k < run_post[r + 1]; ++k) node(post[k]);
 }
 
 }  // namespace detail
@@ -251,8 +251,8 @@ refit_plan<T> make_refit_plan(const cpu& exec, const bvh<T>& tree) {
   index_t* own = plan.run_own.data();
   // One walk per leaf (its chain of right-child steps) into per-run scratch,
   // each node kept in place if it is the run's own and set aside if deferred;
-  // the deferred ones follow the run's own. The
-  // lengths are scanned, then the runs' lists copied into place. A run of L
+  // the deferred ones follow the run's own. The lengths are scanned, then the
+  // runs' lists copied into place. A run of L
   // leaves completes at most L - 1 internal nodes of its own plus the
   // deferred ones, at most one per level (detail/boxes.hpp).
   const std::int64_t cap = step + refit_max_deferred;
