@@ -52,6 +52,8 @@ using zorder::index_t;
 bool octree_only = false;  // --octree-only: time only the octree columns (more repeats in the same time)
 double min_ms = 500;       // --min-ms: the least time the timed rounds of one row take together
 
+double ms_since(clk::time_point t0) { return std::chrono::duration<double, std::milli>(clk::now() - t0).count(); }
+
 // The timed rounds of one row: at least `repeats`, and more until they have
 // taken min_ms, at most 40x `repeats`. Round 0 is the warm-up (untimed).
 class rounds {
@@ -61,7 +63,7 @@ class rounds {
   bool more(int r) {
     if (r == 1) t0_ = clk::now();
     if (r <= repeats_) return true;
-    return r <= 40 * repeats_ && std::chrono::duration<double, std::milli>(clk::now() - t0_).count() < min_ms;
+    return r <= 40 * repeats_ && ms_since(t0_) < min_ms;
   }
   int timed(int r) const { return r - 1; }
 
@@ -69,8 +71,6 @@ class rounds {
   int repeats_;
   clk::time_point t0_ = clk::now();
 };
-
-double ms_since(clk::time_point t0) { return std::chrono::duration<double, std::milli>(clk::now() - t0).count(); }
 
 std::vector<int> parse_ints(const std::string& s) {
   std::vector<int> v;
