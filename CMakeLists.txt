@@ -127,9 +127,12 @@ if(ZORDER_BUILD_PYTHON)
   # stage 2-3x slower than the same headers at -O3 (measured, dragon 871K).
   # One translation unit per family of bindings, so that the cores compile
   # them at once (src/python/bind.hpp); the CUDA one only with the backend.
-  nanobind_add_module(_core NB_STATIC NOMINSIZE STABLE_ABI src/python/module.cpp src/python/bind_bvh.cpp
-                      src/python/bind_queries.cpp src/python/bind_trees.cpp src/python/bind_state.cpp src/python/bind_kdtree_nd.cpp
-                      src/python/bind_proximity.cpp)
+  # Listed longest compile first: Ninja starts them in this order, and the
+  # longest one started last is what a 2-core install waits for
+  # (docs/decisions.md#install-time).
+  nanobind_add_module(_core NB_STATIC NOMINSIZE STABLE_ABI src/python/bind_kdtree_nd.cpp src/python/bind_bvh.cpp
+                      src/python/bind_trees.cpp src/python/bind_queries.cpp src/python/bind_proximity.cpp
+                      src/python/bind_state.cpp src/python/module.cpp)
   target_link_libraries(_core PRIVATE zorder::zorder)
   if(ZORDER_HAVE_CUDA)
     target_sources(_core PRIVATE src/python/bind_cuda.cpp)

@@ -142,7 +142,8 @@ step_cpp_build() {
   local nb
   nb=$("$PY" -m nanobind --cmake_dir 2> /dev/null || true)
   # shellcheck disable=SC2046
-  cmake -S . -B build/tests -DCMAKE_BUILD_TYPE=Release -DZORDER_BUILD_BENCH=ON $(cuda_flag) \
+  # ZORDER_TESTS_UNITY: the C++ tests in four unity groups (tests/cpp/CMakeLists.txt).
+  cmake -S . -B build/tests -DCMAKE_BUILD_TYPE=Release -DZORDER_BUILD_BENCH=ON -DZORDER_TESTS_UNITY=ON $(cuda_flag) \
     -DPython_EXECUTABLE="$PY" ${nb:+-Dnanobind_DIR="$nb"}
   cmake --build build/tests -j"$jobs"
 }
@@ -156,7 +157,11 @@ step_python_install() {
   # and nanobind, so build/<wheel tag> (pyproject.toml's build-dir) is reused
   # and an unchanged tree compiles nothing. CPU only here unless a GPU is
   # (cmake/zorder_cuda.cmake); cpp-build compiles the CUDA side.
-  CMAKE_BUILD_PARALLEL_LEVEL=$jobs "$PY" -m pip install --no-build-isolation -v ".[test]"
+  # With zorder._mpi where MPI is (pip leaves it out unless asked): the mpi
+  # step tests it.
+  local mpi=()
+  command -v mpicc > /dev/null && mpi=(-C cmake.define.ZORDER_MPI=ON)
+  CMAKE_BUILD_PARALLEL_LEVEL=$jobs "$PY" -m pip install --no-build-isolation -v "${mpi[@]}" ".[test]"
   (cd build && "$PY" -c "import zorder; print('installed', zorder.__file__, '|', zorder.cuda.status() or 'CUDA')")
 }
 

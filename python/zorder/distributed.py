@@ -20,8 +20,8 @@ import numpy as np
 
 _INSTALL = (
     "zorder.distributed needs MPI and mpi4py: install an MPI (e.g. Debian's libopenmpi-dev and openmpi-bin), "
-    "then mpi4py built against it (pip install --no-binary mpi4py mpi4py), then reinstall zorder so that its "
-    "zorder._mpi extension is built"
+    "then mpi4py built against it (pip install --no-binary mpi4py mpi4py), then reinstall zorder with its "
+    "zorder._mpi extension (pip install . -C cmake.define.ZORDER_MPI=ON)"
 )
 
 try:

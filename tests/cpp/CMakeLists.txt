@@ -15,6 +15,26 @@ target_link_libraries(zorder_tests PRIVATE zorder::zorder GTest::gtest GTest::gt
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(zorder_tests PRIVATE -Wall -Wextra -Wpedantic -Werror)
 endif()
+# ZORDER_TESTS_UNITY (the test command's three builds of this target): the
+# test files compiled in four groups of about equal compile time, one
+# translation unit each, so that the builders and queries every file uses are
+# instantiated and optimised once per group instead of once per file
+# (docs/decisions.md#unity-tests). Off by default, so that editing one test
+# file recompiles only it. The files of one group share their anonymous
+# namespaces: two of them must not define helpers of the same name (a clash
+# is a compile error, or worse, another file's overload).
+option(ZORDER_TESTS_UNITY "Compile the C++ tests in four unity groups" OFF)
+if(ZORDER_TESTS_UNITY)
+  set_target_properties(zorder_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_MODE GROUP)
+  set_source_files_properties(test_query.cpp test_agglomerative.cpp test_kdtree.cpp test_primitives.cpp
+                              PROPERTIES UNITY_GROUP queries)
+  set_source_files_properties(test_quality.cpp test_refit.cpp test_octree.cpp test_morton.cpp
+                              PROPERTIES UNITY_GROUP builders)
+  set_source_files_properties(test_ray.cpp test_proximity.cpp test_kdtree_nd.cpp test_radix_tree.cpp
+                              PROPERTIES UNITY_GROUP meshes)
+  set_source_files_properties(test_bvh.cpp test_fixed_domain.cpp test_distributed_logic.cpp test_memory.cpp
+                              test_baselines.cpp PROPERTIES UNITY_GROUP trees)
+endif()
 include(GoogleTest)
 gtest_discover_tests(zorder_tests DISCOVERY_TIMEOUT 60)
 

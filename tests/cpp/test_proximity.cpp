@@ -24,7 +24,7 @@ using namespace zorder;
 namespace {
 
 template <class T>
-struct mesh {
+struct indexed_mesh {
   std::vector<T> v;
   std::vector<index_t> f;
   triangle_source<T> source() const {
@@ -41,8 +41,8 @@ struct mesh {
 // shared vertices, outward oriented: rays along grid lines pass exactly
 // through its edges and vertices.
 template <class T>
-mesh<T> cube_grid(int g) {
-  mesh<T> m;
+indexed_mesh<T> cube_grid(int g) {
+  indexed_mesh<T> m;
   std::vector<std::int64_t> ids;
   auto vid = [&](int i, int j, int k) -> index_t {
     const std::int64_t key = (std::int64_t(i) * (g + 1) + j) * (g + 1) + k;
@@ -76,7 +76,7 @@ mesh<T> cube_grid(int g) {
 
 // A unit sphere: an octahedron subdivided `levels` times, outward oriented.
 template <class T>
-mesh<T> sphere(int levels) {
+indexed_mesh<T> sphere(int levels) {
   std::vector<double> v = {1, 0, 0, -1, 0, 0, 0, 1, 0, 0, -1, 0, 0, 0, 1, 0, 0, -1};
   std::vector<index_t> f = {0, 2, 4, 2, 1, 4, 1, 3, 4, 3, 0, 4, 2, 0, 5, 1, 2, 5, 3, 1, 5, 0, 3, 5};
   for (int l = 0; l < levels; ++l) {
@@ -100,7 +100,7 @@ mesh<T> sphere(int levels) {
     }
     f = nf;
   }
-  mesh<T> m;
+  indexed_mesh<T> m;
   for (double x : v) m.v.push_back(T(x));
   m.f = f;
   return m;
@@ -108,10 +108,10 @@ mesh<T> sphere(int levels) {
 
 // Random triangles in the unit cube, a few degenerate, some duplicated.
 template <class T>
-mesh<T> soup(std::int64_t n, unsigned seed) {
+indexed_mesh<T> soup(std::int64_t n, unsigned seed) {
   std::mt19937_64 rng(seed);
   std::uniform_real_distribution<double> u(0.0, 1.0);
-  mesh<T> m;
+  indexed_mesh<T> m;
   for (std::int64_t i = 0; i < n; ++i) {
     double p[3][3];
     const double c[3] = {u(rng), u(rng), u(rng)};
@@ -131,7 +131,7 @@ mesh<T> soup(std::int64_t n, unsigned seed) {
 // Query points: near the surface (on faces, within 1e-6), on vertices and
 // edges, far away, and uniform around the mesh.
 template <class T>
-std::vector<double> queries(const mesh<T>& m, std::int64_t count, unsigned seed) {
+std::vector<double> queries(const indexed_mesh<T>& m, std::int64_t count, unsigned seed) {
   std::mt19937_64 rng(seed);
   std::uniform_real_distribution<double> u(0.0, 1.0);
   std::vector<double> x;
@@ -163,7 +163,7 @@ TYPED_TEST_SUITE(Proximity, Precisions, );
 
 TYPED_TEST(Proximity, ClosestPointEqualsBruteForce) {
   using T = TypeParam;
-  for (const mesh<T>& m : {soup<T>(300, 7), sphere<T>(3), cube_grid<T>(4)}) {
+  for (const indexed_mesh<T>& m : {soup<T>(300, 7), sphere<T>(3), cube_grid<T>(4)}) {
     const auto src = m.source();
     const auto tree = build_bvh(cpu{2}, src);
     const std::vector<double> x = queries(m, 400, 11);
@@ -204,7 +204,7 @@ TYPED_TEST(Proximity, ClosestPointEqualsBruteForce) {
 // nearer as accuracy grows.
 TYPED_TEST(Proximity, WindingNumbers) {
   using T = TypeParam;
-  const mesh<T> m = sphere<T>(3);
+  const indexed_mesh<T> m = sphere<T>(3);
   const auto src = m.source();
   const auto tree = build_bvh(cpu{2}, src);
   const auto wd = make_winding_data(cpu{2}, tree, src);
@@ -239,7 +239,7 @@ TYPED_TEST(Proximity, WindingNumbers) {
   EXPECT_LE(err8, err2);
   // On an open mesh (the sphere less its faces above z = 0.5) the winding
   // number is fractional; the fast mode still tracks the exact one.
-  mesh<T> open = m;
+  indexed_mesh<T> open = m;
   open.f.clear();
   for (std::int64_t f = 0; f < m.size(); ++f)
     if (!(m.vert(f, 0).z > 0.5 && m.vert(f, 1).z > 0.5 && m.vert(f, 2).z > 0.5))
@@ -259,7 +259,7 @@ TYPED_TEST(Proximity, WindingNumbers) {
 
 TYPED_TEST(Proximity, SignedDistanceSignsAgreeOnClosedMeshes) {
   using T = TypeParam;
-  for (const mesh<T>& m : {sphere<T>(3), cube_grid<T>(3)}) {
+  for (const indexed_mesh<T>& m : {sphere<T>(3), cube_grid<T>(3)}) {
     const auto src = m.source();
     const auto tree = build_bvh(cpu{2}, src);
     const auto wd = make_winding_data(cpu{2}, tree, src);
@@ -292,7 +292,7 @@ TYPED_TEST(Proximity, SignedDistanceSignsAgreeOnClosedMeshes) {
 // Every crossing: the brute-force list (each triangle's watertight test and
 // the offset rule), sorted by (t, prim).
 template <class T>
-std::vector<detail::ray_crossing<T>> brute_crossings(const mesh<T>& m, const T* o, const T* d, T tmin, T tmax) {
+std::vector<detail::ray_crossing<T>> brute_crossings(const indexed_mesh<T>& m, const T* o, const T* d, T tmin, T tmax) {
   const auto r = detail::make_ray(o, d, tmin);
   std::vector<detail::ray_crossing<T>> out;
   for (std::int64_t f = 0; f < m.size(); ++f) {
@@ -308,7 +308,7 @@ std::vector<detail::ray_crossing<T>> brute_crossings(const mesh<T>& m, const T* 
 TYPED_TEST(Proximity, RaycastAllEqualsBruteForceAndAlternatesOnClosedMeshes) {
   using T = TypeParam;
   const int g = 4;
-  for (const mesh<T>& m : {cube_grid<T>(g), sphere<T>(2)}) {
+  for (const indexed_mesh<T>& m : {cube_grid<T>(g), sphere<T>(2)}) {
     const auto src = m.source();
     const auto tree = build_bvh(cpu{2}, src);
     std::vector<T> o, d;
@@ -378,7 +378,7 @@ TYPED_TEST(Proximity, RaycastAllEqualsBruteForceAndAlternatesOnClosedMeshes) {
 TEST(Proximity, SameBytesForEveryThreadCount) {
   // More triangles than the bottom-up pass runs on one thread (2048,
   // exec/cpu.hpp): with fewer, cpu{2} never merged a node on the other side.
-  const mesh<float> m = soup<float>(5000, 4);
+  const indexed_mesh<float> m = soup<float>(5000, 4);
   const auto src = m.source();
   const auto tree = build_bvh(cpu{2}, src);
   const std::vector<double> x = queries(m, 6000, 1);  // > query_sort_min: walked in Morton order
@@ -410,7 +410,7 @@ TEST(Proximity, SameBytesForEveryThreadCount) {
 }
 
 TEST(Proximity, BadInputIsRefused) {
-  const mesh<double> m = sphere<double>(1);
+  const indexed_mesh<double> m = sphere<double>(1);
   const auto src = m.source();
   const auto tree = build_bvh(cpu{1}, src);
   const auto wd = make_winding_data(cpu{1}, tree, src);
@@ -431,7 +431,7 @@ TEST(Proximity, BadInputIsRefused) {
   triangle_source<double> other = src;
   other.n -= 1;
   EXPECT_EQ(message([&] { closest_point(cpu{1}, tree, other, ok, 1); }).rfind("mesh:", 0), 0u);
-  const mesh<double> small = sphere<double>(0);
+  const indexed_mesh<double> small = sphere<double>(0);
   const auto stree = build_bvh(cpu{1}, small.source());
   EXPECT_EQ(message([&] { winding_number(cpu{1}, stree, small.source(), wd, ok, 1); }).rfind("winding data:", 0), 0u);
   const double dz[3] = {0, 0, 0};

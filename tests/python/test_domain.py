@@ -95,3 +95,12 @@ def test_distributed_without_mpi4py_is_a_clear_import_error():
     code = "import sys; sys.modules['mpi4py'] = None\ntry:\n import zorder.distributed\nexcept ImportError as e:\n print(e)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60).stdout
     assert "zorder.distributed needs MPI and mpi4py" in out and "pip install" in out, out
+
+
+def test_distributed_without_its_extension_says_how_to_build_it():
+    # A plain `pip install .` leaves zorder._mpi out (pyproject.toml); the error names the switch.
+    code = "import sys; sys.modules['zorder._mpi'] = None\ntry:\n import zorder.distributed\nexcept ImportError as e:\n print(e)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60).stdout
+    if "mpi4py is not importable" in out:
+        pytest.skip("no mpi4py here: the import fails before it looks for zorder._mpi")
+    assert "zorder.distributed needs MPI and mpi4py" in out and "-C cmake.define.ZORDER_MPI=ON" in out, out
