@@ -25,8 +25,8 @@ t_start=$SECONDS
 PHASES=(
   "format venv"
   "cpp-build python-install"
-  "cpp-test python-test"
-  "sanitize docs"
+  "cpp-test python-test docs"
+  "sanitize"
   "mpi wheel"
 )
 describe() {
