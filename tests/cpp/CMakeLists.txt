@@ -75,6 +75,26 @@ if(ZORDER_TESTS_CORE_ONLY)
   return()
 endif()
 
+# In unity groups, a test file that leans on another file of its group (a
+# helper, an include) would compile in CI and fail in the default build: each
+# file is also compiled alone, for syntax and instantiation only
+# (-fsyntax-only: 3-5 s a file, a third of -O0's time), as CTest tests.
+if(ZORDER_TESTS_UNITY)
+  set(_alone_includes -I${PROJECT_SOURCE_DIR}/include)
+  foreach(dir IN LISTS GTEST_INCLUDE_DIRS)
+    if(NOT dir IN_LIST CMAKE_CXX_IMPLICIT_INCLUDE_DIRECTORIES)
+      list(APPEND _alone_includes -I${dir})
+    endif()
+  endforeach()
+  get_target_property(_test_sources zorder_tests SOURCES)
+  foreach(src IN LISTS _test_sources)
+    get_filename_component(stem ${src} NAME_WE)
+    add_test(NAME TestFileAlone.${stem}
+             COMMAND ${CMAKE_CXX_COMPILER} -std=c++17 ${OpenMP_CXX_FLAGS} -fsyntax-only -Wall -Wextra -Wpedantic
+                     -Werror ${_alone_includes} ${CMAKE_CURRENT_SOURCE_DIR}/${src})
+  endforeach()
+endif()
+
 # Device-code compile check of the element functions (no GPU needed).
 find_program(ZORDER_NVCC nvcc HINTS /usr/local/cuda/bin)
 if(ZORDER_NVCC)
