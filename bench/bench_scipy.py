@@ -13,7 +13,8 @@ about 16 (ball, count) or 8 (sparse matrix) neighbours; the radius queries
 only for m <= 3. Per row: the best
 time of each library over R rounds (libraries interleaved in each round) and
 the range of the per-round ratios. Peak memory: the growth of the peak RSS
-while building, in a fresh process per library, per point.
+while building, in a fresh process per library, per point, with the peak
+reset just before the build (see PEAK).
 """
 from __future__ import annotations
 
@@ -77,8 +78,17 @@ def ratio_cell(per, a, b):
     return min(per[a]) / min(per[b]), min(ra), max(ra)
 
 
+# The build's peak RSS growth, per point. Not ru_maxrss before and after: the
+# imports' freed heap stays resident and the peak they set stays, so a build
+# that reuses it reads 0 (this table's column did, for every library). Here
+# the freed heap goes back first (malloc_trim), the high-water mark is reset
+# (/proc/self/clear_refs, Linux >= 4.0), and the growth is the new high-water
+# mark less the resident size just before the build.
 PEAK = r"""
-import resource, sys, numpy as np
+import ctypes, sys, numpy as np
+def vm(key):
+    with open("/proc/self/status") as f:
+        return next(int(l.split()[1]) * 1024 for l in f if l.startswith(key + ":"))
 p = np.load(sys.argv[2]); box = None if sys.argv[3] == "none" else float(sys.argv[3])
 lib = sys.argv[1]
 if lib == "zorder":
@@ -87,10 +97,12 @@ elif lib == "scipy":
     from scipy.spatial import cKDTree; make = lambda: cKDTree(p, boxsize=box)
 else:
     from pykdtree.kdtree import KDTree; make = lambda: KDTree(p)
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+ctypes.CDLL("libc.so.6").malloc_trim(0)
+with open("/proc/self/clear_refs", "w") as f:
+    f.write("5")
+before = vm("VmRSS")
 t = make()
-after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print((after - before) * 1024 / len(p))
+print((vm("VmHWM") - before) / len(p))
 """
 
 
