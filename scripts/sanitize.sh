@@ -2,8 +2,8 @@
 # The library's C++ tests under sanitizers (the sanitize step of
 # scripts/test.sh), both with clang++ and LLVM's OpenMP runtime (libomp):
 #  1. AddressSanitizer + UndefinedBehaviorSanitizer, any error fatal. clang++
-#     rather than g++: the same tests compile in about three quarters of the
-#     time (docs/decisions.md#unity-tests), and the Release build is g++'s;
+#     rather than g++: the same tests compile faster
+#     (docs/decisions.md#unity-tests), and the Release build is g++'s;
 #  2. ThreadSanitizer on the OpenMP paths: libomp's TSan support, the Archer
 #     tool (libarcher), loaded through OMP_TOOL_LIBRARIES, so that OpenMP
 #     barriers and reductions are understood and not reported as races. GCC's

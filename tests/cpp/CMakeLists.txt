@@ -78,7 +78,8 @@ endif()
 # In unity groups, a test file that leans on another file of its group (a
 # helper, an include) would compile in CI and fail in the default build: each
 # file is also compiled alone, for syntax and instantiation only
-# (-fsyntax-only: 3-5 s a file, a third of -O0's time), as CTest tests.
+# (-fsyntax-only, the cheapest form: docs/decisions.md#unity-tests), as CTest
+# tests.
 if(ZORDER_TESTS_UNITY)
   set(_alone_includes -I${PROJECT_SOURCE_DIR}/include)
   foreach(dir IN LISTS GTEST_INCLUDE_DIRS)
