@@ -25,10 +25,14 @@ t_start=$SECONDS
 PHASES=(
   "format venv"
   "cpp-build python-install"
-  "cpp-test python-test docs"
-  "sanitize"
+  "cpp-test python-test docs sanitize"
   "mpi wheel"
 )
+# The tests' OpenMP threads sleep when idle instead of spinning (libgomp's
+# default spins for a while after each parallel region): with several steps
+# side by side, a spinning thread only takes a core from another step
+# (docs/decisions.md#test-time). An OMP_WAIT_POLICY already set is kept.
+export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-passive}
 describe() {
   case $1 in
     format) echo "C++ formatting against .clang-format (scripts/check_format.sh)" ;;
@@ -37,7 +41,7 @@ describe() {
     python-install) echo "pip install of the package: an incremental build in build/<wheel tag>" ;;
     cpp-test) echo "CTest over the C++ build" ;;
     python-test) echo "pytest over the installed package (the suite test takes cpp-build's drivers)" ;;
-    sanitize) echo "the core C++ tests under ASan+UBSan (g++) and TSan (clang++, libomp + Archer)" ;;
+    sanitize) echo "the core C++ tests under ASan+UBSan and TSan (clang++, libomp; Archer for TSan)" ;;
     docs) echo "the docs site: Sphinx with warnings as errors, links, images, headless Chromium (scripts/docs.sh)" ;;
     mpi) echo "the distributed tests under mpirun, P = 1..4 (scripts/test_mpi.sh)" ;;
     wheel) echo "a manylinux wheel, a clean venv without a compiler, OpenMP coexistence, README types (scripts/wheel_test.sh)" ;;
@@ -129,21 +133,25 @@ step_venv() {
 
 # nvcc, where it is: the test build then compiles the CUDA backend (for sm_80)
 # and the Python module's CUDA bindings, GPU or not, so every kernel compiles
-# on every run.
-cuda_flag() {
+# on every run. Without a GPU that build is a compile check, nothing of it
+# runs: its host code is compiled at -O1, which leaves the device code nvcc
+# generates byte for byte the same (docs/decisions.md#test-time).
+cuda_flags() {
   if command -v nvcc > /dev/null || [ -x /usr/local/cuda/bin/nvcc ]; then
-    echo "-DZORDER_CUDA=ON -DCMAKE_CUDA_ARCHITECTURES=80"
+    echo "-DZORDER_CUDA=ON"
+    echo "-DCMAKE_CUDA_ARCHITECTURES=80"
+    nvidia-smi -L > /dev/null 2>&1 || echo "-DCMAKE_CUDA_FLAGS_RELEASE=-O1 -DNDEBUG"
   else
     echo "-DZORDER_CUDA=OFF"
   fi
 }
 
 step_cpp_build() {
-  local nb
+  local nb cuda
   nb=$("$PY" -m nanobind --cmake_dir 2> /dev/null || true)
-  # shellcheck disable=SC2046
+  mapfile -t cuda < <(cuda_flags)
   # ZORDER_TESTS_UNITY: the C++ tests in four unity groups (tests/cpp/CMakeLists.txt).
-  cmake -S . -B build/tests -DCMAKE_BUILD_TYPE=Release -DZORDER_BUILD_BENCH=ON -DZORDER_TESTS_UNITY=ON $(cuda_flag) \
+  cmake -S . -B build/tests -DCMAKE_BUILD_TYPE=Release -DZORDER_BUILD_BENCH=ON -DZORDER_TESTS_UNITY=ON "${cuda[@]}" \
     -DPython_EXECUTABLE="$PY" ${nb:+-Dnanobind_DIR="$nb"}
   cmake --build build/tests -j"$jobs"
 }

@@ -281,14 +281,18 @@ void knn_suite(dist d, std::int64_t n, int bits) {
   const std::int64_t nq = n >= 20000 ? 60 : 150;
   const auto qs = cast<T>(make_queries(make_points(d, n, 1234u + unsigned(n)), nq, 99u));
   const auto brute = brute_sorted(pts, qs);
+  // k >= n on the large sets: the first 8 queries only. Each returns all n points through the same heap as at
+  // n = 1000, and at 60 queries these rows were most of the test's time.
+  const std::int64_t nq_all = n >= 20000 ? 8 : nq;
+  const decltype(brute) brute_all(brute.begin(), brute.begin() + nq_all);
   for (bool ranges : {false, true}) {
     const auto tree = build(pts, 1, bits, ranges);
     for (std::int64_t k : {std::int64_t(1), std::int64_t(2), std::int64_t(8), std::int64_t(32), std::int64_t(33), n,
                            n + 5})  // 32|33: the sorted-array | heap switch
       for (double ub : {inf, 1.0, 0.1, 0.0}) {
         SCOPED_TRACE("k=" + std::to_string(k) + " ub=" + std::to_string(ub) + (ranges ? " buckets" : ""));
-        const auto r1 = knn(cpu{1}, tree, qs.data(), nq, k, ub);
-        EXPECT_TRUE(knn_matches(r1, brute, n, k, ub));
+        const auto r1 = knn(cpu{1}, tree, qs.data(), k >= n ? nq_all : nq, k, ub);
+        EXPECT_TRUE(knn_matches(r1, k >= n ? brute_all : brute, n, k, ub));
         if (k <= 8) {
           EXPECT_TRUE(same(r1, knn(cpu{2}, tree, qs.data(), nq, k, ub)));
         }
@@ -490,9 +494,11 @@ void expect_grown_matches_ball(const std::vector<T>& pts, double r, const std::s
 }
 
 TEST(QueryPairs, GrownBoxesGiveTheBallQuerysPairs) {
+  // r = 1 takes nearly every pair: 2,100 points there (half the pairs of 3,000; still above for_each's
+  // serial cutoff of 2,048, so that 2 threads split the build).
   for (dist d : all_dists)
     for (double r : {0.0, 1e-9, 0.02, 0.3, 1.0}) {
-      const auto pd = make_points(d, d == dist::all_duplicate ? 300 : 3000, 77u);
+      const auto pd = make_points(d, d == dist::all_duplicate ? 300 : r >= 1.0 ? 2100 : 3000, 77u);
       expect_grown_matches_ball(pd, r, name(d));
       expect_grown_matches_ball(cast<float>(pd), r, std::string(name(d)) + " float");
     }
