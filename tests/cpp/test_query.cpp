@@ -284,7 +284,9 @@ void knn_suite(dist d, std::int64_t n, int bits) {
   // k >= n on the large sets: the first 8 queries only. Each returns all n points through the same heap as at
   // n = 1000, and at 60 queries these rows were most of the test's time.
   const std::int64_t nq_all = n >= 20000 ? 8 : nq;
-  const decltype(brute) brute_all(brute.begin(), brute.begin() + nq_all);
+  std::remove_const_t<decltype(brute)> brute_head;
+  if (nq_all < nq) brute_head.assign(brute.begin(), brute.begin() + nq_all);
+  const auto& brute_all = nq_all < nq ? brute_head : brute;
   for (bool ranges : {false, true}) {
     const auto tree = build(pts, 1, bits, ranges);
     for (std::int64_t k : {std::int64_t(1), std::int64_t(2), std::int64_t(8), std::int64_t(32), std::int64_t(33), n,
