@@ -282,7 +282,7 @@ void knn_suite(dist d, std::int64_t n, int bits) {
   const auto qs = cast<T>(make_queries(make_points(d, n, 1234u + unsigned(n)), nq, 99u));
   const auto brute = brute_sorted(pts, qs);
   // k >= n on the large sets: the first 8 queries only. Each returns all n points through the same heap as at
-  // n = 1000, and at 60 queries these rows were most of the test's time.
+  // n = 1000; the rest of the queries reached no further code (docs/decisions.md#test-time).
   const std::int64_t nq_all = n >= 20000 ? 8 : nq;
   std::remove_const_t<decltype(brute)> brute_head;
   if (nq_all < nq) brute_head.assign(brute.begin(), brute.begin() + nq_all);
